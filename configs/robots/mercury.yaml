@@ -1,0 +1,116 @@
+# Mercury: 6-DoF passive-ankle biped (Kim et al., IJRR 2020, section 3; shared/robots/mercury.md).
+# Every number of the robot, its plant, sensors, controller and planner lives here.
+# Lengths m, masses kg, angles rad, torques N m. The leg is given for the LEFT side and
+# mirrored for the right (y -> -y).
+name: mercury
+seed: 0
+
+body:
+  base:
+    name: body
+    inertial: {mass: 9.0, com: [-0.01, 0.0, 0.22524], inertia: [0.3006, 0.2384, 0.0969]}
+    boxes:
+      - {half_size: [0.08, 0.13, 0.16], pos: [-0.01, 0.0, 0.22]}
+    base_point: [0.0, 0.0, 0.0]      # paper 6.3: the torso point used as CoM stand-in
+    imu_pos: [-0.02, -0.07, 0.22]
+    mocap_leds: [[0.06, 0.1, 0.3], [0.06, -0.1, 0.3], [-0.08, 0.0, 0.38]]
+  leg:
+    hip_mount: [0.0, 0.1397, 0.0]
+    links:
+      - name: abduct
+        joint: {name: abduct, axis: [1, 0, 0], pos: [0, 0, 0], range: [-0.27, 0.27], actuator: abduct}
+        inertial: {mass: 2.1656, com: [-0.03416, 0.00075, 0.04293], inertia: [0.003735, 0.01391, 0.01355]}
+      - name: thigh
+        joint: {name: hip, axis: [0, 1, 0], pos: [0, 0, -0.03535], range: [-1.5, 1.5], actuator: hip}
+        inertial: {mass: 3.6, com: [-0.00396, 0.0, -0.175], inertia: [0.038482, 0.039835, 0.0042934]}
+        capsules: [{radius: 0.03, start: [0, 0, -0.05], end: [0.0181, 0, -0.42]}]
+      - name: shank
+        joint: {name: knee, axis: [0, 1, 0], pos: [0.0181, 0, -0.4575], range: [0.0, 2.0], actuator: knee}
+        inertial: {mass: 0.649, com: [0.0, 0.0, -0.235], inertia: [0.00338, 0.00338, 1.1e-5]}
+        capsules: [{radius: 0.018, start: [0, 0, -0.04], end: [0.005, 0, -0.43]}]
+      - name: foot
+        # Passive pin ankle with a weak spring that holds the foot roughly level in swing
+        # (authors' simulator: 0.02 N m/rad, 0.005 N m s/rad, toward -0.5 rad).
+        joint: {name: ankle, axis: [0, 1, 0], pos: [0.005, 0, -0.47], range: [-1.3, 0.6],
+                stiffness: 0.02, spring_ref: -0.47, damping: 0.005}
+        inertial: {mass: 0.123, com: [0, 0, 0], inertia: [1.0e-5, 1.0e-5, 1.0e-5]}
+    foot:
+      # A short line foot (Fig. 2e): thin prism, contact switch at its front.
+      contact_point: [0.0, 0.0, 0.0]
+      contact_height: 0.015
+      contact_switch: [0.04, 0.0, -0.015]
+      switch_threshold_n: 5.0
+      boxes: [{half_size: [0.05, 0.005, 0.005], pos: [0, 0, -0.01]}]
+      friction: 1.0
+  # Ball-screw SEAs. Gear ratios and rotor inertias are not published; these are plausible
+  # values (reflected rotor inertia 0.1-0.2 kg m^2 at the joint, shared/robots/mercury.md).
+  actuators:
+    abduct: {spring_stiffness: 4006.21, rotor_inertia: 0.2, gear_ratio: 60.0,
+             viscous_friction: 1.0, coulomb_friction: 1.5, torque_limit: [-150.0, 150.0],
+             kp: 1500.0, kd: 30.0}
+    hip:    {spring_stiffness: 2006.21, rotor_inertia: 0.15, gear_ratio: 60.0,
+             viscous_friction: 1.0, coulomb_friction: 1.5, torque_limit: [-100.0, 100.0],
+             kp: 1500.0, kd: 30.0}
+    knee:   {spring_stiffness: 2006.21, rotor_inertia: 0.15, gear_ratio: 60.0,
+             viscous_friction: 1.0, coulomb_friction: 1.5, torque_limit: [-200.0, 100.0],
+             kp: 1500.0, kd: 30.0}
+
+plant:
+  # 1/3000 s: two plant steps per 1.5 kHz control tick. The motor-spring mode
+  # (sqrt(k_s / J) <= 142 rad/s) and contact (solref 5 ms) are resolved with margin
+  # (omega * dt < 0.05); ARCHITECTURE.md found the SEA stable from 1/1500 to 1/6000 s.
+  timestep_s: 3.3333333333333335e-04
+  integrator: implicitfast
+  solref: [0.005, 1.0]
+  initial_clearance: 0.001
+  initial_joints: {right_abduct: 0.0, right_hip: -0.44, right_knee: 0.82,
+                   left_abduct: 0.0, left_hip: -0.44, left_knee: 0.82}
+  model_error:
+    # The authors' controller and simulator URDFs differ by ~1 cm of CoM and a few mrad of
+    # hip mounting; default to a smaller, realistic mismatch. Zero it with --model-error 0.
+    base_com_offset: [0.005, 0.0, 0.0]
+    mass_scale: 1.02
+    joint_offsets: {right_hip: 0.002, left_hip: -0.002}
+  terrain: {kind: flat, friction: 1.0}
+
+sensors:
+  encoders: {joint_bits: 14, motor_counts_per_rev: 8192}
+  imu:
+    # STIM-300 class: ARW 0.15 deg/sqrt(h), bias instability 0.0087 rad/h (shared/robots),
+    # accel VRW 0.06 m/s/sqrt(h), bias 0.05 mg.
+    rate_hz: 1500.0
+    gyro_noise_density: 4.4e-5
+    gyro_bias_instability: 2.4e-6
+    gyro_bias_walk: 1.0e-7
+    accel_noise_density: 1.0e-3
+    accel_bias_instability: 5.0e-4
+    accel_bias_walk: 1.0e-5
+  mocap: {rate_hz: 500.0, position_noise: 0.005, occlusion_rate: 0.05, occlusion_mean_duration_s: 0.04}
+  contact_switch: {debounce_s: 0.0}
+
+wbc:
+  rate_hz: 1500.0
+  svd_threshold: 1.0e-3
+  body_height: 0.9
+  body_pitch: 0.0
+  kp_body: 200.0
+  kd_body: 10.0
+  kp_joint: 200.0
+  kd_joint: 10.0
+  w_qdd: 100.0
+  stance: {w_r: [1.0, 1.0, 0.01], w_c: 1000.0, fz_max: 250.0}
+  swing:  {w_r: [5.0, 5.0, 0.5], w_c: 0.001, fz_max: 0.0}
+  mu: 0.3
+  qp_torque_limit: 100.0
+  solver: piqp
+
+planner:
+  height: 0.9
+  t_prime: [0.2, 0.2]
+  kappa: [0.16, 0.16]
+  step_limits: {x: [-0.3, 0.3], y: [0.10, 0.5]}
+  phases: {double_stance_s: 0.01, transition_s: 0.03, swing_s: 0.33, lift_s: 2.0, initial_hold_s: 0.5}
+  swing: {height: 0.12, default_lateral: 0.11, landing_depth: 0.002, end_velocity_z: -0.5,
+          end_acceleration_z: 5.0, descend_speed: 0.1, min_fraction_before_contact: 0.5}
+  first_swing: right
+  prediction_transition_fraction: 0.5

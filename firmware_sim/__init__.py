@@ -1,0 +1,1 @@
+"""The robot in simulation: MuJoCo plant, sensor models and emulated joint-board firmware."""

@@ -1,0 +1,1 @@
+"""wblc-hil control side: configs, robot models, control math, Zenoh services and the CLI."""

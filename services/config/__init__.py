@@ -1,0 +1,171 @@
+"""Validated robot configuration: load `configs/robots/<name>.yaml` or any robot YAML file.
+
+`load_robot` raises `ConfigError` naming the file, the key and the rule for any unknown key,
+wrong type or impossible value; nothing invalid gets past it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import Field, ValidationError, model_validator
+
+from services.config.base import Strict
+from services.config.control import Planner, Wbc
+from services.config.robot import Plant, RobotBody
+from services.config.sensors import Sensors
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+ROBOTS_DIR = CONFIG_DIR / "robots"
+
+
+class ConfigError(ValueError):
+    """A config file broke a rule. The message names the file, the key and the rule."""
+
+
+class RobotConfig(Strict):
+    """Everything about one robot: body, plant, sensors, controller and planner."""
+
+    name: str = Field(pattern=r"^[a-z][a-z0-9_-]*$")
+    seed: int = Field(default=0, ge=0)
+    body: RobotBody
+    plant: Plant
+    sensors: Sensors
+    wbc: Wbc
+    planner: Planner
+
+    @model_validator(mode="after")
+    def _timing(self) -> RobotConfig:
+        period = 1.0 / self.wbc.rate_hz
+        ratio = period / self.plant.timestep_s
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise ValueError(
+                f"plant.timestep_s {self.plant.timestep_s:g} does not divide the control period "
+                f"1/wbc.rate_hz = {period:g} s (ratio {ratio:.6g} is not a whole number)"
+            )
+        for key in self.plant.initial_joints:
+            if key not in self.joint_names:
+                raise ValueError(f"plant.initial_joints: unknown joint '{key}' ({self.joint_names})")
+        for key in self.plant.model_error.joint_offsets:
+            if key not in self.joint_names:
+                raise ValueError(
+                    f"plant.model_error.joint_offsets: unknown joint '{key}' ({self.joint_names})"
+                )
+        return self
+
+    @property
+    def substeps(self) -> int:
+        """Plant steps per control tick."""
+        return round(1.0 / self.wbc.rate_hz / self.plant.timestep_s)
+
+    @property
+    def sides(self) -> tuple[str, str]:
+        """Leg order everywhere (joints, contacts, weights): right first, as paper Table 4."""
+        return ("right", "left")
+
+    @property
+    def joint_names(self) -> list[str]:
+        """Actuated joints in control order: right leg then left, root to tip."""
+        return [f"{s}_{link.joint.name}" for s in self.sides for link in self.body.actuated_links]
+
+    @property
+    def passive_joint_names(self) -> list[str]:
+        return [
+            f"{s}_{link.joint.name}"
+            for s in self.sides
+            for link in self.body.leg.links
+            if link.joint.actuator is None
+        ]
+
+    def actuator_of(self, joint_name: str):
+        """The `Actuator` config driving a (sided) joint name."""
+        for s in self.sides:
+            for link in self.body.actuated_links:
+                if f"{s}_{link.joint.name}" == joint_name:
+                    return self.body.actuators[link.joint.actuator]
+        raise KeyError(joint_name)
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """YAML loader that refuses duplicate keys instead of silently keeping the last one."""
+
+
+def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False):
+    seen: dict[Any, int] = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"duplicate key '{key}'", key_node.start_mark
+            )
+        seen[key] = 1
+    return loader.construct_mapping(node, deep=deep)
+
+
+_UniqueKeyLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping
+)
+
+
+def read_yaml(path: Path) -> dict[str, Any]:
+    """Read a YAML mapping, with file and line in any syntax or duplicate-key error."""
+    try:
+        data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)  # noqa: S506 - SafeLoader
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: invalid YAML: {e}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
+    return data
+
+
+def format_validation_error(path: Path, err: ValidationError) -> str:
+    """One line per broken rule: file: dotted.key: rule (got value)."""
+    lines = []
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "<top>"
+        rule = e["msg"]
+        if e["type"] == "extra_forbidden":
+            rule = "unknown key"
+        got = e.get("input")
+        shown = "" if isinstance(got, dict) else f" (got {got!r})"
+        lines.append(f"{path}: {key}: {rule}{shown}")
+    return "\n".join(lines)
+
+
+def resolve_robot_path(robot: str | Path) -> Path:
+    """`--robot` takes a name from configs/robots/ or a path to a robot YAML file."""
+    p = Path(robot)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        return p
+    candidate = ROBOTS_DIR / f"{robot}.yaml"
+    if not candidate.exists():
+        known = sorted(q.stem for q in ROBOTS_DIR.glob("*.yaml"))
+        raise ConfigError(f"unknown robot '{robot}': not a file and not one of {known}")
+    return candidate
+
+
+def load_robot(robot: str | Path, overrides: dict[str, Any] | None = None) -> RobotConfig:
+    """Load and validate a robot config by name or path; `overrides` deep-merge on top."""
+    path = resolve_robot_path(robot)
+    data = read_yaml(path)
+    if overrides:
+        data = deep_merge(data, overrides)
+    try:
+        return RobotConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(path, e)) from None
+
+
+def deep_merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    """Recursive dict merge; `top` wins; lists and scalars are replaced whole."""
+    out = dict(base)
+    for k, v in top.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out

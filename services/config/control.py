@@ -1,0 +1,116 @@
+"""Controller (WBLC, paper Tables 3-4) and planner (TVR, Tables 1-2, section 6.1) parameters."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from services.config.base import Strict, check_range
+
+Vec2 = tuple[float, float]
+
+
+class ContactWeights(Strict):
+    """Diagonal weights of one foot's block in eq. (11): W_r (reaction) and W_c (acceleration)."""
+
+    w_r: tuple[float, float, float] = Field(description="x, y, z reaction-force weights")
+    w_c: float = Field(gt=0, description="contact-acceleration weight")
+    fz_max: float = Field(ge=0, description="normal force upper bound, eq. (13), N")
+
+    @field_validator("w_r")
+    @classmethod
+    def _positive(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if min(v) <= 0:
+            raise ValueError(f"weights must be > 0, got {v}")
+        return v
+
+
+class Wbc(Strict):
+    """WBLC: KinWBC (eq. 1-10) and DynWBC (eq. 11-18)."""
+
+    rate_hz: float = Field(gt=0, description="control loop rate")
+    svd_threshold: float = Field(gt=0, lt=1, description="singular values below are zeroed")
+    body_height: float = Field(gt=0, description="base height above the stance foot, m")
+    body_pitch: float = Field(description="nominal body pitch, rad")
+    kp_body: float = Field(ge=0, description="eq. (17) position gain on body task, 1/s^2")
+    kd_body: float = Field(ge=0)
+    kp_joint: float = Field(ge=0, description="eq. (17) joint-space position gain, 1/s^2")
+    kd_joint: float = Field(ge=0, description="eq. (17) joint-space velocity gain, 1/s")
+    w_qdd: float = Field(gt=0, description="W_qdd, eq. (11)")
+    stance: ContactWeights
+    swing: ContactWeights
+    mu: float = Field(gt=0, description="friction pyramid coefficient, eq. (12)")
+    qp_torque_limit: float = Field(gt=0, description="|tau| bound in eq. (18), N m")
+    solver: Literal["piqp", "daqp", "quadprog", "proxsuite"] = "piqp"
+    qp_tolerance: float = Field(default=1e-8, gt=0, lt=1e-2)
+
+    @model_validator(mode="after")
+    def _weights_order(self) -> Wbc:
+        if self.swing.w_c >= self.stance.w_c:
+            raise ValueError("swing.w_c must be below stance.w_c (Table 4)")
+        if self.swing.fz_max >= self.stance.fz_max:
+            raise ValueError("swing.fz_max must be below stance.fz_max (Table 4, eq. 13)")
+        return self
+
+
+class StepLimits(Strict):
+    """Kinematic limits on the landing point relative to the stance foot (Fig. 10 caption)."""
+
+    x: Vec2 = Field(description="forward/back range, m")
+    y: Vec2 = Field(description="lateral distance from the stance foot: (min, max), m")
+
+    _x = field_validator("x")(check_range)
+    _y = field_validator("y")(check_range)
+
+    @field_validator("y")
+    @classmethod
+    def _y_positive(cls, v: Vec2) -> Vec2:
+        if v[0] < 0:
+            raise ValueError(f"minimum lateral distance must be >= 0, got {v[0]}")
+        return v
+
+
+class Phases(Strict):
+    """Temporal parameters of walking, paper Table 2."""
+
+    double_stance_s: float = Field(gt=0)
+    transition_s: float = Field(gt=0)
+    swing_s: float = Field(gt=0)
+    lift_s: float = Field(gt=0, description="bring-up: body lift to the standing height")
+    initial_hold_s: float = Field(ge=0, description="bring-up: standing before the first step")
+
+
+class Swing(Strict):
+    height: float = Field(gt=0, description="swing apex, m")
+    default_lateral: float = Field(gt=0, description="default target |y| from the base, m")
+    landing_depth: float = Field(ge=0, description="target below the ground, m")
+    end_velocity_z: float = Field(le=0, description="vertical velocity at planned touchdown")
+    end_acceleration_z: float = Field(description="vertical acceleration at planned touchdown")
+    descend_speed: float = Field(gt=0, description="after the planned time, m/s")
+    min_fraction_before_contact: float = Field(
+        ge=0, le=1, description="contact ends the swing only after this fraction of it"
+    )
+
+
+class Planner(Strict):
+    """TVR (eq. 21-28, Table 1) and the walking state machine (section 6.1)."""
+
+    height: float = Field(gt=0, description="LIP height h, m")
+    t_prime: Vec2 = Field(description="velocity reversal time t' (x, y), s")
+    kappa: Vec2 = Field(description="bias toward the target (x, y), eq. (26)")
+    step_limits: StepLimits
+    phases: Phases
+    swing: Swing
+    first_swing: Literal["right", "left"] = "right"
+    prediction_transition_fraction: float = Field(
+        ge=0, le=1, description="horizon = remaining swing + this fraction of the transition"
+    )
+
+    @model_validator(mode="after")
+    def _t_prime_in_step(self) -> Planner:
+        step = self.phases.swing_s + self.phases.transition_s * 2 + self.phases.double_stance_s
+        for t in self.t_prime:
+            if not 0 < t < step:
+                raise ValueError(f"t_prime {t} must lie in (0, step period {step:.3f} s)")
+        return self

@@ -1,0 +1,217 @@
+"""Robot description schema: links, joints, series-elastic actuators, feet, plant settings.
+
+Every physical number of a robot lives in its YAML file (configs/robots/); this module only
+states the shape of that file and the rules a value must obey. The MuJoCo plant and the
+pinocchio control model are both generated from one `RobotConfig` (services.robot).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from services.config.base import Strict, Vec3, check_range
+
+Side = Literal["right", "left"]
+
+
+class Inertial(Strict):
+    """Rigid-body inertia in the link frame."""
+
+    mass: float = Field(gt=0, description="kg")
+    com: Vec3 = Field(description="centre of mass in the link frame, m")
+    inertia: tuple[float, float, float] = Field(description="principal moments Ixx, Iyy, Izz, kg m^2")
+
+    @field_validator("inertia")
+    @classmethod
+    def _triangle(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        ixx, iyy, izz = v
+        if min(v) <= 0:
+            raise ValueError(f"principal moments must be > 0, got {v}")
+        if ixx + iyy < izz or iyy + izz < ixx or ixx + izz < iyy:
+            raise ValueError(f"principal moments {v} violate the triangle inequality")
+        return v
+
+
+class Box(Strict):
+    """A box geometry: half sizes and centre in the link frame."""
+
+    half_size: Vec3
+    pos: Vec3 = (0.0, 0.0, 0.0)
+
+    @field_validator("half_size")
+    @classmethod
+    def _positive(cls, v: Vec3) -> Vec3:
+        if min(v) <= 0:
+            raise ValueError(f"half sizes must be > 0, got {v}")
+        return v
+
+
+class Capsule(Strict):
+    """A capsule from `start` to `end` in the link frame."""
+
+    radius: float = Field(gt=0)
+    start: Vec3
+    end: Vec3
+
+
+class Joint(Strict):
+    """The joint that attaches a link to its parent. `pos` is in the parent link frame."""
+
+    name: str
+    axis: Vec3
+    pos: Vec3
+    range: tuple[float, float] = Field(description="rad")
+    actuator: str | None = Field(
+        default=None, description="key into `actuators`; None for a passive joint"
+    )
+    stiffness: float = Field(default=0.0, ge=0, description="passive spring, N m/rad")
+    spring_ref: float = Field(default=0.0, description="rad")
+    damping: float = Field(default=0.0, ge=0, description="passive damping, N m s/rad")
+
+    _range = field_validator("range")(check_range)
+
+    @field_validator("axis")
+    @classmethod
+    def _unit(cls, v: Vec3) -> Vec3:
+        n = sum(c * c for c in v) ** 0.5
+        if abs(n - 1.0) > 1e-9:
+            raise ValueError(f"axis must be a unit vector, got {v} (norm {n:.6g})")
+        return v
+
+
+class Link(Strict):
+    """One link of a leg, attached to the previous link (or the hip mount) by `joint`."""
+
+    name: str
+    joint: Joint
+    inertial: Inertial
+    capsules: list[Capsule] = []
+    boxes: list[Box] = []
+
+
+class Foot(Strict):
+    """Contact geometry of the last link of a leg and the controller's contact point."""
+
+    contact_point: Vec3 = Field(
+        description="controller's 3-D point contact in the foot frame (the ankle pin for a "
+        "passive ankle, which stays put while the foot rocks), m"
+    )
+    contact_height: float = Field(
+        ge=0, description="height of the contact point above flat ground, foot flat, m"
+    )
+    contact_switch: Vec3 = Field(description="contact switch site in the foot frame (front), m")
+    switch_threshold_n: float = Field(gt=0, description="normal force that closes the switch")
+    boxes: list[Box] = []
+    capsules: list[Capsule] = []
+    friction: float = Field(gt=0, description="sliding friction coefficient of the sole")
+
+    @model_validator(mode="after")
+    def _has_geometry(self) -> Foot:
+        if not self.boxes and not self.capsules:
+            raise ValueError("a foot needs at least one box or capsule")
+        return self
+
+
+class Leg(Strict):
+    """A leg, defined once for the left side and mirrored about the sagittal plane.
+
+    Mirroring flips the sign of y in every position and of the x and z components of roll
+    and yaw axes, so a symmetric robot is described by one list of links.
+    """
+
+    hip_mount: Vec3 = Field(description="first joint's origin in the base frame (left side)")
+    links: list[Link] = Field(min_length=2)
+    foot: Foot
+
+
+class Actuator(Strict):
+    """A series-elastic actuator as seen from the joint (all values reflected to the joint)."""
+
+    spring_stiffness: float = Field(gt=0, description="k_s, N m/rad")
+    rotor_inertia: float = Field(gt=0, description="reflected rotor inertia, kg m^2")
+    gear_ratio: float = Field(gt=0, description="motor turns per joint turn (for encoders)")
+    viscous_friction: float = Field(ge=0, description="drivetrain viscous friction, N m s/rad")
+    coulomb_friction: float = Field(ge=0, description="drivetrain Coulomb friction/stiction, N m")
+    torque_limit: tuple[float, float] = Field(description="motor torque limits, N m")
+    kp: float = Field(ge=0, description="board motor-position gain, N m/rad (eq. 19)")
+    kd: float = Field(ge=0, description="board motor-velocity gain, N m s/rad (eq. 19)")
+
+    _torque = field_validator("torque_limit")(check_range)
+
+
+class BaseLink(Strict):
+    name: str
+    inertial: Inertial
+    boxes: list[Box] = []
+    base_point: Vec3 = Field(description="the torso point used as CoM stand-in (paper 6.3), m")
+    imu_pos: Vec3
+    mocap_leds: list[Vec3] = Field(min_length=1, description="LED positions on the body, m")
+
+
+class RobotBody(Strict):
+    """Kinematic tree and actuators of a floating-base biped."""
+
+    base: BaseLink
+    leg: Leg
+    actuators: dict[str, Actuator]
+
+    @model_validator(mode="after")
+    def _actuators_exist(self) -> RobotBody:
+        names = {link.name for link in self.leg.links}
+        if len(names) != len(self.leg.links):
+            raise ValueError("leg.links: link names must be unique")
+        for link in self.leg.links:
+            a = link.joint.actuator
+            if a is not None and a not in self.actuators:
+                raise ValueError(
+                    f"leg.links[{link.name}].joint.actuator: '{a}' is not a key of actuators "
+                    f"({sorted(self.actuators)})"
+                )
+        return self
+
+    @property
+    def actuated_links(self) -> list[Link]:
+        return [link for link in self.leg.links if link.joint.actuator is not None]
+
+
+class ModelError(Strict):
+    """Deliberate mismatch of the control model against the plant (authors' two URDFs)."""
+
+    base_com_offset: Vec3 = (0.0, 0.0, 0.0)
+    mass_scale: float = Field(default=1.0, gt=0.5, lt=1.5)
+    joint_offsets: dict[str, float] = Field(
+        default_factory=dict, description="kinematic calibration error per joint name, rad"
+    )
+
+
+class Terrain(Strict):
+    """Ground: flat, or blocks of random height (foam mats, paper Fig. 12)."""
+
+    kind: Literal["flat", "blocks"] = "flat"
+    friction: float = Field(default=1.0, gt=0)
+    height_variation: float = Field(default=0.0, ge=0, le=0.2, description="max block height, m")
+    block_size: float = Field(default=0.5, gt=0, description="block edge, m")
+    extent: float = Field(default=4.0, gt=0, description="half width of the block field, m")
+    start_clearance: float = Field(
+        default=0.6, ge=0, description="flat square half width around the origin, m"
+    )
+    seed: int = 0
+
+
+class Plant(Strict):
+    """MuJoCo plant settings."""
+
+    timestep_s: float = Field(gt=0, le=0.002)
+    integrator: Literal["Euler", "implicitfast", "implicit", "RK4"] = "implicitfast"
+    solref: tuple[float, float] = (0.005, 1.0)
+    motor_body_mass: float = Field(
+        default=1e-9, gt=0, le=1e-3, description="mass of the massless-in-practice rotor bodies"
+    )
+    initial_clearance: float = Field(
+        default=0.001, ge=0, le=2.0, description="lowest foot geometry above the ground at start, m"
+    )
+    initial_joints: dict[str, float] = Field(default_factory=dict, description="rad")
+    model_error: ModelError = ModelError()
+    terrain: Terrain = Terrain()

@@ -1,0 +1,109 @@
+"""The pinocchio control model, built from the control variant of the robot description.
+
+Conventions (pinocchio's, used by the whole control side):
+- q = [base position (world), base quaternion (x, y, z, w), actuated joints]
+- v = [base linear velocity (base frame), base angular velocity (base frame), joint rates]
+- actuated joints in `RobotConfig.joint_names` order (right leg, then left; root to tip)
+- contact quantities per side in `RobotConfig.sides` order, 3-D points, world-aligned.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numpy as np
+import pinocchio as pin
+
+from services.config import RobotConfig
+from services.robot.description import ROOT_JOINT, Names, build_mjcf
+
+WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def build_pinocchio_model(cfg: RobotConfig, *, model_error: bool = True) -> pin.Model:
+    """pinocchio Model of the control MJCF (rotor inertia in `model.armature`)."""
+    xml = build_mjcf(cfg, "control", model_error=model_error)
+    fd, path = tempfile.mkstemp(suffix=".xml", prefix=f"{cfg.name}-control-")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(xml)
+        model = pin.buildModelFromMJCF(path)
+    finally:
+        os.unlink(path)
+    if model.names[1] != ROOT_JOINT or model.joints[1].shortname() != "JointModelFreeFlyer":
+        raise RuntimeError(f"{cfg.name}: control model must have a free-flyer root joint")
+    return model
+
+
+class RobotModel:
+    """Floating-base control model with the quantities WBLC needs, updated once per tick."""
+
+    def __init__(self, cfg: RobotConfig, *, model_error: bool = True):
+        self.cfg = cfg
+        self.model = build_pinocchio_model(cfg, model_error=model_error)
+        self.data = self.model.createData()
+        self.nq, self.nv = self.model.nq, self.model.nv
+        self.joint_names = list(cfg.joint_names)
+        self.n_joints = len(self.joint_names)
+        if self.nv != 6 + self.n_joints:
+            raise RuntimeError(
+                f"{cfg.name}: control model has nv={self.nv}, expected 6 + {self.n_joints}"
+            )
+        ids = [self.model.getJointId(n) for n in self.joint_names]
+        self.q_index = np.array([self.model.joints[i].idx_q for i in ids])
+        self.v_index = np.array([self.model.joints[i].idx_v for i in ids])
+        if not np.array_equal(self.v_index, np.arange(6, self.nv)):
+            raise RuntimeError("actuated joints must follow the base in config order")
+        self.base_frame = self.model.getFrameId(cfg.body.base.name)
+        self.base_point_frame = self.model.getFrameId("base_point")
+        self.contact_frames = [self.model.getFrameId(Names.contact(s)) for s in cfg.sides]
+        self.foot_frames = [self.model.getFrameId(Names.foot(s)) for s in cfg.sides]
+        self.total_mass = float(sum(inert.mass for inert in self.model.inertias))
+
+    def neutral(self) -> np.ndarray:
+        q = pin.neutral(self.model)
+        for name, val in self.cfg.plant.initial_joints.items():
+            q[self.q_index[self.joint_names.index(name)]] = val
+        return q
+
+    def update(self, q: np.ndarray, v: np.ndarray) -> None:
+        """Kinematics, Jacobians, mass matrix (with rotor inertia), nonlinear effects, CoM."""
+        pin.computeAllTerms(self.model, self.data, q, v)
+        pin.updateFramePlacements(self.model, self.data)
+
+    # Quantities below are valid after `update`.
+    def mass_matrix(self) -> np.ndarray:
+        """A of eq. (15), rotor inertia on the diagonal (crba adds `model.armature`)."""
+        M = self.data.M
+        return np.triu(M) + np.triu(M, 1).T
+
+    def nonlinear_effects(self) -> np.ndarray:
+        """b + g of eq. (15)."""
+        return self.data.nle.copy()
+
+    def com(self) -> np.ndarray:
+        return self.data.com[0].copy()
+
+    def frame_position(self, frame: int) -> np.ndarray:
+        return self.data.oMf[frame].translation.copy()
+
+    def frame_rotation(self, frame: int) -> np.ndarray:
+        return self.data.oMf[frame].rotation.copy()
+
+    def frame_jacobian(self, frame: int) -> np.ndarray:
+        """6 x nv world-aligned Jacobian [linear; angular] of a frame."""
+        return pin.getFrameJacobian(self.model, self.data, frame, WORLD_ALIGNED)
+
+    def contact_jacobian(self) -> np.ndarray:
+        """J_c of eq. (14): 3 rows per foot, both feet always (section 4.1.2)."""
+        return np.vstack([self.frame_jacobian(f)[:3] for f in self.contact_frames])
+
+    def frame_jdot_qdot(self, frame: int, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """J-dot q-dot of a frame's linear point acceleration (world-aligned), 3-vector.
+
+        Runs its own second-order kinematics with zero acceleration, so call it after the
+        quantities from `update` have been read or call `update` again.
+        """
+        pin.forwardKinematics(self.model, self.data, q, v, np.zeros(self.nv))
+        return pin.getFrameClassicalAcceleration(self.model, self.data, frame, WORLD_ALIGNED).linear
