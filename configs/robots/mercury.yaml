@@ -40,7 +40,7 @@ body:
       contact_height: 0.015
       contact_switch: [0.04, 0.0, -0.015]
       switch_threshold_n: 5.0
-      boxes: [{half_size: [0.05, 0.005, 0.005], pos: [0, 0, -0.01]}]
+      capsules: [{radius: 0.005, start: [-0.05, 0, -0.01], end: [0.05, 0, -0.01]}]
       friction: 1.0
   # Ball-screw SEAs. Gear ratios and rotor inertias are not published; these are plausible
   # values (reflected rotor inertia 0.1-0.2 kg m^2 at the joint, shared/robots/mercury.md).
@@ -56,12 +56,15 @@ body:
              kp: 1500.0, kd: 30.0}
 
 plant:
-  # 1/3000 s: two plant steps per 1.5 kHz control tick. The motor-spring mode
-  # (sqrt(k_s / J) <= 142 rad/s) and contact (solref 5 ms) are resolved with margin
-  # (omega * dt < 0.05); ARCHITECTURE.md found the SEA stable from 1/1500 to 1/6000 s.
-  timestep_s: 3.3333333333333335e-04
+  # 1/1500 s: one plant step per 1.5 kHz control tick. The stiffest modes are the
+  # motor-spring mode sqrt(k_s / J) <= 142 rad/s and the board PD sqrt(kp / J) <= 100 rad/s,
+  # so omega * dt < 0.1; implicitfast integrates the board's damping implicitly, and
+  # ARCHITECTURE.md found this SEA model stable from 1/1500 to 1/6000 s. Contact solref
+  # time constant (2 ms) is >= 2 dt as MuJoCo requires, and keeps a 0.3 m drop of the
+  # robot within 4 mm of floor penetration. A finer step costs real-time factor.
+  timestep_s: 6.666666666666667e-04
   integrator: implicitfast
-  solref: [0.005, 1.0]
+  solref: [0.002, 1.0]
   initial_clearance: 0.001
   initial_joints: {right_abduct: 0.0, right_hip: -0.44, right_knee: 0.82,
                    left_abduct: 0.0, left_hip: -0.44, left_knee: 0.82}

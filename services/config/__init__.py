@@ -45,9 +45,16 @@ class RobotConfig(Strict):
                 f"plant.timestep_s {self.plant.timestep_s:g} does not divide the control period "
                 f"1/wbc.rate_hz = {period:g} s (ratio {ratio:.6g} is not a whole number)"
             )
+        if self.plant.solref[0] < 2 * self.plant.timestep_s:
+            raise ValueError(
+                f"plant.solref time constant {self.plant.solref[0]:g} s must be >= 2 x "
+                f"plant.timestep_s ({2 * self.plant.timestep_s:g} s) for stable contacts"
+            )
         for key in self.plant.initial_joints:
             if key not in self.joint_names:
-                raise ValueError(f"plant.initial_joints: unknown joint '{key}' ({self.joint_names})")
+                raise ValueError(
+                    f"plant.initial_joints: unknown joint '{key}' ({self.joint_names})"
+                )
         for key in self.plant.model_error.joint_offsets:
             if key not in self.joint_names:
                 raise ValueError(
@@ -104,15 +111,13 @@ def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bo
     return loader.construct_mapping(node, deep=deep)
 
 
-_UniqueKeyLoader.add_constructor(
-    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping
-)
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
 
 
 def read_yaml(path: Path) -> dict[str, Any]:
     """Read a YAML mapping, with file and line in any syntax or duplicate-key error."""
     try:
-        data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)  # noqa: S506 - SafeLoader
+        data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
     except yaml.YAMLError as e:

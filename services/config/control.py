@@ -33,8 +33,8 @@ class Wbc(Strict):
     svd_threshold: float = Field(gt=0, lt=1, description="singular values below are zeroed")
     body_height: float = Field(gt=0, description="base height above the stance foot, m")
     body_pitch: float = Field(description="nominal body pitch, rad")
-    kp_body: float = Field(ge=0, description="eq. (17) position gain on body task, 1/s^2")
-    kd_body: float = Field(ge=0)
+    kp_body: float = Field(ge=0, description="eq. (17) gain on the floating-base DoF, 1/s^2")
+    kd_body: float = Field(ge=0, description="eq. (17) gain on the floating-base DoF, 1/s")
     kp_joint: float = Field(ge=0, description="eq. (17) joint-space position gain, 1/s^2")
     kd_joint: float = Field(ge=0, description="eq. (17) joint-space velocity gain, 1/s")
     w_qdd: float = Field(gt=0, description="W_qdd, eq. (11)")
@@ -44,6 +44,18 @@ class Wbc(Strict):
     qp_torque_limit: float = Field(gt=0, description="|tau| bound in eq. (18), N m")
     solver: Literal["piqp", "daqp", "quadprog", "proxsuite"] = "piqp"
     qp_tolerance: float = Field(default=1e-8, gt=0, lt=1e-2)
+    qp_max_iter: int = Field(default=200, ge=1, description="QP iteration limit")
+    formulation: Literal["full", "reduced"] = Field(
+        default="reduced",
+        description="full: eq. (11)-(18) as written; reduced: same QP, (14)-(15) eliminated",
+    )
+    contact_model: Literal["soft", "hard"] = Field(
+        default="soft", description="soft: paper (weights); hard: xdd_c = 0 for stance feet"
+    )
+    body_yaw: bool = Field(default=False, description="add R_z to the body task (DRACO)")
+    contact_null_space: bool = Field(
+        default=True, description="KinWBC starts in the stance contact's null space (N_0)"
+    )
 
     @model_validator(mode="after")
     def _weights_order(self) -> Wbc:
@@ -93,10 +105,46 @@ class Swing(Strict):
     )
 
 
+class Uncertainty(Strict):
+    """Section 5.2 analysis settings (Fig. 5). Defaults are the paper's values."""
+
+    step_limit: float = Field(
+        default=0.5, gt=0, description="|p| bound of the analysis (5.2 assumption 1), m"
+    )
+    step_time_s: float | None = Field(
+        default=None, gt=0, description="T of eq. (22-24); None: phases.swing_s (the paper's T)"
+    )
+    lyapunov_q: tuple[float, float] = Field(
+        default=(1.0, 1.0), description="diag Q of A_cc^T P A_cc - P = -Q (P of eq. 32)"
+    )
+    error_sets: tuple[tuple[float, float], ...] = Field(
+        default=((0.045, 0.03), (0.01, 0.007)),
+        description="(eta_M, delta_M) pairs drawn in the figure (paper: before/after upgrade)",
+    )
+
+    @field_validator("lyapunov_q")
+    @classmethod
+    def _q_positive(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if min(v) <= 0:
+            raise ValueError(f"Q must be positive definite, got diag {v}")
+        return v
+
+    @field_validator("error_sets")
+    @classmethod
+    def _errors_nonnegative(
+        cls, v: tuple[tuple[float, float], ...]
+    ) -> tuple[tuple[float, float], ...]:
+        for eta, delta in v:
+            if eta < 0 or delta < 0:
+                raise ValueError(f"error bounds must be >= 0, got eta {eta}, delta {delta}")
+        return v
+
+
 class Planner(Strict):
     """TVR (eq. 21-28, Table 1) and the walking state machine (section 6.1)."""
 
     height: float = Field(gt=0, description="LIP height h, m")
+    gravity: float = Field(default=9.81, gt=0, description="g of eq. (21), m/s^2")
     t_prime: Vec2 = Field(description="velocity reversal time t' (x, y), s")
     kappa: Vec2 = Field(description="bias toward the target (x, y), eq. (26)")
     step_limits: StepLimits
@@ -106,6 +154,11 @@ class Planner(Strict):
     prediction_transition_fraction: float = Field(
         ge=0, le=1, description="horizon = remaining swing + this fraction of the transition"
     )
+    fz_max_blend: Literal["linear", "cosine"] = Field(
+        default="cosine",
+        description="Fz_max ramp over a transition: linear (paper text) or (1-cos)/2 (authors' code)",
+    )
+    uncertainty: Uncertainty = Field(default_factory=Uncertainty)
 
     @model_validator(mode="after")
     def _t_prime_in_step(self) -> Planner:

@@ -21,7 +21,9 @@ class Inertial(Strict):
 
     mass: float = Field(gt=0, description="kg")
     com: Vec3 = Field(description="centre of mass in the link frame, m")
-    inertia: tuple[float, float, float] = Field(description="principal moments Ixx, Iyy, Izz, kg m^2")
+    inertia: tuple[float, float, float] = Field(
+        description="principal moments Ixx, Iyy, Izz, kg m^2"
+    )
 
     @field_validator("inertia")
     @classmethod
@@ -130,6 +132,9 @@ class Actuator(Strict):
     """A series-elastic actuator as seen from the joint (all values reflected to the joint)."""
 
     spring_stiffness: float = Field(gt=0, description="k_s, N m/rad")
+    spring_damping: float = Field(
+        default=0.0, ge=0, description="spring (elastomer) damping, N m s/rad"
+    )
     rotor_inertia: float = Field(gt=0, description="reflected rotor inertia, kg m^2")
     gear_ratio: float = Field(gt=0, description="motor turns per joint turn (for encoders)")
     viscous_friction: float = Field(ge=0, description="drivetrain viscous friction, N m s/rad")
@@ -200,6 +205,16 @@ class Terrain(Strict):
     seed: int = 0
 
 
+class BaseSupport(Strict):
+    """A PD on the base pose that holds the robot during bring-up (authors' simulator: until
+    4.5 s), released by the scenario."""
+
+    kp_linear: float = Field(default=4000.0, ge=0, description="N/m")
+    kd_linear: float = Field(default=400.0, ge=0, description="N s/m")
+    kp_angular: float = Field(default=800.0, ge=0, description="N m/rad")
+    kd_angular: float = Field(default=80.0, ge=0, description="N m s/rad")
+
+
 class Plant(Strict):
     """MuJoCo plant settings."""
 
@@ -215,3 +230,4 @@ class Plant(Strict):
     initial_joints: dict[str, float] = Field(default_factory=dict, description="rad")
     model_error: ModelError = ModelError()
     terrain: Terrain = Terrain()
+    support: BaseSupport = BaseSupport()

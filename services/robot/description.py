@@ -6,7 +6,8 @@ and Coulomb friction), the spring as a fixed tendon coupling motor (+1) and link
 motor actuators, the ground, sensors. `build_mjcf(cfg, "control")` is the rigid-link model
 the controller believes in: rotor inertia as the link joints' armature (paper eq. 15: "the
 diagonal terms of the inertia matrix include the rotor inertia"), passive joints welded, and
-the configured model error. pinocchio reads the control MJCF (services.robot.model), so both sides share one source.
+the configured model error. pinocchio reads the control MJCF (services.robot.model), so
+both sides share one source.
 
 Mirroring: the leg is described for the left side. The right leg is its reflection in the
 sagittal plane: positions (x, y, z) -> (x, -y, z); rotation axes, being pseudo-vectors,
@@ -136,15 +137,17 @@ def build_mjcf(
     for i, led in enumerate(base.mocap_leds):
         ET.SubElement(b, "site", name=f"led{i}", pos=_fmt(led), size="0.008")
 
-    springs: list[tuple[str, float]] = []
+    springs: list[tuple[str, float, float]] = []
     motors: list[tuple[str, tuple[float, float]]] = []
     for side in cfg.sides:
         parent = b
         mount = mirror_pos(body_cfg.leg.hip_mount, side)
         n_links = len(body_cfg.leg.links)
         for k, link in enumerate(body_cfg.leg.links):
-            pos = mount + mirror_pos(link.joint.pos, side) if k == 0 else mirror_pos(
-                link.joint.pos, side
+            pos = (
+                mount + mirror_pos(link.joint.pos, side)
+                if k == 0
+                else mirror_pos(link.joint.pos, side)
             )
             jname = Names.joint(side, link.joint.name)
             axis = mirror_axis(link.joint.axis, side)
@@ -186,24 +189,31 @@ def build_mjcf(
                     damping=_fmt(act.viscous_friction), frictionloss=_fmt(act.coulomb_friction),
                 )  # fmt: skip
                 m = cfg.plant.motor_body_mass
-                ET.SubElement(rotor, "inertial", pos="0 0 0", mass=_fmt(m), diaginertia=_fmt([m] * 3))
-                springs.append((jname, act.spring_stiffness))
+                ET.SubElement(
+                    rotor, "inertial", pos="0 0 0", mass=_fmt(m), diaginertia=_fmt([m] * 3)
+                )
+                springs.append((jname, act.spring_stiffness, act.spring_damping))
                 motors.append((jname, act.torque_limit))
             parent = child
 
     if variant == "plant":
         tendon = ET.SubElement(root, "tendon")
-        for jname, k_s in springs:
+        for jname, k_s, b_s in springs:
             fixed = ET.SubElement(
-                tendon, "fixed", name=Names.spring(jname), stiffness=_fmt(k_s), springlength="0"
-            )
+                tendon, "fixed", name=Names.spring(jname), stiffness=_fmt(k_s),
+                damping=_fmt(b_s), springlength="0",
+            )  # fmt: skip
             ET.SubElement(fixed, "joint", joint=Names.motor_joint(jname), coef="1")
             ET.SubElement(fixed, "joint", joint=jname, coef="-1")
         actuator = ET.SubElement(root, "actuator")
         for jname, lim in motors:
+            # The board's motor-position PD + feedforward (eq. 19) evaluated at every plant
+            # step: force = ctrl - kp q_m - kd qd_m with ctrl = kp q_m_des + kd qd_m_des + tau_ff;
+            # the board sets kp, kd in biasprm. forcerange is the board's torque limit.
             ET.SubElement(
-                actuator, "motor", name=jname, joint=Names.motor_joint(jname), gear="1",
-                ctrlrange=_fmt(lim), ctrllimited="true",
+                actuator, "general", name=jname, joint=Names.motor_joint(jname), gear="1",
+                gainprm="1", biastype="affine", biasprm="0 0 0", ctrllimited="false",
+                forcerange=_fmt(lim), forcelimited="true",
             )  # fmt: skip
         sensor = ET.SubElement(root, "sensor")
         ET.SubElement(sensor, "gyro", name="imu_gyro", site="imu")
@@ -230,18 +240,25 @@ def _link_geoms(body: ET.Element, link: Link, side: str) -> None:
 
 def _foot(body: ET.Element, cfg: RobotConfig, side: str, variant: Variant) -> None:
     foot = cfg.body.leg.foot
+    friction = _fmt([foot.friction, 0.005, 1e-4])
     for i, box in enumerate(foot.boxes):
         ET.SubElement(
             body, "geom", name=f"{side}_sole_box{i}", type="box", size=_fmt(box.half_size),
-            pos=_fmt(mirror_pos(box.pos, side)), mass="0", friction=_fmt([foot.friction, 0.005, 1e-4]),
+            pos=_fmt(mirror_pos(box.pos, side)), mass="0", friction=friction,
         )  # fmt: skip
     for i, c in enumerate(foot.capsules):
         ET.SubElement(
             body, "geom", name=f"{side}_sole_cap{i}", type="capsule",
             fromto=_fmt(np.concatenate([mirror_pos(c.start, side), mirror_pos(c.end, side)])),
-            size=_fmt(c.radius), mass="0", friction=_fmt([foot.friction, 0.005, 1e-4]),
+            size=_fmt(c.radius), mass="0", friction=friction,
         )  # fmt: skip
-    ET.SubElement(body, "site", name=Names.contact(side), pos=_fmt(mirror_pos(foot.contact_point, side)), size="0.005")
+    ET.SubElement(
+        body,
+        "site",
+        name=Names.contact(side),
+        pos=_fmt(mirror_pos(foot.contact_point, side)),
+        size="0.005",
+    )
     ET.SubElement(
         body, "site", name=Names.switch(side), pos=_fmt(mirror_pos(foot.contact_switch, side)),
         size="0.015", type="sphere",

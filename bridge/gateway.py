@@ -1,0 +1,311 @@
+"""The bridge's core: joint commands -> MIT frames, replies -> joint state with freshness.
+
+No middleware here (the Zenoh shell wraps this class). Per control tick:
+`send(JointCommand)` encodes and sends one frame per board without blocking, then
+`collect()` drains replies until every board answered or a timeout passed. A joint whose reply
+is missing or late is marked stale for that tick (`fresh[j]` False, `age[j]` counts the ticks
+since its last fresh reply); its old value is never reported as new.
+
+Freshness uses the SEA frame's counter (frames the board answered, mod 256): the reply and
+the SEA frame that follow a command are accepted only if the counter equals the number of
+frames this bridge sent to that board, so a late answer to an earlier tick is recognised and
+dropped. A plain MIT board (no sea_id) has no counter: its first reply after a send is taken.
+
+Spring-deflection compensation, eq. (20), is applied here and only here (`motor_setpoint`):
+the joint command carries the joint-side q_j^d from KinWBC, the wire carries the motor
+position the board's PD tracks (eq. 19), and the board stays a plain MIT board.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from bridge.busload import check_bus_load
+from bridge.buses import close_buses, open_buses, wait_readable
+from bridge.protocol import (
+    Command,
+    FrameError,
+    Mode,
+    decode_reply,
+    decode_sea,
+    encode_command,
+    mode_frame,
+)
+from services.config import RobotConfig
+from services.config.can import CanConfig
+
+
+def motor_setpoint(q_joint_des: np.ndarray, tau_ff: np.ndarray, k_s: np.ndarray) -> np.ndarray:
+    """Eq. (20): q_m^d = q_j^d + tau^cmd / k_s, the motor position that deflects the spring
+    by the feedforward torque so that the link reaches q_j^d."""
+    return q_joint_des + tau_ff / k_s
+
+
+@dataclass
+class JointCommand:
+    """One tick's command, arrays in the robot's joint order (joint side, as KinWBC/DynWBC)."""
+
+    q_des: np.ndarray
+    qd_des: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
+    tau_ff: np.ndarray
+
+
+@dataclass
+class JointState:
+    """What the boards reported this tick. Values of stale joints are their last fresh ones."""
+
+    tick: int
+    fresh: np.ndarray  # bool: answered this tick
+    age: np.ndarray  # ticks since the last fresh reply (0 = fresh; -1 = never)
+    q_motor: np.ndarray  # motor position, joint-referred (MIT reply)
+    qd_motor: np.ndarray  # motor velocity, joint-referred (MIT reply)
+    tau_motor: np.ndarray  # torque the board applied (MIT reply)
+    q_joint: np.ndarray  # joint-side absolute encoder (SEA frame; NaN without one)
+    tau_spring: np.ndarray  # k_s (q_m - q_j) (SEA frame; NaN without one)
+    faults: np.ndarray  # fault bits (bridge.protocol.Fault)
+    status: np.ndarray  # status bits (bridge.protocol.Status)
+
+
+@dataclass
+class BridgeCounters:
+    ticks: int = 0
+    sent: int = 0
+    received: int = 0
+    accepted: int = 0  # fresh joint answers
+    late: int = 0  # answers that belonged to an earlier frame
+    stale: int = 0  # joint-ticks without a fresh answer
+    tx_dropped: int = 0  # bus refused a frame (queue full, bus error)
+    not_for_us: int = 0
+    rejected_command: dict[str, int] = field(default_factory=dict)  # from the command API
+    rejected_frame: dict[str, int] = field(default_factory=dict)  # from the bus
+
+    @staticmethod
+    def _bump(d: dict[str, int], reason: str) -> None:
+        d[reason] = d.get(reason, 0) + 1
+
+
+class Bridge:
+    """Owns the CAN buses of a deployment on the control side."""
+
+    def __init__(
+        self,
+        robot: RobotConfig,
+        can_cfg: CanConfig,
+        buses: dict[str, can.BusABC] | None = None,
+        log_path: str | Path | None = None,
+        rate_hz: float | None = None,
+    ):
+        self.robot, self.can = robot, can_cfg
+        self.loads = check_bus_load(can_cfg, robot.wbc.rate_hz if rate_hz is None else rate_hz)
+        self.joints = list(robot.joint_names)
+        n = len(self.joints)
+        self.boards = [can_cfg.board_of(j) for j in self.joints]
+        self.ranges = [can_cfg.profiles[b.profile] for b in self.boards]
+        self.k_s = np.array([robot.actuator_of(j).spring_stiffness for j in self.joints])
+        self._owns_buses = buses is None
+        self.buses = open_buses(can_cfg) if buses is None else buses
+        self._reply_of = {(b.bus, b.can_id): i for i, b in enumerate(self.boards)}
+        self._sea_of = {(b.bus, b.sea_id): i for i, b in enumerate(self.boards) if b.sea_id}
+        self._cmd_ids = {(b.bus, b.can_id) for b in self.boards}
+        self.counters = BridgeCounters()
+        self._logger = can.Logger(str(log_path)) if log_path is not None else None
+        self._n_sent = np.zeros(n, dtype=np.int64)  # frames sent per board (counter check)
+        self._awaiting = np.zeros(n, dtype=bool)
+        self._pending: list = [None] * n  # reply waiting for its SEA frame
+        self.state = JointState(
+            tick=0,
+            fresh=np.zeros(n, dtype=bool),
+            age=np.full(n, -1, dtype=np.int64),
+            q_motor=np.full(n, np.nan),
+            qd_motor=np.full(n, np.nan),
+            tau_motor=np.full(n, np.nan),
+            q_joint=np.full(n, np.nan),
+            tau_spring=np.full(n, np.nan),
+            faults=np.zeros(n, dtype=np.int64),
+            status=np.zeros(n, dtype=np.int64),
+        )
+
+    # --- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        """Enter motor mode on every board (collect() then gathers their answers)."""
+        self._new_tick()
+        for i in range(len(self.joints)):
+            self._send(i, mode_frame(Mode.ENTER))
+
+    def stop(self) -> None:
+        """Leave motor mode on every board."""
+        self._new_tick()
+        for i in range(len(self.joints)):
+            self._send(i, mode_frame(Mode.EXIT))
+
+    def close(self) -> None:
+        if self._logger is not None:
+            self._logger.stop()
+            self._logger = None
+        if self._owns_buses:
+            close_buses(self.buses)
+
+    def __enter__(self) -> Bridge:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- one tick ----------------------------------------------------------------------------
+    def send(self, cmd: JointCommand) -> np.ndarray:
+        """Encode and send one command per joint; return which joints were sent. A joint with
+        a NaN or out-of-range field is rejected, counted and not sent (the board holds its
+        last command and its watchdog guards a joint that stays silent)."""
+        n = len(self.joints)
+        fields = [np.asarray(a, dtype=float) for a in (cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd, cmd.tau_ff)]
+        for name, a in zip(("q_des", "qd_des", "kp", "kd", "tau_ff"), fields, strict=True):
+            if a.shape != (n,):
+                raise ValueError(f"JointCommand.{name} must have shape ({n},), got {a.shape}")
+        q_des, qd_des, kp, kd, tau_ff = fields
+        with np.errstate(invalid="ignore", over="ignore"):
+            q_m_des = motor_setpoint(q_des, tau_ff, self.k_s)
+        self._new_tick()
+        sent = np.zeros(n, dtype=bool)
+        for i in range(n):
+            try:
+                data = encode_command(
+                    Command(q_m_des[i], qd_des[i], kp[i], kd[i], tau_ff[i]), self.ranges[i]
+                )
+            except FrameError as e:
+                self.counters._bump(self.counters.rejected_command, e.reason)
+                continue
+            sent[i] = self._send(i, data)
+        return sent
+
+    def collect(self, timeout_s: float | None = None) -> JointState:
+        """Drain replies until every awaited board answered or `timeout_s` (wall clock,
+        default can.reply_timeout_s) passed; never blocks longer."""
+        timeout_s = self.can.reply_timeout_s if timeout_s is None else timeout_s
+        deadline = time.perf_counter() + timeout_s
+        while True:
+            self.poll()
+            remaining = deadline - time.perf_counter()
+            if not self._awaiting.any() or remaining <= 0:
+                break
+            wait_readable(self.buses.values(), remaining)
+        return self._finish_tick()
+
+    def tick(self, cmd: JointCommand, timeout_s: float | None = None) -> JointState:
+        self.send(cmd)
+        return self.collect(timeout_s)
+
+    def poll(self, max_frames: int = 10_000) -> int:
+        """Handle every frame waiting on the buses, without blocking."""
+        n = 0
+        for name, bus in self.buses.items():
+            while n < max_frames:
+                try:
+                    msg = bus.recv(timeout=0)
+                except can.CanError:
+                    self.counters._bump(self.counters.rejected_frame, "bus")
+                    continue
+                if msg is None:
+                    break
+                n += 1
+                self.handle(name, msg)
+        return n
+
+    # --- frames ------------------------------------------------------------------------------
+    def handle(self, bus: str, msg: can.Message) -> None:
+        """One received frame: accept it into the state or reject and count it."""
+        c = self.counters
+        c.received += 1
+        if self._logger is not None:
+            self._logger(msg)
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+            c._bump(c.rejected_frame, "flags")
+            return
+        arb, data = msg.arbitration_id, bytes(msg.data)
+        try:
+            if arb == self.can.master_id:
+                if len(data) not in (6, 8):
+                    raise FrameError("length", f"reply of {len(data)} bytes")
+                i = self._reply_of.get((bus, data[0]))
+                if i is None:
+                    raise FrameError("unknown_id", f"reply from unknown board id {data[0]}")
+                self._on_reply(i, decode_reply(data, self.ranges[i], self.boards[i].reply_len))
+            elif (bus, arb) in self._sea_of:
+                i = self._sea_of[(bus, arb)]
+                self._on_sea(i, decode_sea(data, self.ranges[i]))
+            elif (bus, arb) in self._cmd_ids:
+                c.not_for_us += 1  # another host's command on a shared bus
+            else:
+                raise FrameError("unknown_id", f"frame id {arb:#x} on bus {bus}")
+        except FrameError as e:
+            c._bump(c.rejected_frame, e.reason)
+
+    def _on_reply(self, i: int, reply) -> None:
+        if not self._awaiting[i]:
+            self.counters.late += 1
+            return
+        if self.boards[i].sea_id is None:
+            self._accept(i, reply, None)
+        else:
+            self._pending[i] = reply
+
+    def _on_sea(self, i: int, sea) -> None:
+        reply, self._pending[i] = self._pending[i], None
+        if reply is None or not self._awaiting[i] or sea.counter != self._n_sent[i] & 0xFF:
+            self.counters.late += 1
+            return
+        self._accept(i, reply, sea)
+
+    def _accept(self, i: int, reply, sea) -> None:
+        s = self.state
+        s.q_motor[i], s.qd_motor[i], s.tau_motor[i] = reply.p, reply.v, reply.t
+        if sea is not None:
+            s.q_joint[i], s.tau_spring[i] = sea.q_joint, sea.tau_spring
+            s.faults[i], s.status[i] = sea.faults, sea.status
+        elif reply.error is not None:
+            s.faults[i] = reply.error
+        s.fresh[i] = True
+        s.age[i] = 0
+        self._awaiting[i] = False
+        self.counters.accepted += 1
+
+    def _send(self, i: int, data: bytes) -> bool:
+        b = self.boards[i]
+        msg = can.Message(arbitration_id=b.can_id, data=data, is_extended_id=False, channel=b.bus)
+        try:
+            self.buses[b.bus].send(msg, timeout=0)
+        except can.CanError:
+            self.counters.tx_dropped += 1
+            return False
+        if self._logger is not None:
+            msg.timestamp = time.time()
+            msg.is_rx = False
+            self._logger(msg)
+        self._n_sent[i] += 1
+        self._awaiting[i] = True
+        self._pending[i] = None
+        self.counters.sent += 1
+        return True
+
+    def _new_tick(self) -> None:
+        s = self.state
+        s.tick += 1
+        s.fresh[:] = False
+        s.age[s.age >= 0] += 1
+        self._awaiting[:] = False
+        self.counters.ticks += 1
+
+    def _finish_tick(self) -> JointState:
+        self.counters.stale += int((~self.state.fresh).sum())
+        s = self.state
+        return JointState(
+            s.tick, s.fresh.copy(), s.age.copy(), s.q_motor.copy(), s.qd_motor.copy(),
+            s.tau_motor.copy(), s.q_joint.copy(), s.tau_spring.copy(), s.faults.copy(),
+            s.status.copy(),
+        )  # fmt: skip

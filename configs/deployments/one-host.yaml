@@ -1,0 +1,29 @@
+# Every service on this host, Zenoh peers on loopback, no router, no multicast scouting.
+# Each service listens on its endpoint and connects to all the others (full mesh).
+name: one-host
+prefix: wblc
+zenoh: {mode: peer, multicast_scouting: false, gossip_scouting: false, connect_timeout_ms: -1}
+endpoints:
+  launcher:  tcp/127.0.0.1:17400
+  recorder:  tcp/127.0.0.1:17401
+  plant:     tcp/127.0.0.1:17402
+  bridge:    tcp/127.0.0.1:17403
+  estimator: tcp/127.0.0.1:17404
+  planner:   tcp/127.0.0.1:17405
+  wblc:      tcp/127.0.0.1:17406
+validation:
+  # A periodic stream (sensors, joint state/command, estimate) older than this, relative to the
+  # newest robot time the receiver has seen, is stale: 15 ticks at 1.5 kHz.
+  max_age_s: 0.01
+  check_sequence: true
+runtime:
+  health_period_s: 0.5
+  queue_depth: 64
+  lockstep_wait_s: 0.5
+  startup_timeout_s: 30.0
+  stop_timeouts_s: [5.0, 3.0]
+recorder:
+  chunk_size: 32768     # ~20 ms of the full stack's traffic: what a crash can lose
+  compression: zstd
+  queue_depth: 200000
+  viz_rate_hz: 50.0     # derived Foxglove transforms/scene, robot time

@@ -1,0 +1,373 @@
+"""Emulated joint-board firmware: MIT-mode motor-position PD with feedforward (paper eq. 19).
+
+One `JointBoard` per joint, as on the robot; a `BoardRack` puts them on their CAN buses and
+drives a plant (firmware_sim.plant.Plant or anything with the `MotorPlant` methods) at the
+plant rate: each plant step every board reads its encoders and sets its motor torque.
+
+Behaviour, following the Ben Katz / CubeMars MIT firmware, and where it is silent, our choice:
+- A frame on the board's id is a command or a mode frame (bridge.protocol). Every accepted
+  frame is answered at once with the latest measurement (reply, then the SEA frame). Frames of
+  the wrong length are rejected and counted, never answered, and set the BAD_FRAME bit of the
+  next SEA frame (the MIT firmware does not check the length; we do).
+- ENTER: motor mode on, command zeroed (kp = kd = t_ff = 0, as the firmware does), watchdog
+  re-armed, latched faults cleared. EXIT: motor mode off, zero torque. Out of motor mode
+  commands are answered but ignored. ZERO: the present motor position becomes zero; accepted
+  only out of motor mode (so a live joint never jumps).
+- Eq. (19) on the motor side: tau = t_ff + kp (p_des - q_m) + kd (v_des - qd_m), with q_m the
+  motor position (joint-referred). The board knows nothing of the spring: the spring-deflection
+  compensation of eq. (20) is done once, on the control side (bridge.gateway.motor_setpoint),
+  because the paper's controller computes q_m^d and a plain MIT board (a real one can be put
+  in its place) takes a motor position.
+- Output clamped to the actuator's torque limit (and the frame's torque range); a non-finite
+  encoder reading gives zero torque and a latched ENCODER fault.
+- Watchdog: no valid command for `watchdog_s` (default 25 ms) in motor mode trips it at the
+  next board step (so within timeout + one step): the command becomes the safe state (damp:
+  tau = -watchdog_kd qd_m; zero: tau = 0), the WATCHDOG fault latches, and commands are
+  ignored until the host sends ENTER again (a stalled controller must re-arm on purpose).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import can
+import numpy as np
+
+from bridge.protocol import (
+    COMMAND_LEN,
+    Command,
+    Fault,
+    Mode,
+    Status,
+    command_raw,
+    decode_mode,
+    encode_reply,
+    encode_sea,
+    uint_to_float,
+)
+from services.config import RobotConfig
+from services.config.can import Board, CanConfig, FieldRanges, Firmware
+
+_TIME_EPS = 1e-9  # sim times are sums of timesteps: compare them with this slack
+
+
+class MotorPlant(Protocol):
+    """What the boards need of a plant (arrays in the robot's joint order)."""
+
+    @property
+    def time(self) -> float: ...
+
+    def motor_position(self) -> np.ndarray: ...
+
+    def motor_velocity(self) -> np.ndarray: ...
+
+    def joint_position(self) -> np.ndarray: ...
+
+    def set_motor_torque(self, tau: np.ndarray) -> None: ...
+
+    def step(self, n: int = 1) -> None: ...
+
+
+@dataclass
+class BoardCounters:
+    commands: int = 0  # commands applied
+    modes: int = 0  # mode frames accepted
+    ignored: int = 0  # answered but not applied (out of motor mode, watchdog tripped)
+    rejected: dict[str, int] = field(default_factory=dict)  # reason -> count
+    trips: int = 0
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+
+class JointBoard:
+    """One joint board's firmware (no I/O: frames in, frames and torque out)."""
+
+    def __init__(
+        self,
+        board: Board,
+        ranges: FieldRanges,
+        torque_limit: tuple[float, float],
+        spring_stiffness: float,
+        firmware: Firmware,
+        master_id: int = 0,
+    ):
+        self.cfg = board
+        self.ranges = ranges
+        self.k_s = spring_stiffness
+        self.fw = firmware
+        self.master_id = master_id
+        # The output never leaves the actuator limit nor what the reply can express.
+        self.tau_lo = max(torque_limit[0], ranges.t[0])
+        self.tau_hi = min(torque_limit[1], ranges.t[1])
+        self.counters = BoardCounters()
+        self.motor_mode = False
+        self.tripped = False
+        self.faults = 0
+        self.zero_offset = 0.0
+        self.zeroed = False
+        self.counter = 0  # frames answered, mod 256 (SEA frame)
+        self.command = Command(0.0, 0.0, 0.0, 0.0, 0.0)
+        self.t_last = 0.0  # time of the last valid command (or ENTER)
+        self.tau = 0.0  # torque applied at the last step
+        self.saturated = False
+        self.q_m_raw = math.nan  # last readings, for replies
+        self.qd_m = math.nan
+        self.q_j = math.nan
+
+    # --- frames ------------------------------------------------------------------------------
+    def on_frame(self, data: bytes, t: float) -> list[tuple[int, bytes]]:
+        """Handle one frame on this board's id at time t; return the frames to send back."""
+        if len(data) != COMMAND_LEN:
+            self.counters.reject("length")
+            self.faults |= Fault.BAD_FRAME
+            return []
+        mode = decode_mode(data)
+        if mode is not None:
+            self._on_mode(mode, t)
+        elif self.motor_mode and not self.tripped:
+            r = self.ranges
+            p, v, kp, kd, tf = command_raw(data)
+            self.command = Command(
+                uint_to_float(p, *r.p, 16),
+                uint_to_float(v, *r.v, 12),
+                uint_to_float(kp, *r.kp, 12),
+                uint_to_float(kd, *r.kd, 12),
+                uint_to_float(tf, *r.t, 12),
+            )
+            self.t_last = t
+            self.counters.commands += 1
+        else:
+            self.counters.ignored += 1
+        self.counter = (self.counter + 1) & 0xFF
+        return self.replies()
+
+    def _on_mode(self, mode: Mode, t: float) -> None:
+        self.counters.modes += 1
+        if mode is Mode.ENTER:
+            self.motor_mode = True
+            self.tripped = False
+            self.faults &= ~(Fault.WATCHDOG | Fault.ENCODER)
+            self.command = Command(0.0, 0.0, 0.0, 0.0, 0.0)
+            self.t_last = t
+        elif mode is Mode.EXIT:
+            self.motor_mode = False
+            self.command = Command(0.0, 0.0, 0.0, 0.0, 0.0)
+        elif mode is Mode.ZERO:
+            if self.motor_mode or not math.isfinite(self.q_m_raw):
+                self.counters.ignored += 1
+            else:
+                self.zero_offset = self.q_m_raw
+                self.zeroed = True
+
+    def replies(self) -> list[tuple[int, bytes]]:
+        """The reply (and SEA frame) describing the latest measurement."""
+        ok = math.isfinite(self.q_m_raw) and math.isfinite(self.qd_m)
+        p = self.q_m_raw - self.zero_offset if ok else 0.0
+        v = self.qd_m if ok else 0.0
+        faults = self.faults | (Fault.SATURATED if self.saturated else 0)
+        out = [
+            (
+                self.master_id,
+                encode_reply(
+                    self.cfg.can_id, p, v, self.tau, self.ranges, self.cfg.reply_len, error=faults
+                ),
+            )
+        ]
+        if self.cfg.sea_id is not None:
+            okj = ok and math.isfinite(self.q_j)
+            q_j = self.q_j if okj else 0.0
+            tau_s = self.k_s * (self.q_m_raw - self.q_j) if okj else 0.0
+            status = (Status.MOTOR_MODE if self.motor_mode else 0) | (
+                Status.ZEROED if self.zeroed else 0
+            )
+            out.append(
+                (self.cfg.sea_id, encode_sea(q_j, tau_s, status, faults, self.counter, self.ranges))
+            )
+        self.faults &= ~Fault.BAD_FRAME  # reported once
+        return out
+
+    # --- control loop ------------------------------------------------------------------------
+    def update(self, q_m_raw: float, qd_m: float, q_j: float, t: float) -> float:
+        """One firmware step at time t: read the encoders, return the motor torque (eq. 19)."""
+        self.q_m_raw, self.qd_m, self.q_j = float(q_m_raw), float(qd_m), float(q_j)
+        self.saturated = False
+        if not self.motor_mode:
+            self.tau = 0.0
+            return 0.0
+        if not (math.isfinite(self.q_m_raw) and math.isfinite(self.qd_m)):
+            self.faults |= Fault.ENCODER
+        if self.faults & Fault.ENCODER:
+            self.tau = 0.0
+            return 0.0
+        if not self.tripped and t - self.t_last >= self.fw.watchdog_s - _TIME_EPS:
+            self.tripped = True
+            self.faults |= Fault.WATCHDOG
+            self.counters.trips += 1
+        if self.tripped:
+            tau = -self.fw.watchdog_kd * self.qd_m if self.fw.watchdog_mode == "damp" else 0.0
+        else:
+            c = self.command
+            q_m = self.q_m_raw - self.zero_offset
+            tau = c.t + c.kp * (c.p - q_m) + c.kd * (c.v - self.qd_m)  # eq. (19)
+        if not math.isfinite(tau):  # unreachable with finite inputs; a last guard
+            tau = 0.0
+        if tau > self.tau_hi:
+            tau, self.saturated = self.tau_hi, True
+        elif tau < self.tau_lo:
+            tau, self.saturated = self.tau_lo, True
+        self.tau = tau
+        return tau
+
+
+def make_boards(robot: RobotConfig, can_cfg: CanConfig) -> list[JointBoard]:
+    """One board per actuated joint, in the robot's joint order."""
+    out = []
+    for j in robot.joint_names:
+        a = robot.actuator_of(j)
+        out.append(
+            JointBoard(
+                can_cfg.board_of(j),
+                can_cfg.ranges_of(j),
+                a.torque_limit,
+                a.spring_stiffness,
+                can_cfg.firmware,
+                can_cfg.master_id,
+            )
+        )
+    return out
+
+
+@dataclass
+class RackCounters:
+    frames: int = 0
+    not_for_us: int = 0  # frames of other nodes (replies, SEA frames) seen on a shared bus
+    rejected: dict[str, int] = field(default_factory=dict)
+    tx_dropped: int = 0
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+
+class BoardRack:
+    """All joint boards of a robot on their CAN buses, driving one plant at the plant rate."""
+
+    def __init__(
+        self,
+        robot: RobotConfig,
+        can_cfg: CanConfig,
+        plant: MotorPlant,
+        buses: dict[str, can.BusABC] | None = None,
+    ):
+        self.plant = plant
+        self.boards = make_boards(robot, can_cfg)
+        self.buses = buses or {}
+        self.counters = RackCounters()
+        self._by_id = {(b.cfg.bus, b.cfg.can_id): i for i, b in enumerate(self.boards)}
+        self._others = {can_cfg.master_id} | {
+            b.sea_id for b in can_cfg.boards if b.sea_id is not None
+        }
+        self._tau = np.zeros(len(self.boards))
+
+    def handle(self, bus: str, msg: can.Message) -> list[tuple[int, bytes]]:
+        """Dispatch one received frame to its board; return the frames to send back."""
+        self.counters.frames += 1
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+            self.counters.reject("flags")
+            return []
+        i = self._by_id.get((bus, msg.arbitration_id))
+        if i is None:
+            if msg.arbitration_id in self._others:
+                self.counters.not_for_us += 1
+            else:
+                self.counters.reject("unknown_id")
+            return []
+        return self.boards[i].on_frame(bytes(msg.data), self.plant.time)
+
+    def poll(self, max_frames: int = 100_000) -> int:
+        """Drain every bus without blocking, answering each frame at once."""
+        n = 0
+        for name, bus in self.buses.items():
+            while n < max_frames:
+                try:
+                    msg = bus.recv(timeout=0)
+                except can.CanError:
+                    self.counters.reject("bus")
+                    continue
+                if msg is None:
+                    break
+                n += 1
+                for arb, data in self.handle(name, msg):
+                    try:
+                        bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False), timeout=0)
+                    except can.CanError:
+                        self.counters.tx_dropped += 1
+        return n
+
+    def control(self) -> np.ndarray:
+        """Every board's firmware step on the plant's present encoders; sets the motor torque."""
+        p = self.plant
+        q_m, qd_m, q_j, t = p.motor_position(), p.motor_velocity(), p.joint_position(), p.time
+        tau = self._tau
+        for i, b in enumerate(self.boards):
+            tau[i] = b.update(q_m[i], qd_m[i], q_j[i], t)
+        p.set_motor_torque(tau.copy())
+        return tau.copy()
+
+    def step(self, n: int = 1) -> None:
+        """n plant steps, the boards running at the plant rate."""
+        for _ in range(n):
+            self.control()
+            self.plant.step()
+
+
+class LockedLinkBench:
+    """A test stand: each SEA motor drives its spring against a link locked at `q_link`.
+
+    Per joint, J qdd_m = tau - b qd_m - k_s (q_m - q_link), with the actuator's reflected rotor
+    inertia J, viscous friction b and spring k_s, stepped by semi-implicit Euler at the plant
+    timestep. It has the `MotorPlant` methods, so boards can be tested (and the CAN transport
+    exercised) without MuJoCo; Coulomb friction is left out.
+    """
+
+    def __init__(self, robot: RobotConfig, q_link: np.ndarray | None = None):
+        acts = [robot.actuator_of(j) for j in robot.joint_names]
+        n = len(acts)
+        self.dt = robot.plant.timestep_s
+        self.J = np.array([a.rotor_inertia for a in acts])
+        self.b = np.array([a.viscous_friction for a in acts])
+        self.k = np.array([a.spring_stiffness for a in acts])
+        self.limits = np.array([a.torque_limit for a in acts])
+        self.q_link = np.zeros(n) if q_link is None else np.asarray(q_link, float).copy()
+        self.q_m = self.q_link.copy()
+        self.qd_m = np.zeros(n)
+        self.tau = np.zeros(n)
+        self._steps = 0
+
+    @property
+    def time(self) -> float:
+        return self._steps * self.dt
+
+    def motor_position(self) -> np.ndarray:
+        return self.q_m.copy()
+
+    def motor_velocity(self) -> np.ndarray:
+        return self.qd_m.copy()
+
+    def joint_position(self) -> np.ndarray:
+        return self.q_link.copy()
+
+    def set_motor_torque(self, tau: np.ndarray) -> None:
+        tau = np.asarray(tau, float)
+        if tau.shape != self.q_m.shape or not np.all(np.isfinite(tau)):
+            raise ValueError(f"motor torque must be {self.q_m.shape} finite values, got {tau}")
+        self.tau = np.clip(tau, self.limits[:, 0], self.limits[:, 1])
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            qdd = (self.tau - self.b * self.qd_m - self.k * (self.q_m - self.q_link)) / self.J
+            self.qd_m += self.dt * qdd
+            self.q_m += self.dt * self.qd_m
+            self._steps += 1

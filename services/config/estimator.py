@@ -1,0 +1,88 @@
+"""Base state estimator parameters (paper section 6.3): the filter's tuning, not the sensors.
+
+The sensors' true figures live in `sensors:`; these are the noise levels the Kalman filter
+assumes (they include model errors the sensor figures do not: lever arms, calibration,
+orientation error), the occlusion policy and the contact detectors.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from services.config.base import Strict
+
+
+class MocapFusion(Strict):
+    """How body-LED positions enter the filter."""
+
+    position_noise: float | None = Field(
+        default=None,
+        gt=0,
+        description="1-sigma per axis of one LED position, m; None uses sensors.mocap.position_noise",
+    )
+    occlusion: Literal["skip", "inflate"] = Field(
+        default="skip",
+        description="occluded LED: 'skip' it, or 'inflate' = feed its last valid position with "
+        "the variance times occluded_variance_scale (the authors' 1e5-instead-of-1)",
+    )
+    occluded_variance_scale: float = Field(default=1.0e5, ge=1.0)
+    max_age_s: float = Field(
+        default=0.01, gt=0, description="a frame older than this at the tick is stale: rejected"
+    )
+    orientation_time_constant_s: float = Field(
+        default=2.0,
+        ge=0,
+        description="complementary correction of the gyro-integrated orientation toward the LED "
+        "triad's orientation; 0 = gyro only after initialisation",
+    )
+    orientation_rate_hz: float = Field(
+        default=50.0, gt=0, description="rate of that correction once past its running mean"
+    )
+
+
+class LegKinematicsFusion(Strict):
+    """Stance-foot leg kinematics: base = foot (held in world since touchdown) - R p_foot^base."""
+
+    position_noise: float = Field(
+        default=0.002, gt=0, description="1-sigma per axis of R p_foot^base (encoders + model), m"
+    )
+    foot_slip_noise: float = Field(
+        default=0.002, ge=0, description="random walk of a stance foot in the world, m/sqrt(s)"
+    )
+
+
+class ContactDetection(Strict):
+    """Contact states from switches (Mercury) or ankle joint velocity (DRACO)."""
+
+    method: Literal["switch", "ankle_velocity"] = "switch"
+    release_debounce_s: float = Field(
+        default=0.0, ge=0, description="switch must read open this long to report lift-off"
+    )
+    ankle_velocity_threshold: float = Field(
+        default=1.0, gt=0, description="|ankle rate| at impact that signals touchdown, rad/s"
+    )
+    ankle_blind_s: float = Field(
+        default=0.05, ge=0, description="ignore ankle rate this long after a swing starts"
+    )
+    ankle_debounce_s: float = Field(default=0.0, ge=0)
+
+
+class Estimator(Strict):
+    """Kalman filter on base position/velocity with stance-foot states (paper 6.3)."""
+
+    accel_noise_density: float = Field(
+        default=0.05,
+        gt=0,
+        description="process noise of the accelerometer input incl. lever-arm and tilt "
+        "errors, m/s^2/sqrt(Hz)",
+    )
+    initial_position_std: float = Field(default=0.01, gt=0, description="m")
+    initial_velocity_std: float = Field(default=0.05, gt=0, description="m/s")
+    max_gap_s: float = Field(
+        default=0.02, gt=0, description="a tick gap longer than this is counted as a time gap"
+    )
+    mocap: MocapFusion = MocapFusion()
+    leg: LegKinematicsFusion = LegKinematicsFusion()
+    contact: ContactDetection = ContactDetection()

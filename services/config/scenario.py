@@ -1,0 +1,161 @@
+"""Scenario schema: `configs/scenarios/<name>.yaml` (issue 5 item 5).
+
+A scenario says what happens to the robot during a run; the robot itself stays in its robot
+config. Times are robot (sim) seconds from the start of the run.
+
+    name: step-in-place
+    duration_s: 60.0            # run length (`--duration` overrides)
+    seed: 0                     # every random source of the run (sensor noise, occlusions)
+    targets:                    # walking targets over time, sorted by t; the last one holds
+      - {t: 0.0, mode: velocity, velocity: [0.0, 0.0]}          # m/s, world x/y
+      - {t: 10.0, mode: position, position: [0.5, 0.0]}         # m, world x/y
+      - {t: 20.0, mode: stop}
+    disturbances:
+      - {kind: impulse, t: 5.0, body: body, point: [0,0,0.2], mass: 0.5, speed: 4.0, direction: [0,1,0]}
+      - {kind: force, t: 8.0, duration_s: 0.1, body: body, point: [0,0,0.2], force: [0,30,0]}
+    terrain: {kind: flat, friction: 0.8}      # optional: deep-merged over plant.terrain
+    sensors: {mocap: {occlusion_rate: 0.2}}   # optional: deep-merged over the robot's sensors
+    fall: {min_base_height_m: 0.5, max_tilt_rad: 0.6}   # the summary's `fell` criterion
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, ValidationError, model_validator
+
+from services.config.base import Strict, Vec3
+
+SCENARIOS_DIR = Path(__file__).resolve().parents[2] / "configs" / "scenarios"
+
+Vec2 = tuple[float, float]
+
+
+class Target(Strict):
+    """A walking target from time t on: walk at a velocity, walk to a position, or stop."""
+
+    t: float = Field(ge=0)
+    mode: Literal["velocity", "position", "stop"]
+    velocity: Vec2 | None = None
+    position: Vec2 | None = None
+
+    @model_validator(mode="after")
+    def _payload(self) -> Target:
+        need = {"velocity": "velocity", "position": "position"}.get(self.mode)
+        if need and getattr(self, need) is None:
+            raise ValueError(f"mode {self.mode} needs '{need}'")
+        other = {"velocity": "position", "position": "velocity"}.get(self.mode)
+        if other and getattr(self, other) is not None:
+            raise ValueError(f"mode {self.mode} takes no '{other}'")
+        if self.mode == "stop" and (self.velocity or self.position):
+            raise ValueError("mode stop takes neither velocity nor position")
+        return self
+
+
+def _unit(v: Vec3, what: str) -> Vec3:
+    n = math.sqrt(sum(x * x for x in v))
+    if n == 0 or not math.isfinite(n):
+        raise ValueError(f"{what} must be a nonzero finite vector")
+    return v
+
+
+class Impulse(Strict):
+    """A mass hitting a point of a body (ball impact): momentum mass * speed along direction."""
+
+    kind: Literal["impulse"]
+    t: float = Field(ge=0)
+    body: str
+    point: Vec3 = (0.0, 0.0, 0.0)  # body frame
+    mass: float = Field(gt=0)
+    speed: float = Field(gt=0)
+    direction: Vec3
+
+    @model_validator(mode="after")
+    def _dir(self) -> Impulse:
+        _unit(self.direction, "direction")
+        return self
+
+
+class ForceWindow(Strict):
+    """A constant world-frame force on a point of a body over [t, t + duration_s) (a push)."""
+
+    kind: Literal["force"]
+    t: float = Field(ge=0)
+    duration_s: float = Field(gt=0)
+    body: str
+    point: Vec3 = (0.0, 0.0, 0.0)
+    force: Vec3
+
+    @model_validator(mode="after")
+    def _f(self) -> ForceWindow:
+        _unit(self.force, "force")
+        return self
+
+
+Disturbance = Annotated[Impulse | ForceWindow, Field(discriminator="kind")]
+
+
+class FallCriterion(Strict):
+    min_base_height_m: float = Field(gt=0)
+    max_tilt_rad: float = Field(gt=0, le=math.pi)
+
+
+class Scenario(Strict):
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
+    description: str = ""
+    duration_s: float = Field(gt=0)
+    seed: int = Field(default=0, ge=0)
+    targets: list[Target] = Field(default_factory=list)
+    disturbances: list[Disturbance] = Field(default_factory=list)
+    terrain: dict[str, Any] | None = None
+    sensors: dict[str, Any] | None = None
+    fall: FallCriterion
+
+    @model_validator(mode="after")
+    def _times(self) -> Scenario:
+        ts = [t.t for t in self.targets]
+        if ts != sorted(ts):
+            raise ValueError(f"targets must be sorted by t (got {ts})")
+        for d in self.disturbances:
+            if d.t > self.duration_s:
+                raise ValueError(f"disturbance at t={d.t} is after the end ({self.duration_s} s)")
+        return self
+
+    def target_at(self, t: float) -> Target | None:
+        """The walking target in force at time t (the last one with target.t <= t)."""
+        cur = None
+        for tg in self.targets:
+            if tg.t <= t:
+                cur = tg
+        return cur
+
+    def robot_overrides(self) -> dict[str, Any]:
+        """Deep-merge overrides for `load_robot(..., overrides=...)`: terrain, sensors and seed."""
+        out: dict[str, Any] = {"seed": self.seed}
+        if self.terrain is not None:
+            out["plant"] = {"terrain": self.terrain}
+        if self.sensors is not None:
+            out["sensors"] = self.sensors
+        return out
+
+
+def load_scenario(name_or_path: str | Path, duration_s: float | None = None) -> Scenario:
+    """Load a scenario by name (configs/scenarios/) or path; `duration_s` overrides its length."""
+    from services.config import ConfigError, format_validation_error, read_yaml
+
+    p = Path(name_or_path)
+    if not (p.suffix in (".yaml", ".yml") or p.exists()):
+        candidate = SCENARIOS_DIR / f"{p}.yaml"
+        if not candidate.exists():
+            known = sorted(q.stem for q in SCENARIOS_DIR.glob("*.yaml"))
+            raise ConfigError(f"unknown scenario '{p}': not a file and not one of {known}")
+        p = candidate
+    data = read_yaml(p)
+    if duration_s is not None:
+        data = {**data, "duration_s": duration_s}
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(p, e)) from None

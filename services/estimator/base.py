@@ -1,0 +1,419 @@
+"""Base state estimator (paper section 6.3): a Kalman filter fusing MoCap body LEDs, stance
+leg kinematics and the IMU.
+
+Model, per world axis (x, y, z), state s = [p, v, f_R, f_L]:
+- p, v: base (free-flyer origin) position and velocity in the world;
+- f_R, f_L: the feet's contact points in the world; a stance foot stays put (a small slip
+  random walk), and at touchdown its state is re-initialised from the base state and the
+  kinematics (a clone with exact cross-covariance). This is the filter form of "base =
+  stance foot position held since touchdown - R p_foot^base".
+- process input: the accelerometer's specific force at the IMU, lever arm removed, rotated to
+  the world and gravity added back (a = R (f - alpha x r - w x (w x r)) + g);
+- measurements: each visible LED, p = p_led - R b_led; each stance foot, f - p = R p_foot^base.
+
+Why one filterpy `KalmanFilter` for three axes: the axes share F, B, Q, H and R (isotropic
+sensor noise, world-frame input, LED occlusion and contacts are per LED/foot, not per axis),
+so the three per-axis filters have identical covariances and gains. One filter whose state is
+a (4, 3) matrix (one column per axis) runs all three for the price of one, which is what
+keeps a 1.5 kHz update in Python cheap. The test suite checks it against a 12-state filter.
+
+The orientation comes from integrating the gyro (tactical grade, paper Fig. 2a), initialised
+from the LED triad (or given) and pulled slowly toward the triad (complementary filter).
+Bad input never reaches the filter: NaN samples and stale frames are rejected and counted
+in `rejected`; wrong shapes raise ValueError naming the input.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from filterpy.kalman import KalmanFilter
+
+from services.config import RobotConfig
+from services.config.estimator import Estimator
+from services.estimator.orientation import (
+    blend_rotation,
+    cross,
+    integrate_gyro,
+    quat_xyzw,
+    rotation_from_quat_xyzw,
+    triad_rotation,
+)
+
+P, V = 0, 1  # state rows; feet follow at 2 + side index
+_I3 = np.eye(3)
+
+
+def _finite(a: np.ndarray) -> bool:
+    """All entries finite (a NaN or inf anywhere makes the sum non-finite); ~1 us."""
+    return math.isfinite(a.sum())
+
+
+@dataclass(frozen=True)
+class MocapFrame:
+    """One MoCap frame: world LED positions (n_leds, 3) and which LEDs were seen.
+
+    An occluded LED's position is meaningless (zero, stale or NaN) and is never used.
+    """
+
+    t: float
+    positions: np.ndarray
+    visible: np.ndarray
+
+
+@dataclass(frozen=True)
+class BaseState:
+    """Estimated base state at time t (world frame unless stated)."""
+
+    t: float
+    position: np.ndarray  # (3,) base origin
+    velocity: np.ndarray  # (3,) world
+    quat_xyzw: np.ndarray  # (4,) base orientation
+    rotation: np.ndarray  # (3, 3) base -> world
+    angular_velocity: np.ndarray  # (3,) in the BASE frame (gyro)
+    covariance: np.ndarray  # (6, 6) of [position; velocity]
+    contacts: tuple[bool, ...]  # per side, cfg.sides order
+    stance_foot: str | None  # side in contact longest; None if no contact
+    foot_positions: np.ndarray  # (n_sides, 3) estimated contact points (valid in stance)
+    base_point_position: np.ndarray  # (3,) paper 6.3's CoM stand-in
+    base_point_velocity: np.ndarray  # (3,)
+
+    @property
+    def angular_velocity_world(self) -> np.ndarray:
+        return self.rotation @ self.angular_velocity
+
+
+def _vec(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
+    return a
+
+
+class BaseEstimator:
+    """Kalman filter on base position/velocity with stance-foot states (module docstring)."""
+
+    def __init__(
+        self,
+        cfg: RobotConfig,
+        params: Estimator | None = None,
+        *,
+        gravity: np.ndarray | None = None,
+    ):
+        if params is None:
+            params = getattr(cfg, "estimator", None) or Estimator()
+        self.cfg, self.params = cfg, params
+        self.sides = tuple(cfg.sides)
+        self.n_feet = len(self.sides)
+        base = cfg.body.base
+        self.leds = np.array(base.mocap_leds, dtype=float)
+        self.imu_pos = np.array(base.imu_pos, dtype=float)
+        self.base_point = np.array(base.base_point, dtype=float)
+        # pinocchio's standard gravity, the same the control model uses; no number here.
+        self.gravity = pin.Model().gravity.linear.copy() if gravity is None else gravity
+        sm = cfg.sensors.mocap
+        self.mocap_var = (params.mocap.position_noise or sm.position_noise) ** 2
+        self.mocap_period = 1.0 / sm.rate_hz
+        self.leg_var = params.leg.position_noise**2
+        self.q_accel = params.accel_noise_density**2
+        self.q_slip = params.leg.foot_slip_noise**2
+        self.rejected: Counter[str] = Counter()
+        self.n = 2 + self.n_feet
+        self.kf = KalmanFilter(dim_x=self.n, dim_z=1, dim_u=1)
+        self._dt_cached = -1.0
+        # Constant measurement rows (per axis; see the module docstring).
+        self._H_foot = []
+        for i in range(self.n_feet):
+            h = np.zeros((1, self.n))
+            h[0, P], h[0, 2 + i] = -1.0, 1.0
+            self._H_foot.append(h)
+        self._H_led = np.zeros((len(self.leds), self.n))
+        self._H_led[:, P] = 1.0
+        self._var_leg = np.array([self.leg_var])
+        self._var_led = np.full(len(self.leds), self.mocap_var)
+        self._var_occluded = self._var_led * params.mocap.occluded_variance_scale
+        self._leds_centered = self.leds - self.leds.mean(axis=0)
+        self._orient_period = 1.0 / params.mocap.orientation_rate_hz
+        self.initialized = False
+
+    # ---- initialisation -------------------------------------------------------------
+    def initialize(
+        self,
+        t: float,
+        position: np.ndarray,
+        orientation_xyzw: np.ndarray,
+        velocity: np.ndarray | None = None,
+    ) -> None:
+        """Start the filter at a known pose (else the first full MoCap frame starts it)."""
+        R = rotation_from_quat_xyzw(orientation_xyzw)
+        p = _vec("position", position, (3,))
+        v = np.zeros(3) if velocity is None else _vec("velocity", velocity, (3,))
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            raise ValueError("initialize: position and velocity must be finite")
+        self._start(t, p, R, v, n_orientation_frames=1_000_000)
+
+    def _start(self, t: float, p: np.ndarray, R: np.ndarray, v: np.ndarray, n_orientation_frames):
+        x = np.zeros((self.n, 3))
+        x[P], x[V] = p, v
+        self.kf.x = x
+        Pm = np.zeros((self.n, self.n))
+        Pm[P, P] = self.params.initial_position_std**2
+        Pm[V, V] = self.params.initial_velocity_std**2
+        for i in range(self.n_feet):  # unknown until touchdown clones them
+            Pm[2 + i, 2 + i] = 1.0
+        self.kf.P = Pm
+        self.R = R
+        self.t = t
+        self._ticked = False
+        self._omega_prev: np.ndarray | None = None
+        self._acc_prev: np.ndarray | None = None
+        self._omega = np.zeros(3)
+        self._accel_body = -R.T @ self.gravity  # at rest until the first valid sample
+        self._n_orient = n_orientation_frames
+        self._frame_t = -np.inf
+        self._held_leds = np.full((len(self.leds), 3), np.nan)
+        self._in_contact = [False] * self.n_feet
+        self._needs_clone = [False] * self.n_feet
+        self._cloned = [False] * self.n_feet
+        self._touchdown_t = [math.inf] * self.n_feet
+        self._orient_t = -math.inf
+        self.initialized = True
+
+    def _try_start_from_mocap(self, t: float, frame: MocapFrame) -> bool:
+        ok = frame.visible & np.all(np.isfinite(frame.positions), axis=1)
+        if np.count_nonzero(ok) < 3:
+            return False
+        R = triad_rotation(self.leds[ok], frame.positions[ok])
+        p = np.mean(frame.positions[ok] - self.leds[ok] @ R.T, axis=0)
+        self._start(t, p, R, np.zeros(3), n_orientation_frames=1)
+        self._frame_t = frame.t
+        self._held_leds[ok] = frame.positions[ok]
+        return True
+
+    # ---- one control tick -------------------------------------------------------------
+    def update(
+        self,
+        t: float,
+        gyro: np.ndarray,
+        accel: np.ndarray,
+        contacts,
+        foot_in_base: np.ndarray,
+        mocap: MocapFrame | None = None,
+    ) -> BaseState | None:
+        """Advance to time t with this tick's IMU sample (gyro rad/s and specific force m/s^2,
+        both in the base frame, the IMU at cfg.body.base.imu_pos), contact states and foot
+        contact points in the base frame (cfg.sides order, from the leg kinematics), plus a
+        MoCap frame if one arrived. Returns None until the filter has started."""
+        gyro = _vec("gyro", gyro, (3,))
+        accel = _vec("accel", accel, (3,))
+        c = np.asarray(contacts)
+        if c.shape != (self.n_feet,):
+            raise ValueError(f"contacts: expected shape ({self.n_feet},), got {c.shape}")
+        contacts = [bool(x) for x in c]
+        foot_in_base = _vec("foot_in_base", foot_in_base, (self.n_feet, 3))
+        if mocap is not None:
+            _vec("mocap.positions", mocap.positions, self.leds.shape)
+            if np.asarray(mocap.visible).shape != (len(self.leds),):
+                raise ValueError(
+                    f"mocap.visible: expected shape ({len(self.leds)},), "
+                    f"got {np.asarray(mocap.visible).shape}"
+                )
+        if not np.isfinite(t):
+            self.rejected["time"] += 1
+            return None
+        if not self.initialized:
+            if mocap is None or not self._try_start_from_mocap(t, mocap):
+                self.rejected["not_started"] += 1
+                return None
+            mocap = None  # this frame started the filter
+
+        dt = t - self.t
+        if dt < 0 or (dt == 0 and self._ticked):
+            self.rejected["time"] += 1  # out of order: never integrate backwards
+            return self.state()
+        if dt > self.params.max_gap_s:
+            self.rejected["time_gap"] += 1  # still propagated; the covariance grows
+
+        if _finite(gyro) and _finite(accel):
+            self._omega, self._accel_body = gyro, accel
+        else:
+            self.rejected["imu_nan"] += 1  # hold the last valid sample
+
+        if dt > 0:
+            self._propagate(dt)
+        self.t = t
+        self._ticked = True
+        self._contacts(t, contacts, foot_in_base)
+        self._correct(t, contacts, foot_in_base, mocap)
+        return self.state()
+
+    def _propagate(self, dt: float) -> None:
+        omega = self._omega
+        w_prev = omega if self._omega_prev is None else self._omega_prev
+        self.R = integrate_gyro(self.R, 0.5 * (w_prev + omega), dt)  # midpoint rate
+        alpha = (omega - w_prev) / dt
+        r = self.imu_pos
+        f_base = self._accel_body - cross(alpha, r) - cross(omega, cross(omega, r))
+        acc = self.R @ f_base + self.gravity
+        a_prev = acc if self._acc_prev is None else self._acc_prev
+        self._omega_prev, self._acc_prev = omega, acc
+        if abs(dt - self._dt_cached) > 1e-9 * dt:  # tick jitter below 1 ns: same model
+            self._set_model(dt)
+        self.kf.predict(u=(0.5 * (a_prev + acc))[None, :])  # trapezoid on the input
+
+    def _set_model(self, dt: float) -> None:
+        """Discrete constant-acceleration model with white acceleration noise."""
+        n = self.n
+        F = np.eye(n)
+        F[P, V] = dt
+        B = np.zeros((n, 1))
+        B[P, 0], B[V, 0] = 0.5 * dt * dt, dt
+        Q = np.zeros((n, n))
+        qa = self.q_accel
+        Q[P, P], Q[P, V], Q[V, V] = qa * dt**3 / 3, qa * dt**2 / 2, qa * dt
+        Q[V, P] = Q[P, V]
+        for i in range(self.n_feet):
+            Q[2 + i, 2 + i] = self.q_slip * dt
+        self.kf.F, self.kf.B, self.kf.Q = F, B, Q
+        self._dt_cached = dt
+
+    def _contacts(self, t: float, contacts: list[bool], foot_in_base: np.ndarray) -> None:
+        """Touchdown: clone the foot state from the base state and the kinematics."""
+        self._cloned = [False] * self.n_feet
+        for i, c in enumerate(contacts):
+            if c and not self._in_contact[i]:
+                self._needs_clone[i] = True
+                self._touchdown_t[i] = t
+            elif not c:
+                self._needs_clone[i] = False
+                self._touchdown_t[i] = math.inf
+            self._in_contact[i] = c
+            if not self._needs_clone[i]:
+                continue
+            fb = foot_in_base[i]
+            if not _finite(fb):
+                self.rejected["kinematics_nan"] += 1  # clone when the kinematics is valid
+                continue
+            k = 2 + i
+            x, Pm = self.kf.x, self.kf.P
+            x[k] = x[P] + self.R @ fb
+            Pm[k, :] = Pm[P, :]
+            Pm[:, k] = Pm[:, P]
+            Pm[k, k] = Pm[P, P] + self.leg_var
+            self._needs_clone[i] = False
+            self._cloned[i] = True
+
+    def _correct(self, t, contacts: list[bool], foot_in_base, mocap: MocapFrame | None) -> None:
+        z: list[np.ndarray] = []
+        H: list[np.ndarray] = []
+        var: list[np.ndarray] = []
+        for i, c in enumerate(contacts):
+            if not c or self._cloned[i] or self._needs_clone[i]:
+                continue  # a foot is not measured on the tick it was cloned (same data)
+            fb = foot_in_base[i]
+            if not _finite(fb):
+                self.rejected["kinematics_nan"] += 1
+                continue
+            z.append((self.R @ fb)[None, :])
+            H.append(self._H_foot[i])
+            var.append(self._var_leg)
+        if mocap is not None:
+            self._mocap_rows(t, mocap, z, H, var)
+        if z:
+            if len(z) == 1:
+                zz, HH, vv = z[0], H[0], var[0]
+            else:
+                zz, HH, vv = np.concatenate(z), np.concatenate(H), np.concatenate(var)
+            self.kf.update(zz, R=np.diag(vv), H=HH)
+
+    def _mocap_rows(self, t: float, frame: MocapFrame, z, H, var) -> None:
+        if not math.isfinite(frame.t) or frame.t <= self._frame_t or t - frame.t > (
+            self.params.mocap.max_age_s
+        ):
+            self.rejected["mocap_stale"] += 1
+            return
+        self._frame_t = frame.t
+        visible = np.asarray(frame.visible, dtype=bool)
+        pos = frame.positions
+        ok = visible & np.isfinite(pos).all(axis=1)
+        n_ok = int(ok.sum())
+        n_bad = int(visible.sum()) - n_ok
+        if n_bad:
+            self.rejected["mocap_nan"] += n_bad  # a visible LED that reads NaN/inf
+        all_ok = n_ok == len(self.leds)
+        if n_ok >= 3:
+            self._orientation_from_triad(frame.t, pos if all_ok else pos[ok], ok, all_ok)
+        if all_ok:
+            self._held_leds[:] = pos
+            z.append(pos - self.leds @ self.R.T)
+            H.append(self._H_led)
+            var.append(self._var_led)
+            return
+        if n_ok:
+            self._held_leds[ok] = pos[ok]
+            z.append(pos[ok] - self.leds[ok] @ self.R.T)
+            H.append(self._H_led[:n_ok])
+            var.append(self._var_led[:n_ok])
+        if self.params.mocap.occlusion == "inflate":
+            # The authors' trick: an occluded LED's last valid position, variance x 1e5.
+            held = ~visible & np.isfinite(self._held_leds).all(axis=1)
+            n_held = int(held.sum())
+            if n_held:
+                z.append(self._held_leds[held] - self.leds[held] @ self.R.T)
+                H.append(self._H_led[:n_held])
+                var.append(self._var_occluded[:n_held])
+
+    def _orientation_from_triad(self, tf: float, world: np.ndarray, ok, all_ok: bool) -> None:
+        """Complementary step toward the LED-triad orientation: a running mean over the first
+        frames, then a constant gain with time constant `orientation_time_constant_s`,
+        applied at `orientation_rate_hz` (it moves by ~1e-3 per frame: no need for 500 Hz)."""
+        tau = self.params.mocap.orientation_time_constant_s
+        if tau == 0:
+            if self._n_orient > 1:
+                return
+            gain = 1.0 / (self._n_orient + 1)
+        elif self._n_orient + 1 < tau / self.mocap_period:
+            gain = 1.0 / (self._n_orient + 1)  # running mean of the first frames
+        else:
+            elapsed = tf - self._orient_t
+            if elapsed < self._orient_period:
+                return
+            gain = min(1.0, elapsed / tau)
+        try:
+            body = self._leds_centered if all_ok else self.leds[ok]
+            R_mc = triad_rotation(body, world, body_centered=all_ok)
+        except ValueError:
+            self.rejected["mocap_triad"] += 1
+            return
+        self._n_orient += 1
+        self.R = blend_rotation(self.R, R_mc, gain)
+        self._orient_t = tf
+
+    # ---- output -------------------------------------------------------------------------
+    def state(self) -> BaseState:
+        x, Pm, R = self.kf.x, self.kf.P, self.R
+        p, v = x[P].copy(), x[V].copy()
+        w_world = R @ self._omega
+        r_bp = R @ self.base_point
+        contacts = tuple(self._in_contact)
+        td = self._touchdown_t
+        first = min(range(self.n_feet), key=td.__getitem__)
+        stance = self.sides[first] if math.isfinite(td[first]) else None
+        return BaseState(
+            t=self.t,
+            position=p,
+            velocity=v,
+            quat_xyzw=quat_xyzw(R),
+            rotation=R.copy(),
+            angular_velocity=self._omega.copy(),
+            covariance=(Pm[:2, None, :2, None] * _I3[None, :, None, :]).reshape(6, 6),
+            contacts=contacts,
+            stance_foot=stance,
+            foot_positions=x[2:].copy(),
+            base_point_position=p + r_bp,
+            base_point_velocity=v + cross(w_world, r_bp),
+        )

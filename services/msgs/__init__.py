@@ -1,0 +1,123 @@
+"""Message schemas of every message on Zenoh (protobuf, `wblc.proto`, package `wblc_hil`).
+
+Robot time is `header.stamp_ns` (int64 ns; sim time in simulation), `header.seq` counts per
+(key, source). Foxglove well-known schemas (FrameTransforms, SceneUpdate, Log) are used for
+visualisation and logs. `by_full_name(name)` maps a protobuf full name to its class.
+"""
+
+from __future__ import annotations
+
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from google.protobuf.message import Message
+
+from services.msgs.wblc_pb2 import (
+    BaseEstimate,
+    CommandMode,
+    ContactSchedule,
+    ContactSwitches,
+    Disturbance,
+    DisturbanceKind,
+    GroundTruth,
+    Header,
+    Health,
+    Imu,
+    JointCommand,
+    JointState,
+    Mocap,
+    MocapLed,
+    Phase,
+    PiecewisePolynomial,
+    Plan,
+    Quat,
+    RejectCount,
+    RobotInfo,
+    Side,
+    SwingTrajectory,
+    TickClock,
+    UserCommand,
+    UserCommandMode,
+    Vec3,
+    WblcTiming,
+)
+
+NS_PER_S = 1_000_000_000
+
+# Every top-level message type that may travel on Zenoh (the ones with a Header) plus the
+# Foxglove ones the recorder writes.
+STAMPED: tuple[type[Message], ...] = (
+    RobotInfo,
+    JointCommand,
+    JointState,
+    Imu,
+    Mocap,
+    ContactSwitches,
+    GroundTruth,
+    BaseEstimate,
+    Plan,
+    WblcTiming,
+    Disturbance,
+    Health,
+    TickClock,
+    UserCommand,
+)
+FOXGLOVE: tuple[type[Message], ...] = (FrameTransforms, SceneUpdate, Log)
+
+_BY_NAME: dict[str, type[Message]] = {
+    m.DESCRIPTOR.full_name: m for m in (*STAMPED, *FOXGLOVE)
+}
+
+
+def by_full_name(name: str) -> type[Message]:
+    """The message class of a protobuf full name ('wblc_hil.Imu'); KeyError if unknown."""
+    return _BY_NAME[name]
+
+
+def seconds(stamp_ns: int) -> float:
+    return stamp_ns / NS_PER_S
+
+
+def to_ns(t_s: float) -> int:
+    """Robot time in s -> int ns, rounded (not truncated) so tick multiples stay exact."""
+    return round(t_s * NS_PER_S)
+
+
+__all__ = [
+    "FOXGLOVE",
+    "NS_PER_S",
+    "STAMPED",
+    "BaseEstimate",
+    "CommandMode",
+    "ContactSchedule",
+    "ContactSwitches",
+    "Disturbance",
+    "DisturbanceKind",
+    "FrameTransforms",
+    "GroundTruth",
+    "Header",
+    "Health",
+    "Imu",
+    "JointCommand",
+    "JointState",
+    "Log",
+    "Mocap",
+    "MocapLed",
+    "Phase",
+    "PiecewisePolynomial",
+    "Plan",
+    "Quat",
+    "RejectCount",
+    "RobotInfo",
+    "SceneUpdate",
+    "Side",
+    "SwingTrajectory",
+    "TickClock",
+    "UserCommand",
+    "UserCommandMode",
+    "Vec3",
+    "WblcTiming",
+    "by_full_name",
+    "seconds",
+    "to_ns",
+]

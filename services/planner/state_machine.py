@@ -1,0 +1,211 @@
+"""Walking state machine, paper section 6.1, Table 2 and Fig. 6, plus the bring-up.
+
+    LIFT (lift_s) -> HOLD (initial_hold_s) -> DOUBLE_STANCE -> LIFTOFF(s) -> SWING(s)
+      -> TOUCHDOWN(s) -> DOUBLE_STANCE -> LIFTOFF(other side) -> ...
+
+The first swing side is cfg.planner.first_swing (right). Timed phases end at their planned
+end time. A swing ends at the first tick whose contact switch is closed once
+min_fraction_before_contact of the planned swing has passed (early touchdown); after the
+planned swing time the foot keeps descending at descend_speed until contact. At mid-swing the
+TVR planner picks the footstep from the estimated CoM state and the swing trajectory is
+re-planned to it. Every plan change gets a new `seq`; `changed` tells the caller to publish.
+
+ContactSchedule (services.planner.schedule) is re-exported here: each phase ramps each foot's
+DynWBC weights from their values at the switch to the phase's target (Table 4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from services.planner.plan import BodyHeightProfile, Phase, Plan, TouchdownBlend
+from services.planner.schedule import ContactSchedule, FootWeights
+from services.planner.swing import SwingTrajectory
+from services.planner.tvr import Footstep, TVRPlanner, WalkingTarget
+
+__all__ = ["ContactSchedule", "Phase", "Plan", "PlannerInput", "WalkingStateMachine"]
+
+SIDES = ("right", "left")
+
+
+@dataclass(frozen=True)
+class PlannerInput:
+    """One tick of estimates. Per-foot arrays are in cfg.sides order (right, left)."""
+
+    time: float
+    contact: tuple[bool, bool]  # contact switches
+    com_pos: NDArray = field(repr=False)  # (3,) CoM stand-in (base point), world
+    com_vel: NDArray = field(repr=False)  # (3,)
+    foot_pos: NDArray = field(repr=False)  # (2, 3) contact points, world
+    heading: float = 0.0  # base yaw: step limits and the default swing target follow it
+
+    @classmethod
+    def make(
+        cls,
+        time: float,
+        contact: tuple[bool, bool],
+        com_pos: ArrayLike,
+        com_vel: ArrayLike,
+        foot_pos: ArrayLike,
+        heading: float = 0.0,
+    ) -> PlannerInput:
+        """Validated constructor: shapes and finiteness, with a specific error."""
+        arrays = {
+            "com_pos": (np.asarray(com_pos, dtype=float), (3,)),
+            "com_vel": (np.asarray(com_vel, dtype=float), (3,)),
+            "foot_pos": (np.asarray(foot_pos, dtype=float), (2, 3)),
+        }
+        for name, (a, shape) in arrays.items():
+            if a.shape != shape:
+                raise ValueError(f"planner input {name} must have shape {shape}, got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"planner input {name} is not finite: {a}")
+        if not np.isfinite(time) or not np.isfinite(heading):
+            raise ValueError(f"planner input time/heading not finite: {time}, {heading}")
+        if len(contact) != 2:
+            raise ValueError(f"contact needs one flag per foot (right, left), got {contact}")
+        return cls(
+            float(time),
+            (bool(contact[0]), bool(contact[1])),
+            arrays["com_pos"][0],
+            arrays["com_vel"][0],
+            arrays["foot_pos"][0],
+            float(heading),
+        )
+
+
+class WalkingStateMachine:
+    """Per-tick phase logic; `update` returns the current Plan."""
+
+    def __init__(self, cfg, target: WalkingTarget | None = None, walking: bool = True) -> None:
+        """cfg: a services.config.RobotConfig (uses cfg.planner and cfg.wbc)."""
+        if tuple(cfg.sides) != SIDES:
+            raise ValueError(f"planner expects sides {SIDES}, config has {cfg.sides}")
+        self.pc = cfg.planner
+        self.tvr = TVRPlanner.from_config(cfg.planner)
+        self.standing_height = float(cfg.wbc.body_height)
+        self.stance_w = FootWeights.from_config(cfg.wbc.stance)
+        self.swing_w = FootWeights.from_config(cfg.wbc.swing)
+        self.target = target
+        self.walking = walking
+        self.next_side = cfg.planner.first_swing
+        self.plan: Plan | None = None
+        self.changed = False
+        self.footsteps: list[Footstep] = []
+        self.touchdowns: list[tuple[str, float, bool]] = []  # (side, time, early)
+        self._seq = 0
+
+    def set_target(self, target: WalkingTarget) -> None:
+        """A new (possibly moving) walking target; used from the next footstep on."""
+        self.target = target
+
+    # ---- phase entry -------------------------------------------------------------------
+    def _new(self, phase: Phase, t0: float, end: float | None, **kw) -> Plan:
+        self._seq += 1
+        prev = self.plan
+        side = kw.pop("swing_side", None)
+        targets = (self.stance_w, self.stance_w)
+        if phase in (Phase.LIFTOFF, Phase.SWING):
+            targets = tuple(self.swing_w if s == side else self.stance_w for s in SIDES)
+        ramp_end = end if phase in (Phase.LIFTOFF, Phase.TOUCHDOWN) else t0
+        schedule = ContactSchedule.ramp_from(
+            prev.schedule if prev else None, t0, ramp_end, targets, self.pc.fz_max_blend
+        )
+        body = kw.pop("body_height", None)
+        if body is None:
+            z = prev.body_height.z1 if prev else self.standing_height
+            body = BodyHeightProfile(z, z, t0, t0)
+        return Plan(self._seq, phase, t0, end, side, schedule, body, **kw)
+
+    def _enter_next(self, t0: float, inp: PlannerInput) -> Plan:
+        """The phase that follows self.plan, starting at t0."""
+        ph, pc = self.pc.phases, self.pc
+        cur = self.plan
+        if cur.phase == Phase.LIFT:
+            return self._new(Phase.HOLD, t0, t0 + ph.initial_hold_s)
+        if cur.phase in (Phase.HOLD, Phase.TOUCHDOWN):
+            end = t0 + ph.double_stance_s if self.walking else None
+            return self._new(Phase.DOUBLE_STANCE, t0, end)
+        if cur.phase == Phase.DOUBLE_STANCE:
+            return self._new(Phase.LIFTOFF, t0, t0 + ph.transition_s, swing_side=self.next_side)
+        if cur.phase == Phase.LIFTOFF:
+            side = cur.swing_side
+            i, j = SIDES.index(side), 1 - SIDES.index(side)
+            swing = SwingTrajectory.default(
+                inp.foot_pos[i], inp.foot_pos[j], inp.com_pos, side, t0, ph.swing_s,
+                pc.swing, inp.heading,
+            )  # fmt: skip
+            return self._new(Phase.SWING, t0, t0 + ph.swing_s, swing_side=side, swing=swing)
+        if cur.phase == Phase.SWING:
+            side = cur.swing_side
+            self.next_side = "left" if side == "right" else "right"
+            return self._new(
+                Phase.TOUCHDOWN,
+                t0,
+                t0 + ph.transition_s,
+                swing_side=side,
+                touchdown_blend=TouchdownBlend(side, t0, ph.transition_s),
+                footstep=cur.footstep,  # the TVR target this touchdown aimed at
+            )
+        raise AssertionError(f"no successor for {cur.phase}")
+
+    def _replan_swing(self, inp: PlannerInput) -> Plan:
+        """Mid-swing TVR footstep (eq. 26) and min-jerk re-plan of the swing trajectory."""
+        cur = self.plan
+        stance = inp.foot_pos[SIDES.index(cur.stance_side)]
+        horizon = (cur.end_time - inp.time) + self.pc.prediction_transition_fraction * (
+            self.pc.phases.transition_s
+        )
+        step = self.tvr.plan(
+            inp.time, inp.com_pos, inp.com_vel, stance, cur.swing_side, max(horizon, 0.0),
+            self.target, inp.heading,
+        )  # fmt: skip
+        self.footsteps.append(step)
+        swing = cur.swing.replanned(inp.time, step.position)
+        self._seq += 1
+        z = float(cur.swing.params.target[2])
+        return replace(
+            cur,
+            seq=self._seq,
+            swing=swing,
+            footstep=(float(step.position[0]), float(step.position[1]), z),
+        )
+
+    # ---- per tick ----------------------------------------------------------------------
+    def update(self, inp: PlannerInput) -> Plan:
+        """Advance with this tick's estimates; returns the current plan (`changed` if new)."""
+        seq0 = self.plan.seq if self.plan else 0
+        t = inp.time
+        if self.plan is None:
+            if self.target is None:  # walk in place about the starting CoM
+                self.target = WalkingTarget((float(inp.com_pos[0]), float(inp.com_pos[1])), t0=t)
+            z0 = float(inp.com_pos[2] - np.mean(inp.foot_pos[:, 2]))
+            lift = BodyHeightProfile(z0, self.standing_height, t, t + self.pc.phases.lift_s)
+            self.plan = self._new(Phase.LIFT, t, t + self.pc.phases.lift_s, body_height=lift)
+        elif t < self.plan.start_time:
+            raise ValueError(f"planner time went backwards: {t} < {self.plan.start_time}")
+        for _ in range(16):  # a long tick may cross several short phases
+            cur = self.plan
+            if cur.phase == Phase.SWING:
+                sw = self.pc.phases.swing_s
+                if cur.footstep is None and t >= cur.start_time + 0.5 * sw:
+                    self.plan = cur = self._replan_swing(inp)
+                i = SIDES.index(cur.swing_side)
+                frac = self.pc.swing.min_fraction_before_contact
+                if inp.contact[i] and t >= cur.start_time + frac * sw:
+                    self.touchdowns.append((cur.swing_side, t, t < cur.end_time))
+                    self.plan = self._enter_next(t, inp)
+                    continue
+                break  # swing: only contact ends it (descending after end_time)
+            if cur.phase == Phase.DOUBLE_STANCE and cur.end_time is None and self.walking:
+                self.plan = self._enter_next(t, inp)  # walking resumed
+                continue
+            if cur.end_time is not None and t >= cur.end_time:
+                self.plan = self._enter_next(cur.end_time, inp)
+                continue
+            break
+        self.changed = self.plan.seq != seq0
+        return self.plan

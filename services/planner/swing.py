@@ -1,0 +1,219 @@
+"""Swing foot trajectory and touchdown joint-command blend, paper section 6.1.
+
+From lift-off the foot follows a C4 quintic interpolating B-spline (scipy BSpline; the
+authors used a cubic B-spline with the same boundary data) through a via point at swing
+height to a default location: below the base at lift-off, +/- default_lateral from it, and
+landing_depth below the stance foot, arriving with z-velocity end_velocity_z and
+z-acceleration end_acceleration_z (x-y at rest). At mid-swing the TVR landing point arrives
+and a minimum-jerk x-y offset (zero position, velocity, acceleration at the re-plan time; the
+full offset at rest at the planned end) is added, so the re-planned trajectory is continuous
+in position, velocity and acceleration. After the planned end the foot descends at
+descend_speed until contact (the state machine ends the swing). That last switch keeps the
+position continuous but steps the z-velocity from end_velocity_z to -descend_speed, as in the
+authors' code.
+
+A trajectory is rebuilt from plain data (`to_dict`/`from_dict`), so the wblc service can
+sample the same curve every tick from a published plan.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.interpolate import make_interp_spline
+
+from services.planner.tvr import lateral_sign
+
+
+def min_jerk(s: float) -> tuple[float, float, float]:
+    """10 s^3 - 15 s^4 + 6 s^5 and its first two derivatives in s, s clamped to [0, 1]."""
+    if s <= 0.0:
+        return 0.0, 0.0, 0.0
+    if s >= 1.0:
+        return 1.0, 0.0, 0.0
+    return (
+        s**3 * (10 - 15 * s + 6 * s * s),
+        30 * s * s * (1 - s) ** 2,
+        60 * s * (1 - s) * (1 - 2 * s),
+    )
+
+
+def touchdown_blend_weight(t: float, t0: float, duration: float) -> float:
+    """Weight of the swing leg's end-of-swing joint command during the touchdown transition.
+
+    Section 6.1: q_cmd = w q_swing_end + (1 - w) q_KinWBC, with w falling linearly from 1 at
+    touchdown (t0) to 0 at the end of the transition.
+    """
+    if duration <= 0:
+        return 0.0 if t >= t0 else 1.0
+    return float(min(max(1.0 - (t - t0) / duration, 0.0), 1.0))
+
+
+@dataclass(frozen=True)
+class SwingParams:
+    """Plain data that defines one swing trajectory (all world frame)."""
+
+    start: tuple[float, float, float]  # foot position at lift-off
+    target: tuple[float, float, float]  # default landing location
+    apex_z: float  # via-point height (absolute z) at mid-swing
+    t0: float
+    duration: float
+    end_velocity_z: float
+    end_acceleration_z: float
+    descend_speed: float
+    replan_time: float | None = None
+    replan_offset: tuple[float, float] = (0.0, 0.0)  # x-y landing - target
+
+    def __post_init__(self) -> None:
+        if self.duration <= 0:
+            raise ValueError(f"swing duration must be > 0, got {self.duration}")
+        if self.descend_speed <= 0:
+            raise ValueError(f"descend speed must be > 0, got {self.descend_speed}")
+        vals = (*self.start, *self.target, self.apex_z, *self.replan_offset)
+        if not np.all(np.isfinite(vals)):
+            raise ValueError(f"swing trajectory data is not finite: {self}")
+        if self.replan_time is not None and not (
+            self.t0 <= self.replan_time < self.t0 + self.duration
+        ):
+            raise ValueError(
+                f"re-plan time {self.replan_time} outside the swing "
+                f"[{self.t0}, {self.t0 + self.duration})"
+            )
+
+
+class SwingTrajectory:
+    """Position, velocity and acceleration of the swing foot at any time."""
+
+    def __init__(self, params: SwingParams) -> None:
+        self.params = p = params
+        t = np.array([0.0, 0.5 * p.duration, p.duration])
+        start, target = np.asarray(p.start), np.asarray(p.target)
+        via = 0.5 * (start + target)
+        via[2] = p.apex_z
+        v1 = np.array([0.0, 0.0, p.end_velocity_z])
+        a1 = np.array([0.0, 0.0, p.end_acceleration_z])
+        zero = np.zeros(3)
+        self._spline = make_interp_spline(
+            t,
+            np.vstack([start, via, target]),
+            k=5,
+            bc_type=([(1, zero), (2, zero)], [(1, v1), (2, a1)]),
+        )
+        self._end = target + np.array([*p.replan_offset, 0.0])
+
+    @classmethod
+    def default(
+        cls,
+        start: ArrayLike,
+        stance: ArrayLike,
+        base: ArrayLike,
+        swing_side: str,
+        t0: float,
+        duration: float,
+        swing_cfg,
+        heading: float = 0.0,
+    ) -> SwingTrajectory:
+        """Lift-off trajectory to the default location (cfg.planner.swing)."""
+        stance, base = np.asarray(stance, dtype=float), np.asarray(base, dtype=float)
+        lat = lateral_sign(swing_side) * swing_cfg.default_lateral
+        ground = float(stance[2])
+        target = (
+            float(base[0] - np.sin(heading) * lat),
+            float(base[1] + np.cos(heading) * lat),
+            ground - swing_cfg.landing_depth,
+        )
+        start = tuple(float(v) for v in np.asarray(start, dtype=float)[:3])
+        return cls(
+            SwingParams(
+                start=start,
+                target=target,
+                apex_z=ground + swing_cfg.height,
+                t0=float(t0),
+                duration=float(duration),
+                end_velocity_z=swing_cfg.end_velocity_z,
+                end_acceleration_z=swing_cfg.end_acceleration_z,
+                descend_speed=swing_cfg.descend_speed,
+            )
+        )
+
+    def replanned(self, time: float, landing_xy: ArrayLike) -> SwingTrajectory:
+        """The mid-swing re-plan: a min-jerk x-y offset from `time` to land at landing_xy."""
+        if self.params.replan_time is not None:
+            raise ValueError("this swing was already re-planned")
+        xy = np.asarray(landing_xy, dtype=float)[:2]
+        off = xy - np.asarray(self.params.target[:2])
+        return SwingTrajectory(
+            replace(self.params, replan_time=float(time), replan_offset=(*map(float, off),))
+        )
+
+    @property
+    def end_time(self) -> float:
+        return self.params.t0 + self.params.duration
+
+    @property
+    def landing_point(self) -> NDArray:
+        """Planned position at the end of the swing time."""
+        return self._end.copy()
+
+    def sample(self, t: float) -> tuple[NDArray, NDArray, NDArray]:
+        """(position, velocity, acceleration) at time t."""
+        p = self.params
+        if t <= p.t0:
+            return np.asarray(p.start, dtype=float), np.zeros(3), np.zeros(3)
+        if t >= self.end_time:
+            dz = -p.descend_speed * (t - self.end_time)
+            return (
+                self._end + np.array([0.0, 0.0, dz]),
+                np.array([0.0, 0.0, -p.descend_speed]),
+                np.zeros(3),
+            )
+        tau = t - p.t0
+        pos, vel, acc = (self._spline(tau, nu) for nu in (0, 1, 2))
+        if p.replan_time is not None and t > p.replan_time:
+            span = self.end_time - p.replan_time
+            s0, s1, s2 = min_jerk((t - p.replan_time) / span)
+            off = np.array([*p.replan_offset, 0.0])
+            pos, vel, acc = pos + s0 * off, vel + s1 / span * off, acc + s2 / span**2 * off
+        return pos, vel, acc
+
+    def to_dict(self) -> dict[str, Any]:
+        p = self.params
+        return {
+            "start": list(p.start),
+            "target": list(p.target),
+            "apex_z": p.apex_z,
+            "t0": p.t0,
+            "duration": p.duration,
+            "end_velocity_z": p.end_velocity_z,
+            "end_acceleration_z": p.end_acceleration_z,
+            "descend_speed": p.descend_speed,
+            "replan_time": p.replan_time,
+            "replan_offset": list(p.replan_offset),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SwingTrajectory:
+        def vec(key: str, n: int) -> tuple[float, ...]:
+            v = tuple(float(x) for x in d[key])
+            if len(v) != n:
+                raise ValueError(f"swing '{key}' needs {n} values, got {d[key]}")
+            return v
+
+        rt = d.get("replan_time")
+        return cls(
+            SwingParams(
+                start=vec("start", 3),
+                target=vec("target", 3),
+                apex_z=float(d["apex_z"]),
+                t0=float(d["t0"]),
+                duration=float(d["duration"]),
+                end_velocity_z=float(d["end_velocity_z"]),
+                end_acceleration_z=float(d["end_acceleration_z"]),
+                descend_speed=float(d["descend_speed"]),
+                replan_time=None if rt is None else float(rt),
+                replan_offset=vec("replan_offset", 2),
+            )
+        )

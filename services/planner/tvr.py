@@ -1,0 +1,213 @@
+"""Time-to-velocity-reversal (TVR) footstep planner, paper section 4.3 and eq. (25)-(28).
+
+Sign convention used everywhere in this package (per horizontal axis, state x = [x, xd]
+relative to the target x_des, the LIP of eq. (21)-(24)):
+
+    p = x + (xd / omega) coth(omega t') + kappa (x - x_des)            (eq. 26, with a target)
+      = K [x - x_des, xd] + x_des,      K = [1 + kappa, coth(omega t') / omega]   (eq. 28)
+    x_{k+1} = (A + B K) x_k                                            (eq. 27)
+
+kappa > 0 steps *further* out than pure velocity reversal when the CoM is away from the
+target, so the reversed motion carries it back: Table 1's kappa = 0.16 gives |eig| < 1, while
+kappa = -0.16 is unstable (tests/services/planner/test_tvr.py). The authors' code writes the
+same term as -kappa (x_des - x). Eq. (34) of the paper writes A_c = A - B K; with eq. (24)'s
+B and eq. (29)'s p = K x that is a sign slip (A - B K has an eigenvalue near 6), so the
+uncertainty analysis uses A_c = A + B K.
+
+Step limits (Fig. 10 caption) are applied relative to the stance foot, in its heading frame:
+forward offset in step_limits.x, and the lateral distance toward the swing side in
+step_limits.y = (min, max): a right swing lands min..max to the right (-y) of the left
+stance foot, a left swing min..max to the left (+y). The minimum keeps the legs apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from services.planner.lip import lip_matrices, lip_omega, lip_state
+
+SIDES = ("right", "left")
+
+
+def lateral_sign(swing_side: str) -> float:
+    """+1 if the swing foot lands on the +y side of the stance foot (left), -1 for right."""
+    if swing_side not in SIDES:
+        raise ValueError(f"swing side must be one of {SIDES}, got {swing_side!r}")
+    return 1.0 if swing_side == "left" else -1.0
+
+
+def tvr_gain(omega: float, t_prime: float, kappa: float) -> NDArray:
+    """K (1x2) of eq. (28): p = K [x, xd] with the target at the origin."""
+    if t_prime <= 0:
+        raise ValueError(f"t_prime must be > 0, got {t_prime}")
+    return np.array([[1.0 + kappa, 1.0 / (omega * np.tanh(omega * t_prime))]])
+
+
+def closed_loop_matrix(omega: float, duration: float, t_prime: float, kappa: float) -> NDArray:
+    """A + B K of eq. (27) for step time T = duration."""
+    a, b = lip_matrices(omega, duration)
+    return a + b @ tvr_gain(omega, t_prime, kappa)
+
+
+def closed_loop_eigenvalues(omega: float, duration: float, t_prime: float, kappa: float) -> NDArray:
+    """Magnitudes of the eigenvalues of A + B K (eq. 27), sorted descending."""
+    ev = np.linalg.eigvals(closed_loop_matrix(omega, duration, t_prime, kappa))
+    return np.sort(np.abs(ev))[::-1]
+
+
+@dataclass(frozen=True)
+class StepLimits:
+    """Landing limits relative to the stance foot (Fig. 10 caption); see module docstring."""
+
+    x: tuple[float, float]
+    lateral: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        if not self.x[0] < self.x[1]:
+            raise ValueError(f"step x range must be (low < high), got {self.x}")
+        if not 0 <= self.lateral[0] < self.lateral[1]:
+            raise ValueError(f"lateral range must be 0 <= min < max, got {self.lateral}")
+
+    def clip(
+        self, p: ArrayLike, stance: ArrayLike, swing_side: str, heading: float = 0.0
+    ) -> tuple[NDArray, tuple[bool, bool]]:
+        """Project the landing point p (x, y) onto the feasible box; returns (p, clipped_xy)."""
+        p, stance = np.asarray(p, dtype=float)[:2], np.asarray(stance, dtype=float)[:2]
+        c, s = np.cos(heading), np.sin(heading)
+        rot = np.array([[c, -s], [s, c]])  # heading frame -> world
+        d = rot.T @ (p - stance)
+        sign = lateral_sign(swing_side)
+        fwd = float(np.clip(d[0], *self.x))
+        lat = float(np.clip(sign * d[1], *self.lateral))
+        clipped = (fwd != d[0], lat != sign * d[1])
+        return stance + rot @ np.array([fwd, sign * lat]), clipped
+
+    def contains(
+        self,
+        p: ArrayLike,
+        stance: ArrayLike,
+        swing_side: str,
+        heading: float = 0.0,
+        tol: float = 1e-12,
+    ) -> bool:
+        """True if p satisfies the limits (to tol)."""
+        p, stance = np.asarray(p, dtype=float)[:2], np.asarray(stance, dtype=float)[:2]
+        c, s = np.cos(heading), np.sin(heading)
+        d = np.array([[c, s], [-s, c]]) @ (p - stance)
+        lat = lateral_sign(swing_side) * d[1]
+        return bool(
+            self.x[0] - tol <= d[0] <= self.x[1] + tol
+            and self.lateral[0] - tol <= lat <= self.lateral[1] + tol
+        )
+
+
+@dataclass(frozen=True)
+class WalkingTarget:
+    """A moving target x_des(t) = position + velocity (t - t0) for the kappa term of eq. (26)."""
+
+    position: tuple[float, float]
+    velocity: tuple[float, float] = (0.0, 0.0)
+    t0: float = 0.0
+
+    def at(self, t: float) -> NDArray:
+        return np.asarray(self.position, float) + np.asarray(self.velocity, float) * (t - self.t0)
+
+
+@dataclass(frozen=True)
+class Footstep:
+    """One TVR decision: the landing point and what it was computed from."""
+
+    position: NDArray  # (2,) landing point after the step limits, world x-y
+    unclipped: NDArray  # (2,) eq. (26) before the limits
+    clipped: tuple[bool, bool]
+    landing_time: float
+    predicted_com: NDArray  # (2,) CoM position at landing_time (LIP prediction)
+    predicted_vel: NDArray  # (2,) CoM velocity at landing_time
+    target: NDArray  # (2,) x_des at landing_time
+
+
+class TVRPlanner:
+    """Footstep from the CoM state at mid-swing: LIP prediction to landing, eq. (26), limits."""
+
+    def __init__(
+        self,
+        height: float,
+        gravity: float,
+        t_prime: tuple[float, float],
+        kappa: tuple[float, float],
+        limits: StepLimits,
+    ) -> None:
+        self.height = height
+        self.omega = lip_omega(gravity, height)
+        self.t_prime = np.asarray(t_prime, dtype=float)
+        self.kappa = np.asarray(kappa, dtype=float)
+        if self.t_prime.shape != (2,) or self.kappa.shape != (2,):
+            raise ValueError("t_prime and kappa need one value per axis (x, y)")
+        if np.any(self.t_prime <= 0):
+            raise ValueError(f"t_prime must be > 0, got {t_prime}")
+        self.limits = limits
+        # k_d = coth(omega t') / omega per axis, eq. (26)
+        self.k_d = 1.0 / (self.omega * np.tanh(self.omega * self.t_prime))
+
+    @classmethod
+    def from_config(cls, planner_cfg) -> TVRPlanner:
+        """From cfg.planner (services.config.control.Planner)."""
+        lim = planner_cfg.step_limits
+        return cls(
+            planner_cfg.height,
+            planner_cfg.gravity,
+            planner_cfg.t_prime,
+            planner_cfg.kappa,
+            StepLimits(x=tuple(lim.x), lateral=tuple(lim.y)),
+        )
+
+    def raw_footstep(self, com: ArrayLike, vel: ArrayLike, target: ArrayLike) -> NDArray:
+        """Eq. (26) with a target: p = x + xd coth(w t') / w + kappa (x - x_des), per axis."""
+        com, vel, target = (np.asarray(a, dtype=float)[:2] for a in (com, vel, target))
+        return com + self.k_d * vel + self.kappa * (com - target)
+
+    def predict(
+        self, com: ArrayLike, vel: ArrayLike, stance: ArrayLike, horizon: float
+    ) -> tuple[NDArray, NDArray]:
+        """CoM x-y state after `horizon` seconds on the stance foot (exact LIP, eq. 21)."""
+        if horizon < 0:
+            raise ValueError(f"prediction horizon must be >= 0, got {horizon}")
+        com, vel, stance = (np.asarray(a, dtype=float)[:2] for a in (com, vel, stance))
+        return lip_state(com, vel, stance, self.omega, horizon)
+
+    def plan(
+        self,
+        time: float,
+        com: ArrayLike,
+        vel: ArrayLike,
+        stance: ArrayLike,
+        swing_side: str,
+        horizon: float,
+        target: WalkingTarget,
+        heading: float = 0.0,
+    ) -> Footstep:
+        """Predict the CoM to landing (time + horizon), apply eq. (26), then the step limits."""
+        for name, a in (("com", com), ("vel", vel), ("stance", stance)):
+            if not np.all(np.isfinite(np.asarray(a, dtype=float)[:2])):
+                raise ValueError(f"TVR input {name} is not finite: {a}")
+        xc, vc = self.predict(com, vel, stance, horizon)
+        t_land = time + horizon
+        x_des = target.at(t_land)
+        raw = self.raw_footstep(xc, vc, x_des)
+        p, clipped = self.limits.clip(raw, stance, swing_side, heading)
+        return Footstep(p, raw, clipped, t_land, xc, vc, x_des)
+
+    def closed_loop(self, duration: float, axis: int = 0) -> NDArray:
+        """A + B K (eq. 27) of one axis for step time T = duration."""
+        return closed_loop_matrix(
+            self.omega, duration, float(self.t_prime[axis]), float(self.kappa[axis])
+        )
+
+    def eigenvalues(self, duration: float, axis: int = 0) -> NDArray:
+        """|eig(A + B K)| of one axis, sorted descending."""
+        return closed_loop_eigenvalues(
+            self.omega, duration, float(self.t_prime[axis]), float(self.kappa[axis])
+        )

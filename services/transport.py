@@ -1,0 +1,571 @@
+"""Typed, validated pub/sub over Zenoh (or an in-process bus with the same interface).
+
+- `open_session(deployment, service)`: a Zenoh peer session with multicast scouting off and the
+  deployment's explicit listen/connect locators.
+- `ZenohBus` / `LocalBus`: `publisher(topic)`, `subscribe(topic, sink)`, `subscribe_raw(...)`,
+  `declare_token(service)`, `watch_liveliness(cb)`, `close()`. `LocalBus` delivers the same
+  serialized bytes synchronously to in-process subscribers, through the same validation, so a
+  single-process run sees exactly what a multi-process run sees.
+- `Validator`: receive-side checks. A message with a wrong type tag or undecodable payload, a
+  missing header, a NaN/inf anywhere, a stale robot time (periodic topics) or a non-increasing
+  sequence is rejected and counted in `Rejects`, never handed on.
+- Sinks (`LatestSlot`, `BoundedQueue`) are what subscriber callbacks fill: they never block and
+  never call Zenoh; a `wake` callback lets the service loop react at once.
+"""
+
+from __future__ import annotations
+
+import atexit
+import collections
+import contextlib
+import json
+import math
+import threading
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any, Generic, Protocol, TypeVar
+
+from google.protobuf.descriptor import FieldDescriptor
+from google.protobuf.message import DecodeError, Message
+
+from services.config.deployment import Deployment
+from services.keys import Keys, Topic
+
+M = TypeVar("M", bound=Message)
+
+ENCODING_PREFIX = "application/protobuf;"
+REASONS = ("schema", "decode", "nonfinite", "stale", "sequence")
+
+
+def encoding_of(msg_type: type[Message]) -> str:
+    """Zenoh encoding string carrying the protobuf type tag: 'application/protobuf;wblc_hil.Imu'."""
+    return ENCODING_PREFIX + msg_type.DESCRIPTOR.full_name
+
+
+def type_of_encoding(encoding: str) -> str | None:
+    return encoding[len(ENCODING_PREFIX) :] if encoding.startswith(ENCODING_PREFIX) else None
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation
+
+
+def _float_fields(desc) -> tuple[list, list]:
+    """(float fields, message fields) of a descriptor; cached on first use."""
+    cached = _FIELD_CACHE.get(desc.full_name)
+    if cached is None:
+        floats, subs = [], []
+        for f in desc.fields:
+            if f.type in (FieldDescriptor.TYPE_DOUBLE, FieldDescriptor.TYPE_FLOAT):
+                floats.append(f)
+            elif f.type == FieldDescriptor.TYPE_MESSAGE:
+                subs.append(f)
+        cached = (floats, subs)
+        _FIELD_CACHE[desc.full_name] = cached
+    return cached
+
+
+_FIELD_CACHE: dict[str, tuple[list, list]] = {}
+
+
+def _is_repeated(f) -> bool:
+    # protobuf >= 5 has is_repeated; older runtimes only label.
+    return f.is_repeated if hasattr(f, "is_repeated") else f.label == FieldDescriptor.LABEL_REPEATED
+
+
+def first_nonfinite(msg: Message, path: str = "") -> str | None:
+    """Dotted path of the first NaN/inf float in `msg` (recursively), or None if all finite."""
+    floats, subs = _float_fields(msg.DESCRIPTOR)
+    for f in floats:
+        v = getattr(msg, f.name)
+        if _is_repeated(f):
+            if not all(map(math.isfinite, v)):
+                i = next(i for i, x in enumerate(v) if not math.isfinite(x))
+                return f"{path}{f.name}[{i}]"
+        elif not math.isfinite(v):
+            return f"{path}{f.name}"
+    for f in subs:
+        if _is_repeated(f):
+            for i, sub in enumerate(getattr(msg, f.name)):
+                bad = first_nonfinite(sub, f"{path}{f.name}[{i}].")
+                if bad:
+                    return bad
+        elif msg.HasField(f.name):
+            bad = first_nonfinite(getattr(msg, f.name), f"{path}{f.name}.")
+            if bad:
+                return bad
+    return None
+
+
+class Rejects:
+    """Thread-safe counts of rejected messages per (key, reason)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._counts: collections.Counter[tuple[str, str]] = collections.Counter()
+        self.last: str = ""
+
+    def add(self, key: str, reason: str, detail: str = "") -> None:
+        with self._lock:
+            self._counts[(key, reason)] += 1
+            self.last = f"{key}: {reason}{': ' + detail if detail else ''}"
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self._counts.values())
+
+    def by_reason(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        with self._lock:
+            for (_, reason), n in self._counts.items():
+                out[reason] = out.get(reason, 0) + n
+        return out
+
+    def items(self) -> list[tuple[str, str, int]]:
+        with self._lock:
+            return [(k, r, n) for (k, r), n in sorted(self._counts.items())]
+
+
+class RobotClock:
+    """The receiver's robot clock: the newest robot time (ns) of any accepted periodic message,
+    or a time the service sets itself (e.g. the plant's sim time). Monotone."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._now: int | None = None
+
+    def observe(self, stamp_ns: int) -> None:
+        with self._lock:
+            if self._now is None or stamp_ns > self._now:
+                self._now = stamp_ns
+
+    def now_ns(self) -> int | None:
+        return self._now
+
+
+@dataclass
+class Validator:
+    """Receive-side checks for one subscription (issue 5 item 7)."""
+
+    topic: Topic
+    rejects: Rejects
+    clock: RobotClock | None = None
+    max_age_ns: int | None = None  # None: no staleness check (event topics)
+    check_sequence: bool = True
+
+    def __post_init__(self) -> None:
+        self._last: dict[tuple[str, str], tuple[int, int]] = {}  # (key, source) -> (seq, stamp)
+        self._lock = threading.Lock()
+
+    def accept(self, key: str, encoding: str, payload: bytes) -> Message | None:
+        """The decoded message if it passes every check, else None (and the reject is counted)."""
+        tag = type_of_encoding(encoding)
+        if tag != self.topic.type_name:
+            self.rejects.add(key, "schema", f"type tag {tag!r}, expected {self.topic.type_name}")
+            return None
+        msg = self.topic.msg()
+        try:
+            msg.ParseFromString(payload)
+        except (DecodeError, ValueError) as e:
+            self.rejects.add(key, "decode", str(e))
+            return None
+        if "header" in msg.DESCRIPTOR.fields_by_name and (
+            not msg.HasField("header") or msg.header.seq == 0
+        ):
+            self.rejects.add(key, "schema", "missing header or seq 0")
+            return None
+        bad = first_nonfinite(msg)
+        if bad:
+            self.rejects.add(key, "nonfinite", bad)
+            return None
+        if "header" not in msg.DESCRIPTOR.fields_by_name:
+            return msg  # foxglove types: schema + finiteness only
+        h = msg.header
+        if self.max_age_ns is not None and self.clock is not None:
+            now = self.clock.now_ns()
+            if now is not None and now - h.stamp_ns > self.max_age_ns:
+                self.rejects.add(key, "stale", f"stamp {h.stamp_ns} ns, clock {now} ns")
+                return None
+        if self.check_sequence:
+            with self._lock:
+                last = self._last.get((key, h.source))
+                if last is not None and (h.seq <= last[0] or h.stamp_ns < last[1]):
+                    self.rejects.add(
+                        key, "sequence", f"seq {h.seq} stamp {h.stamp_ns} after {last[0]} {last[1]}"
+                    )
+                    return None
+                self._last[(key, h.source)] = (h.seq, h.stamp_ns)
+        if self.topic.periodic and self.clock is not None:
+            self.clock.observe(h.stamp_ns)
+        return msg
+
+
+# ---------------------------------------------------------------------------------------------
+# Sinks: what subscriber callbacks fill. Never block, never call Zenoh.
+
+
+class LatestSlot(Generic[M]):
+    """Holds the newest accepted message; `take()` returns it once, `peek()` keeps it."""
+
+    def __init__(self, wake: Callable[[], None] | None = None) -> None:
+        self._lock = threading.Lock()
+        self._msg: M | None = None
+        self._new = False
+        self._wake = wake
+        self.received = 0
+
+    def put(self, msg: M) -> None:
+        with self._lock:
+            self._msg, self._new = msg, True
+            self.received += 1
+        if self._wake:
+            self._wake()
+
+    def take(self) -> M | None:
+        """The newest message if it arrived since the last take, else None."""
+        with self._lock:
+            if not self._new:
+                return None
+            self._new = False
+            return self._msg
+
+    def peek(self) -> M | None:
+        with self._lock:
+            return self._msg
+
+
+class BoundedQueue(Generic[M]):
+    """FIFO of at most `depth` messages; when full the OLDEST is dropped and counted."""
+
+    def __init__(self, depth: int, wake: Callable[[], None] | None = None) -> None:
+        self._q: collections.deque[M] = collections.deque(maxlen=depth)
+        self._lock = threading.Lock()
+        self._wake = wake
+        self.dropped = 0
+        self.received = 0
+
+    def put(self, msg: M) -> None:
+        with self._lock:
+            if len(self._q) == self._q.maxlen:
+                self.dropped += 1
+            self._q.append(msg)
+            self.received += 1
+        if self._wake:
+            self._wake()
+
+    def get(self) -> M | None:
+        with self._lock:
+            return self._q.popleft() if self._q else None
+
+    def drain(self) -> Iterator[M]:
+        while (m := self.get()) is not None:
+            yield m
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+
+class Sink(Protocol):
+    def put(self, msg: Any) -> None: ...
+
+
+RawCallback = Callable[[str, str, bytes], None]  # (key, encoding, payload)
+
+
+# ---------------------------------------------------------------------------------------------
+# Publishers and buses
+
+
+class TypedPublisher(Generic[M]):
+    """Stamps (robot time, seq, source) and publishes one topic's messages."""
+
+    def __init__(self, topic: Topic, key: str, source: str, put: Callable[[bytes], None]):
+        self.topic, self.key, self.source = topic, key, source
+        self._put = put
+        self.seq = 0
+
+    def publish(self, msg: M, stamp_ns: int) -> None:
+        if not isinstance(msg, self.topic.msg):
+            raise TypeError(f"{self.key} carries {self.topic.type_name}, got {type(msg).__name__}")
+        self.seq += 1
+        h = msg.header
+        h.stamp_ns, h.seq, h.source = int(stamp_ns), self.seq, self.source
+        self._put(msg.SerializeToString())
+
+
+class Bus(Protocol):
+    keys: Keys
+    rejects: Rejects
+    clock: RobotClock
+
+    def publisher(self, topic: Topic) -> TypedPublisher: ...
+    def subscribe(self, topic: Topic, sink: Sink, *, max_age_s: float | None = ...) -> None: ...
+    def subscribe_raw(self, key_expr: str, callback: RawCallback) -> None: ...
+    def put_raw(self, topic: Topic, payload: bytes) -> None: ...
+    def declare_token(self, service: str) -> None: ...
+    def watch_liveliness(self, callback: Callable[[str, bool], None]) -> None: ...
+    def close(self) -> None: ...
+
+
+class _BusBase:
+    """What both buses share: validation set-up and the default age bound."""
+
+    def __init__(self, keys: Keys, source: str, deployment: Deployment):
+        self.keys, self.source, self.deployment = keys, source, deployment
+        self.rejects = Rejects()
+        self.clock = RobotClock()
+        self._closed = False
+
+    def _validator(self, topic: Topic, max_age_s: float | None | object) -> Validator:
+        if max_age_s is _DEFAULT:
+            max_age_s = self.deployment.validation.max_age_s if topic.periodic else None
+        return Validator(
+            topic,
+            self.rejects,
+            self.clock,
+            None if max_age_s is None else round(max_age_s * 1e9),
+            self.deployment.validation.check_sequence,
+        )
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+_DEFAULT: Any = object()
+
+
+def zenoh_config(deployment: Deployment, service: str):
+    """zenoh.Config for one service: peer, explicit locators, scouting as configured."""
+    import zenoh
+
+    z = deployment.zenoh
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(z.mode))
+    c.insert_json5("scouting/multicast/enabled", json.dumps(z.multicast_scouting))
+    c.insert_json5("scouting/gossip/enabled", json.dumps(z.gossip_scouting))
+    c.insert_json5("listen/endpoints", json.dumps(deployment.listen_of(service)))
+    c.insert_json5("connect/endpoints", json.dumps(deployment.connect_of(service)))
+    c.insert_json5("connect/timeout_ms", json.dumps(z.connect_timeout_ms))
+    c.insert_json5("connect/exit_on_failure", "false")
+    return c
+
+
+_OPEN_SESSIONS: set[Any] = set()
+_OPEN_LOCK = threading.Lock()
+
+
+def open_session(deployment: Deployment, service: str):
+    """Open a Zenoh session for `service`; it is also closed at interpreter exit."""
+    import zenoh
+
+    s = zenoh.open(zenoh_config(deployment, service))
+    with _OPEN_LOCK:
+        _OPEN_SESSIONS.add(s)
+    return s
+
+
+def close_session(session) -> None:
+    with _OPEN_LOCK:
+        _OPEN_SESSIONS.discard(session)
+    with contextlib.suppress(Exception):
+        session.close()
+
+
+@atexit.register
+def _close_all_sessions() -> None:  # a process that never closed its session can hang at exit
+    with _OPEN_LOCK:
+        sessions = list(_OPEN_SESSIONS)
+    for s in sessions:
+        close_session(s)
+
+
+class ZenohBus(_BusBase):
+    """The bus over a Zenoh session (one per process)."""
+
+    def __init__(self, deployment: Deployment, keys: Keys, service: str, session=None):
+        super().__init__(keys, service, deployment)
+        self._own_session = session is None
+        self.session = session if session is not None else open_session(deployment, service)
+        self._entities: list[Any] = []
+
+    def publisher(self, topic: Topic) -> TypedPublisher:
+        import zenoh
+
+        key = self.keys.key(topic)
+        pub = self.session.declare_publisher(
+            key,
+            encoding=zenoh.Encoding(encoding_of(topic.msg)),
+            # periodic control-loop streams skip batching; the latest value matters most
+            express=topic.periodic,
+            priority=zenoh.Priority.REAL_TIME if topic.periodic else zenoh.Priority.DATA,
+        )
+        self._entities.append(pub)
+        return TypedPublisher(topic, key, self.source, lambda b: None if self._closed else pub.put(b))
+
+    def put_raw(self, topic: Topic, payload: bytes) -> None:
+        """Publish bytes under a topic's key and type tag, unchecked (tests of bad input)."""
+        import zenoh
+
+        self.session.put(self.keys.key(topic), payload, encoding=zenoh.Encoding(encoding_of(topic.msg)))
+
+    def put_raw_encoded(self, topic: Topic, payload: bytes, encoding: str) -> None:
+        import zenoh
+
+        self.session.put(self.keys.key(topic), payload, encoding=zenoh.Encoding(encoding))
+
+    def subscribe(self, topic: Topic, sink: Sink, *, max_age_s: float | None = _DEFAULT) -> None:
+        v = self._validator(topic, max_age_s)
+
+        def on_sample(sample) -> None:
+            if self._closed:
+                return
+            msg = v.accept(str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes())
+            if msg is not None:
+                sink.put(msg)
+
+        self._entities.append(self.session.declare_subscriber(self.keys.key(topic), on_sample))
+
+    def subscribe_raw(self, key_expr: str, callback: RawCallback) -> None:
+        def on_sample(sample) -> None:
+            if not self._closed:
+                callback(str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes())
+
+        self._entities.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def declare_token(self, service: str) -> None:
+        self._entities.append(self.session.liveliness().declare_token(self.keys.liveliness(service)))
+
+    def watch_liveliness(self, callback: Callable[[str, bool], None]) -> None:
+        import zenoh
+
+        def on_sample(sample) -> None:
+            if not self._closed:
+                name = self.keys.service_of_liveliness(str(sample.key_expr))
+                callback(name, sample.kind == zenoh.SampleKind.PUT)
+
+        self._entities.append(
+            self.session.liveliness().declare_subscriber(
+                self.keys.liveliness_any(), on_sample, history=True
+            )
+        )
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for e in reversed(self._entities):
+            with contextlib.suppress(Exception):
+                e.undeclare()
+        self._entities.clear()
+        if self._own_session:
+            close_session(self.session)
+
+
+def _key_matches(pattern: str, key: str) -> bool:
+    """Zenoh key-expression match of a concrete key against `*` / `**` patterns."""
+    p, k = pattern.split("/"), key.split("/")
+
+    def m(i: int, j: int) -> bool:
+        if i == len(p):
+            return j == len(k)
+        if p[i] == "**":
+            return any(m(i + 1, jj) for jj in range(j, len(k) + 1))
+        return j < len(k) and (p[i] == "*" or p[i] == k[j]) and m(i + 1, j + 1)
+
+    return m(0, 0)
+
+
+class LocalHub:
+    """The in-process 'network' that LocalBus endpoints share (single-process mode)."""
+
+    def __init__(self) -> None:
+        self._subs: list[tuple[str, RawCallback]] = []
+        self._alive: dict[str, int] = {}
+        self._watchers: list[Callable[[str, bool], None]] = []
+        self._lock = threading.RLock()
+
+    def put(self, key: str, encoding: str, payload: bytes) -> None:
+        with self._lock:
+            subs = list(self._subs)
+        for pattern, cb in subs:
+            if _key_matches(pattern, key):
+                cb(key, encoding, payload)
+
+    def subscribe(self, pattern: str, cb: RawCallback) -> Callable[[], None]:
+        entry = (pattern, cb)
+        with self._lock:
+            self._subs.append(entry)
+        return lambda: self._remove(entry)
+
+    def _remove(self, entry) -> None:
+        with self._lock, contextlib.suppress(ValueError):
+            self._subs.remove(entry)
+
+    def token(self, name: str, alive: bool) -> None:
+        with self._lock:
+            n = self._alive.get(name, 0) + (1 if alive else -1)
+            self._alive[name] = n
+            changed = (n == 1 and alive) or (n == 0 and not alive)
+            watchers = list(self._watchers)
+        if changed:
+            for w in watchers:
+                w(name, alive)
+
+    def watch(self, cb: Callable[[str, bool], None]) -> None:
+        with self._lock:
+            self._watchers.append(cb)
+            alive = [n for n, c in self._alive.items() if c > 0]
+        for n in alive:  # history, as zenoh's liveliness subscriber gives
+            cb(n, True)
+
+
+class LocalBus(_BusBase):
+    """In-process bus: the same interface and checks as ZenohBus, synchronous delivery."""
+
+    def __init__(self, hub: LocalHub, deployment: Deployment, keys: Keys, service: str):
+        super().__init__(keys, service, deployment)
+        self.hub = hub
+        self._undo: list[Callable[[], None]] = []
+
+    def publisher(self, topic: Topic) -> TypedPublisher:
+        key, enc = self.keys.key(topic), encoding_of(topic.msg)
+        return TypedPublisher(
+            topic, key, self.source, lambda b: None if self._closed else self.hub.put(key, enc, b)
+        )
+
+    def put_raw(self, topic: Topic, payload: bytes) -> None:
+        self.hub.put(self.keys.key(topic), encoding_of(topic.msg), payload)
+
+    def put_raw_encoded(self, topic: Topic, payload: bytes, encoding: str) -> None:
+        self.hub.put(self.keys.key(topic), encoding, payload)
+
+    def subscribe(self, topic: Topic, sink: Sink, *, max_age_s: float | None = _DEFAULT) -> None:
+        v = self._validator(topic, max_age_s)
+
+        def on_raw(key: str, encoding: str, payload: bytes) -> None:
+            if not self._closed and (msg := v.accept(key, encoding, payload)) is not None:
+                sink.put(msg)
+
+        self._undo.append(self.hub.subscribe(self.keys.key(topic), on_raw))
+
+    def subscribe_raw(self, key_expr: str, callback: RawCallback) -> None:
+        self._undo.append(self.hub.subscribe(key_expr, callback))
+
+    def declare_token(self, service: str) -> None:
+        self.hub.token(service, True)
+        self._undo.append(lambda: self.hub.token(service, False))
+
+    def watch_liveliness(self, callback: Callable[[str, bool], None]) -> None:
+        self.hub.watch(callback)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for undo in reversed(self._undo):
+            undo()
+        self._undo.clear()

@@ -1,0 +1,98 @@
+"""Contact models of DynWBC: the friction constraint U F >= 0 (eq. 12) and normal row S (eq. 13).
+
+- `PointContact`: a 3-D point force (passive-ankle feet: Mercury, DRACO), friction pyramid.
+- `SurfaceContact`: a rectangular foot with a 6-D wrench (humanoids), contact wrench cone (CWC)
+  in closed form after Caron, Pham and Nakamura, "Stability of surface contacts for humanoid
+  robots" (RSS 2015): the set of wrenches produced by four corner forces in friction pyramids.
+
+Both express forces in the contact frame, z along the surface normal. For a flat floor and a
+world-aligned frame (what the passive-ankle point contacts use) that frame is the world.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class PointContact:
+    """3-D point contact: F = (fx, fy, fz). U (5 x 3) and S (1 x 3), U F >= 0, S F <= Fz_max.
+
+    Rows of U: fz >= 0 and the four pyramid faces mu fz -/+ fx >= 0, mu fz -/+ fy >= 0.
+    (Bouyarmane et al. 2018, the paper's reference for eq. 12.)
+    """
+
+    dim = 3
+
+    def __init__(self, mu: float):
+        if not mu > 0:
+            raise ValueError(f"friction coefficient must be > 0, got {mu}")
+        self.mu = float(mu)
+        self.U = np.array(
+            [
+                [0.0, 0.0, 1.0],
+                [1.0, 0.0, mu],
+                [-1.0, 0.0, mu],
+                [0.0, 1.0, mu],
+                [0.0, -1.0, mu],
+            ]
+        )
+        self.S = np.array([[0.0, 0.0, 1.0]])
+        self.normal_row = 0  # U's row equal to S: one two-sided row 0 <= fz <= Fz_max in the QP
+
+
+class SurfaceContact:
+    """Rectangular surface contact: wrench w = (fx, fy, fz, tx, ty, tz) about the rectangle's
+    centre, in its frame. Half-length `X` along x, half-width `Y` along y.
+
+    U (17 x 6), U w >= 0, the CWC of Caron et al. (2015), eq. (15)-(16) there:
+      fz >= 0;  |fx| <= mu fz,  |fy| <= mu fz;  |tx| <= Y fz,  |ty| <= X fz;
+      tz_min <= tz <= tz_max with
+      tz_min = -mu (X + Y) fz + |Y fx - mu tx| + |X fy - mu ty|,
+      tz_max =  mu (X + Y) fz - |Y fx + mu tx| - |X fy + mu ty|,
+    each absolute value expanded into its two sign cases (8 rows for tz).
+    """
+
+    dim = 6
+
+    def __init__(self, mu: float, half_length: float, half_width: float):
+        if not (mu > 0 and half_length > 0 and half_width > 0):
+            raise ValueError(
+                f"need mu, half_length, half_width > 0, got {mu}, {half_length}, {half_width}"
+            )
+        self.mu, self.X, self.Y = float(mu), float(half_length), float(half_width)
+        m, X, Y = self.mu, self.X, self.Y
+        rows = [
+            [0, 0, 1, 0, 0, 0],
+            [-1, 0, m, 0, 0, 0],
+            [1, 0, m, 0, 0, 0],
+            [0, -1, m, 0, 0, 0],
+            [0, 1, m, 0, 0, 0],
+            [0, 0, Y, -1, 0, 0],
+            [0, 0, Y, 1, 0, 0],
+            [0, 0, X, 0, -1, 0],
+            [0, 0, X, 0, 1, 0],
+        ]
+        # tz <= tz_max: mu(X+Y) fz - s1 (Y fx + mu tx) - s2 (X fy + mu ty) - tz >= 0, s1, s2 = +/-1
+        # tz >= tz_min: mu(X+Y) fz - s1 (Y fx - mu tx) - s2 (X fy - mu ty) + tz >= 0
+        for s1 in (1.0, -1.0):
+            for s2 in (1.0, -1.0):
+                rows.append([-s1 * Y, -s2 * X, m * (X + Y), -s1 * m, -s2 * m, -1.0])
+                rows.append([-s1 * Y, -s2 * X, m * (X + Y), s1 * m, s2 * m, 1.0])
+        self.U = np.array(rows, dtype=float)
+        self.S = np.array([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
+        self.normal_row = 0
+
+    def corners(self) -> np.ndarray:
+        """The rectangle's vertices in its frame (4 x 3), for the generator form of the cone."""
+        X, Y = self.X, self.Y
+        return np.array([[X, Y, 0], [X, -Y, 0], [-X, -Y, 0], [-X, Y, 0]], dtype=float)
+
+    def corner_wrench_map(self) -> np.ndarray:
+        """6 x 12 map from the four corner forces (stacked) to the wrench about the centre."""
+        W = np.zeros((6, 12))
+        for i, p in enumerate(self.corners()):
+            W[:3, 3 * i : 3 * i + 3] = np.eye(3)
+            W[3:, 3 * i : 3 * i + 3] = np.array(
+                [[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]]
+            )
+        return W

@@ -1,0 +1,351 @@
+"""A small dense-QP interface with interchangeable backends (piqp default; daqp, quadprog, proxsuite).
+
+Problem (all backends):
+
+    min_x 1/2 x'Px + c'x   s.t.   A x = b,   l <= G x <= u,   xl <= x <= xu
+
+Infinite entries of l, u, xl, xu mean "no bound". Multipliers are returned in one convention,
+whatever the backend, so the KKT conditions read
+
+    P x + c + A'y + G'z + zb = 0,   z_i >= 0 where row i is at its upper bound,
+                                    z_i <= 0 where it is at its lower bound, 0 if inactive,
+
+and `kkt_residuals` checks them independently of the solver.
+
+`DenseQP` is allocated once (Fortran order, as piqp wants) and refilled in place every tick.
+Solvers set up once and `update` when the dimensions are unchanged.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+SOLVERS = ("piqp", "daqp", "quadprog", "proxsuite")
+
+
+class QPError(RuntimeError):
+    """The QP could not be solved (status other than optimal)."""
+
+
+@dataclass
+class DenseQP:
+    """Preallocated QP data. Fill the arrays in place; shapes never change."""
+
+    n: int
+    n_eq: int
+    n_in: int
+    P: np.ndarray = field(init=False)
+    c: np.ndarray = field(init=False)
+    A: np.ndarray = field(init=False)
+    b: np.ndarray = field(init=False)
+    G: np.ndarray = field(init=False)
+    l: np.ndarray = field(init=False)  # noqa: E741 - the standard name
+    u: np.ndarray = field(init=False)
+    xl: np.ndarray = field(init=False)
+    xu: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.P = np.zeros((self.n, self.n), order="F")
+        self.c = np.zeros(self.n)
+        self.A = np.zeros((self.n_eq, self.n), order="F")
+        self.b = np.zeros(self.n_eq)
+        self.G = np.zeros((self.n_in, self.n), order="F")
+        self.l = np.full(self.n_in, -np.inf)
+        self.u = np.full(self.n_in, np.inf)
+        self.xl = np.full(self.n, -np.inf)
+        self.xu = np.full(self.n, np.inf)
+
+    @property
+    def has_bounds(self) -> bool:
+        return bool(np.isfinite(self.xl).any() or np.isfinite(self.xu).any())
+
+
+@dataclass
+class QPResult:
+    x: np.ndarray
+    y: np.ndarray  # equality multipliers
+    z: np.ndarray  # G-row multipliers (+ upper, - lower)
+    zb: np.ndarray  # bound multipliers (+ upper, - lower)
+    ok: bool
+    status: str
+    iterations: int
+    solve_time_us: float  # wall time of the backend call, measured here
+
+
+def primal_residuals(qp: DenseQP, x: np.ndarray) -> dict[str, float]:
+    """Infinity norms of the equality residual and of the inequality/bound violation."""
+    gx = qp.G @ x
+    viol = max(
+        (qp.l - gx).max(initial=0.0),
+        (gx - qp.u).max(initial=0.0),
+        (qp.xl - x).max(initial=0.0),
+        (x - qp.xu).max(initial=0.0),
+    )
+    return {"equality": float(np.abs(qp.A @ x - qp.b).max(initial=0.0)), "inequality": float(viol)}
+
+
+def kkt_residuals(qp: DenseQP, r: QPResult) -> dict[str, float]:
+    """Infinity-norm KKT residuals of a solution, computed from the QP data alone."""
+    x = r.x
+    stat = qp.P @ x + qp.c + qp.A.T @ r.y + qp.G.T @ r.z + r.zb
+    gx = qp.G @ x
+    eq = qp.A @ x - qp.b
+    viol = np.concatenate(
+        [np.maximum(qp.l - gx, 0), np.maximum(gx - qp.u, 0)]
+        + [np.maximum(qp.xl - x, 0), np.maximum(x - qp.xu, 0)]
+    )
+    # complementarity: z+ * (u - Gx), z- * (Gx - l), infinite sides have zero multipliers
+    zp, zm = np.maximum(r.z, 0), np.maximum(-r.z, 0)
+    bp, bm = np.maximum(r.zb, 0), np.maximum(-r.zb, 0)
+
+    def comp(mult, gap):
+        gap = np.where(np.isfinite(gap), gap, 0.0)
+        return np.abs(mult * gap).max(initial=0.0)
+
+    return {
+        "stationarity": float(np.abs(stat).max(initial=0.0)),
+        "equality": float(np.abs(eq).max(initial=0.0)),
+        "inequality": float(viol.max(initial=0.0)),
+        "complementarity": float(
+            max(comp(zp, qp.u - gx), comp(zm, gx - qp.l), comp(bp, qp.xu - x), comp(bm, x - qp.xl))
+        ),
+    }
+
+
+class QPSolver:
+    """Backend interface: `solve(qp)` returns a `QPResult` in the convention above."""
+
+    name = ""
+
+    def __init__(self, tolerance: float = 1e-8, max_iter: int = 200):
+        self.tolerance = tolerance
+        self.max_iter = max_iter
+
+    def solve(self, qp: DenseQP) -> QPResult:
+        raise NotImplementedError
+
+
+class PiqpSolver(QPSolver):
+    """piqp 0.7 DenseSolver (proximal interior point). Setup once, `update` afterwards."""
+
+    name = "piqp"
+
+    def __init__(self, tolerance: float = 1e-8, max_iter: int = 200):
+        super().__init__(tolerance, max_iter)
+        import piqp
+
+        self._piqp = piqp
+        self._solver = None
+        self._shape: tuple[int, int, int, bool] | None = None
+
+    def _new(self):
+        s = self._piqp.DenseSolver()
+        s.settings.eps_abs = self.tolerance
+        s.settings.eps_rel = 0.0
+        s.settings.max_iter = self.max_iter
+        s.settings.verbose = False
+        s.settings.compute_timings = False
+        return s
+
+    def solve(self, qp: DenseQP) -> QPResult:
+        shape = (qp.n, qp.n_eq, qp.n_in, qp.has_bounds)
+        xl, xu = (qp.xl, qp.xu) if shape[3] else (None, None)
+        t0 = time.perf_counter()
+        if self._solver is None or shape != self._shape:
+            self._solver = self._new()
+            self._solver.setup(qp.P, qp.c, qp.A, qp.b, qp.G, qp.l, qp.u, xl, xu)
+            self._shape = shape
+        else:
+            self._solver.update(qp.P, qp.c, qp.A, qp.b, qp.G, qp.l, qp.u, xl, xu)
+        status = self._solver.solve()
+        dt = (time.perf_counter() - t0) * 1e6
+        res = self._solver.result
+        zb = res.z_bu - res.z_bl if shape[3] else np.zeros(qp.n)
+        return QPResult(
+            x=res.x.copy(),
+            y=res.y.copy(),
+            z=res.z_u - res.z_l,
+            zb=zb,
+            ok=status == self._piqp.PIQP_SOLVED,
+            status=str(status).split(".")[-1],
+            iterations=int(res.info.iter),
+            solve_time_us=dt,
+        )
+
+
+class DaqpSolver(QPSolver):
+    """daqp (dual active set). Equalities as sense-5 rows; bounds as its simple bounds."""
+
+    name = "daqp"
+
+    def __init__(self, tolerance: float = 1e-8, max_iter: int = 200):
+        super().__init__(tolerance, max_iter)
+        import daqp
+
+        self._daqp = daqp
+        self._buf: dict | None = None
+
+    def solve(self, qp: DenseQP) -> QPResult:
+        nb = qp.n if qp.has_bounds else 0
+        m = qp.n_eq + qp.n_in
+        if self._buf is None or self._buf["key"] != (qp.n, qp.n_eq, qp.n_in, nb):
+            sense = np.zeros(nb + m, dtype=np.int32)
+            sense[nb : nb + qp.n_eq] = 5
+            self._buf = {
+                "key": (qp.n, qp.n_eq, qp.n_in, nb),
+                "A": np.zeros((m, qp.n)),
+                "bu": np.zeros(nb + m),
+                "bl": np.zeros(nb + m),
+                "sense": sense,
+            }
+        B = self._buf
+        A, bu, bl = B["A"], B["bu"], B["bl"]
+        A[: qp.n_eq] = qp.A
+        A[qp.n_eq :] = qp.G
+        if nb:
+            bu[:nb], bl[:nb] = qp.xu, qp.xl
+        bu[nb : nb + qp.n_eq] = qp.b
+        bl[nb : nb + qp.n_eq] = qp.b
+        bu[nb + qp.n_eq :] = qp.u
+        bl[nb + qp.n_eq :] = qp.l
+        # daqp's own "infinity" is 1e30; it treats larger bounds as absent.
+        np.clip(bu, -1e30, 1e30, out=bu)
+        np.clip(bl, -1e30, 1e30, out=bl)
+        t0 = time.perf_counter()
+        x, _, flag, info = self._daqp.solve(
+            np.ascontiguousarray(qp.P),
+            qp.c,
+            A,
+            bu,
+            bl,
+            B["sense"].copy(),  # daqp writes the final active set into `sense`
+            primal_tol=self.tolerance,
+            dual_tol=self.tolerance,
+            iter_limit=max(self.max_iter, 1000),
+        )
+        dt = (time.perf_counter() - t0) * 1e6
+        lam = np.asarray(info["lam"])
+        return QPResult(
+            x=np.asarray(x),
+            y=lam[nb : nb + qp.n_eq].copy(),
+            z=lam[nb + qp.n_eq :].copy(),
+            zb=lam[:nb].copy() if nb else np.zeros(qp.n),
+            ok=flag == 1,
+            status=f"exitflag {flag}",
+            iterations=int(info["iterations"]),
+            solve_time_us=dt,
+        )
+
+
+class QuadprogSolver(QPSolver):
+    """quadprog (Goldfarb-Idnani dual active set). Exact at convergence: no tolerance to set."""
+
+    name = "quadprog"
+
+    def __init__(self, tolerance: float = 1e-8, max_iter: int = 200):
+        super().__init__(tolerance, max_iter)
+        import quadprog
+
+        self._qp = quadprog
+
+    def solve(self, qp: DenseQP) -> QPResult:
+        # C'x >= b form: equalities first, then -G x >= -u, G x >= l, bounds the same way.
+        fu, fl = np.isfinite(qp.u), np.isfinite(qp.l)
+        bu, bl = np.isfinite(qp.xu), np.isfinite(qp.xl)
+        eye = np.eye(qp.n)
+        C = np.vstack([qp.A, -qp.G[fu], qp.G[fl], -eye[bu], eye[bl]]).T
+        rhs = np.concatenate([qp.b, -qp.u[fu], qp.l[fl], -qp.xu[bu], qp.xl[bl]])
+        t0 = time.perf_counter()
+        try:
+            x, _, _, iters, lam, _ = self._qp.solve_qp(
+                np.ascontiguousarray(qp.P), -qp.c, C, rhs, qp.n_eq
+            )
+            ok, status = True, "solved"
+        except ValueError as e:  # quadprog raises on infeasible / non-PD problems
+            dt = (time.perf_counter() - t0) * 1e6
+            z0 = np.zeros
+            return QPResult(
+                z0(qp.n), z0(qp.n_eq), z0(qp.n_in), z0(qp.n), False, str(e), 0, dt
+            )
+        dt = (time.perf_counter() - t0) * 1e6
+        # KKT of quadprog: P x + c - C lam = 0, lam >= 0 on inequalities.
+        k = qp.n_eq
+        y = -lam[:k]
+        z = np.zeros(qp.n_in)
+        z[fu] += lam[k : k + fu.sum()]
+        k += fu.sum()
+        z[fl] -= lam[k : k + fl.sum()]
+        k += fl.sum()
+        zb = np.zeros(qp.n)
+        zb[bu] += lam[k : k + bu.sum()]
+        k += bu.sum()
+        zb[bl] -= lam[k : k + bl.sum()]
+        return QPResult(np.asarray(x), y, z, zb, ok, status, int(iters[0]), dt)
+
+
+class ProxsuiteSolver(QPSolver):
+    """proxsuite ProxQP dense (augmented Lagrangian), warm-started from the previous tick."""
+
+    name = "proxsuite"
+
+    def __init__(self, tolerance: float = 1e-8, max_iter: int = 200):
+        super().__init__(tolerance, max_iter)
+        import proxsuite
+
+        self._px = proxsuite.proxqp
+        self._solver = None
+        self._shape: tuple[int, int, int] | None = None
+
+    def solve(self, qp: DenseQP) -> QPResult:
+        shape = (qp.n, qp.n_eq, qp.n_in)
+        # proxsuite wants finite bounds; 1e20 is its customary "infinity".
+        lo, hi = np.maximum(qp.l, -1e20), np.minimum(qp.u, 1e20)
+        xl, xu = np.maximum(qp.xl, -1e20), np.minimum(qp.xu, 1e20)
+        P, A, G = (np.ascontiguousarray(M) for M in (qp.P, qp.A, qp.G))
+        t0 = time.perf_counter()
+        if self._solver is None or shape != self._shape:
+            s = self._px.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
+            s.settings.eps_abs = self.tolerance
+            s.settings.eps_rel = 0.0
+            s.settings.max_iter = max(self.max_iter, 1000)
+            s.settings.verbose = False
+            s.settings.initial_guess = self._px.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            s.init(P, qp.c, A, qp.b, G, lo, hi, xl, xu)
+            self._solver, self._shape = s, shape
+        else:
+            self._solver.update(P, qp.c, A, qp.b, G, lo, hi, xl, xu)
+        self._solver.solve()
+        dt = (time.perf_counter() - t0) * 1e6
+        r = self._solver.results
+        z = np.asarray(r.z)
+        ok = r.info.status == self._px.QPSolverOutput.PROXQP_SOLVED
+        return QPResult(
+            x=np.asarray(r.x).copy(),
+            y=np.asarray(r.y).copy(),
+            z=z[: qp.n_in].copy(),
+            zb=z[qp.n_in :].copy(),
+            ok=bool(ok),
+            status=str(r.info.status).split(".")[-1],
+            iterations=int(r.info.iter),
+            solve_time_us=dt,
+        )
+
+
+_BACKENDS: dict[str, type[QPSolver]] = {
+    "piqp": PiqpSolver,
+    "daqp": DaqpSolver,
+    "quadprog": QuadprogSolver,
+    "proxsuite": ProxsuiteSolver,
+}
+
+
+def make_solver(name: str, tolerance: float = 1e-8, max_iter: int = 200) -> QPSolver:
+    """A backend by name (one of `SOLVERS`)."""
+    try:
+        cls = _BACKENDS[name]
+    except KeyError:
+        raise ValueError(f"unknown QP solver '{name}', expected one of {SOLVERS}") from None
+    return cls(tolerance, max_iter)

@@ -1,0 +1,144 @@
+"""The MuJoCo plant: SEA statics, a drop onto the floor, disturbances as momentum."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from firmware_sim.plant import ForceWindow, Plant, ball_impulse
+from services.config import RobotConfig, load_robot
+
+
+def _frictionless(robot: str) -> RobotConfig:
+    cfg = load_robot(robot)
+    acts = {k: {"coulomb_friction": 0.0} for k in cfg.body.actuators}
+    return load_robot(robot, {"body": {"actuators": acts}})
+
+
+@pytest.mark.parametrize("robot", ["mercury", "draco"])
+def test_static_sea_deflection_is_tau_over_ks(robot: str) -> None:
+    """Base held, feet in the air, motors held by the board PD, a known torque applied to
+    each link: at rest every spring deflects by motor torque / k_s (the basis of eq. 20).
+
+    Coulomb friction is zeroed: with stiction the motor may rest anywhere within
+    +/- f_c of balance, which is real but not the spring law under test.
+    """
+    cfg = _frictionless(robot)
+    plant = Plant(cfg)
+    plant.reset(clearance=0.2)
+    plant.set_support(True)
+    acts = [cfg.actuator_of(n) for n in plant.joint_names]
+    kp = np.array([a.kp for a in acts])
+    kd = np.array([a.kd for a in acts])
+    ks = np.array([a.spring_stiffness for a in acts])
+    q0 = plant.motor_position()
+    lim = plant.torque_limits
+    load = 0.1 * np.minimum(-lim[:, 0], lim[:, 1]) * np.sign(np.arange(len(q0)) % 2 - 0.5)
+    plant.data.qfrc_applied[plant._vj] = load
+    z = np.zeros_like(q0)
+    for _ in range(int(4.0 / plant.dt)):
+        plant.set_motor_command(q0, z, kp, kd, z)
+        plant.step()
+    assert np.max(np.abs(plant.joint_velocity())) < 1e-3, "not at rest"
+    tau = plant.motor_torque()
+    deflection = plant.motor_position() - plant.joint_position()
+    assert np.all(np.abs(tau) > 0.4), "test needs a load on every joint"
+    np.testing.assert_allclose(deflection, tau / ks, rtol=0.01)
+
+
+def test_unactuated_drop_comes_to_rest(mercury: RobotConfig) -> None:
+    """Dropped from 0.3 m with zero motor torque: no NaN, floor penetration under 5 mm,
+    total energy never above its initial value, and at rest after 4 s."""
+    plant = Plant(mercury)
+    plant.reset(clearance=0.3)
+    m, d = plant.model, plant.data
+    m.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
+    plant.set_motor_torque(np.zeros(len(plant.joint_names)))
+    mujoco.mj_forward(m, d)
+    e0 = d.energy.sum()
+    worst_pen, max_energy = 0.0, -np.inf
+    for _ in range(int(4.0 / plant.dt)):
+        plant.step()
+        assert np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
+        if d.ncon:
+            worst_pen = min(worst_pen, min(d.contact[i].dist for i in range(d.ncon)))
+        max_energy = max(max_energy, d.energy.sum())
+    assert -worst_pen < 0.005, f"interpenetration {-worst_pen * 1000:.2f} mm"
+    assert max_energy <= e0 + 1e-6 * abs(e0) + 1e-6, f"energy gain {max_energy - e0:.3g} J"
+    assert np.abs(d.qvel).max() < 0.05, "not at rest"
+
+
+def _floating(cfg: RobotConfig) -> Plant:
+    """Plant in zero gravity, far above the floor: momentum is conserved but for our inputs."""
+    plant = Plant(cfg)
+    plant.reset(clearance=5.0)
+    plant.model.opt.gravity[:] = 0.0
+    plant.set_motor_torque(np.zeros(len(plant.joint_names)))
+    return plant
+
+
+def _linear_momentum(plant: Plant) -> np.ndarray:
+    mujoco.mj_forward(plant.model, plant.data)
+    mujoco.mj_subtreeVel(plant.model, plant.data)
+    b = plant.base_body
+    return plant.model.body_subtreemass[b] * plant.data.subtree_linvel[b]
+
+
+def test_ball_impulse_sets_momentum(mercury: RobotConfig) -> None:
+    """Paper Fig. 10: 0.32 kg at 9 m/s; the robot's momentum changes by exactly the impulse
+    wherever on the body it lands."""
+    plant = _floating(mercury)
+    p = ball_impulse(0.32, 9.0, [0, 1, 0], restitution=0.5)
+    assert p == pytest.approx([0, 0.32 * 9 * 1.5, 0])
+    plant.apply_impulse(mercury.body.base.name, p, point=np.array([0.0, -0.1, 0.3]))
+    np.testing.assert_allclose(_linear_momentum(plant), p, atol=1e-9)
+
+
+def test_force_window_delivers_force_times_duration(mercury: RobotConfig) -> None:
+    plant = _floating(mercury)
+    f = np.array([20.0, -10.0, 0.0])
+    plant.add_force(ForceWindow(mercury.body.base.name, f, start=0.01, duration=0.1))
+    for _ in range(int(0.3 / plant.dt)):
+        plant.step()
+    np.testing.assert_allclose(_linear_momentum(plant), f * 0.1, rtol=1e-3, atol=1e-4)
+
+
+def test_motor_command_refuses_bad_input(mercury: RobotConfig) -> None:
+    plant = Plant(mercury)
+    n = len(plant.joint_names)
+    z = np.zeros(n)
+    bad = z.copy()
+    bad[2] = np.nan
+    before = plant.data.ctrl.copy()
+    with pytest.raises(ValueError, match=r"non-finite.*tau_ff"):
+        plant.set_motor_command(z, z, z, z, bad)
+    with pytest.raises(ValueError, match="negative gains"):
+        plant.set_motor_command(z, z, -np.ones(n), z, z)
+    with pytest.raises(ValueError, match="shape"):
+        plant.set_motor_command(z[:3], z, z, z, z)
+    np.testing.assert_array_equal(plant.data.ctrl, before)
+
+
+def test_torque_limit_is_enforced(mercury: RobotConfig) -> None:
+    plant = Plant(mercury)
+    n = len(plant.joint_names)
+    plant.set_motor_torque(np.full(n, 1e4))
+    plant.step()
+    np.testing.assert_allclose(plant.motor_torque(), plant.torque_limits[:, 1])
+
+
+def test_blocks_terrain_is_seeded_and_bounded(mercury: RobotConfig) -> None:
+    from services.config.robot import Terrain
+
+    t = Terrain(kind="blocks", height_variation=0.025, friction=0.4, seed=3)
+    a, b = Plant(mercury, terrain=t), Plant(mercury, terrain=t)
+    assert a.xml == b.xml
+    m = a.model
+    blocks = [g for g in range(m.ngeom) if (m.geom(g).name or "").startswith("block_")]
+    assert len(blocks) > 10
+    heights = [2 * m.geom_size[g][2] for g in blocks]
+    assert max(heights) <= 0.025 and min(heights) > 0
+    assert all(m.geom_friction[g][0] == pytest.approx(0.4) for g in blocks)
+    other = Plant(mercury, terrain=t.model_copy(update={"seed": 4}))
+    assert other.xml != a.xml
