@@ -9,7 +9,9 @@ since its last fresh reply); its old value is never reported as new.
 Freshness uses the SEA frame's counter (frames the board answered, mod 256): the reply and
 the SEA frame that follow a command are accepted only if the counter equals the number of
 frames this bridge sent to that board, so a late answer to an earlier tick is recognised and
-dropped. A plain MIT board (no sea_id) has no counter: its first reply after a send is taken.
+dropped. After a lost frame the board's counter stays behind: a tick that ends with only a
+mismatched answer adopts the board's counter (that tick stale, the next one fresh). A plain
+MIT board (no sea_id) has no counter: its first reply after a send is taken.
 
 Spring-deflection compensation, eq. (20), is applied here and only here (`motor_setpoint`):
 the joint command carries the joint-side q_j^d from KinWBC, the wire carries the motor
@@ -119,6 +121,8 @@ class Bridge:
         self._n_sent = np.zeros(n, dtype=np.int64)  # frames sent per board (counter check)
         self._awaiting = np.zeros(n, dtype=bool)
         self._pending: list = [None] * n  # reply waiting for its SEA frame
+        self._offset = np.zeros(n, dtype=np.int64)  # board counter - frames sent (lost frames)
+        self._seen: list[int | None] = [None] * n  # a mismatched counter seen this tick
         self.state = JointState(
             tick=0,
             fresh=np.zeros(n, dtype=bool),
@@ -257,8 +261,12 @@ class Bridge:
 
     def _on_sea(self, i: int, sea) -> None:
         reply, self._pending[i] = self._pending[i], None
-        if reply is None or not self._awaiting[i] or sea.counter != self._n_sent[i] & 0xFF:
+        if reply is None or not self._awaiting[i]:
             self.counters.late += 1
+            return
+        if sea.counter != (self._n_sent[i] + self._offset[i]) & 0xFF:
+            self.counters.late += 1
+            self._seen[i] = sea.counter
             return
         self._accept(i, reply, sea)
 
@@ -299,9 +307,13 @@ class Bridge:
         s.fresh[:] = False
         s.age[s.age >= 0] += 1
         self._awaiting[:] = False
+        self._seen = [None] * len(self.joints)
         self.counters.ticks += 1
 
     def _finish_tick(self) -> JointState:
+        for i, seen in enumerate(self._seen):
+            if seen is not None and self._awaiting[i]:  # only an out-of-step answer: resync
+                self._offset[i] = (seen - self._n_sent[i]) & 0xFF
         self.counters.stale += int((~self.state.fresh).sum())
         s = self.state
         return JointState(

@@ -13,7 +13,7 @@ body:
     inertial: {mass: 9.67, com: [0.0, 0.0, 0.15], inertia: [0.145, 0.105, 0.105]}
     boxes:
       - {half_size: [0.1, 0.15, 0.15], pos: [0.0, 0.0, 0.17]}
-    base_point: [0.0, 0.0, 0.0]
+    base_point: [0.024, 0.0, -0.225]  # the standing CoM (paper 6.3)
     imu_pos: [0.0, 0.0, 0.1]
     mocap_leds: [[0.08, 0.1, 0.3], [0.08, -0.1, 0.3], [-0.08, 0.0, 0.32]]
   leg:

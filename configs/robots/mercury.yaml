@@ -11,7 +11,9 @@ body:
     inertial: {mass: 9.0, com: [-0.01, 0.0, 0.22524], inertia: [0.3006, 0.2384, 0.0969]}
     boxes:
       - {half_size: [0.08, 0.13, 0.16], pos: [-0.01, 0.0, 0.22]}
-    base_point: [0.0, 0.0, 0.0]      # paper 6.3: the torso point used as CoM stand-in
+    # Paper 6.3: the torso point used as CoM stand-in, chosen (as the authors did
+    # empirically) where the CoM sits in the standing pose: 2 cm ahead, 1.2 cm below.
+    base_point: [0.02, 0.0, -0.012]
     imu_pos: [-0.02, -0.07, 0.22]
     mocap_leds: [[0.06, 0.1, 0.3], [0.06, -0.1, 0.3], [-0.08, 0.0, 0.38]]
   leg:

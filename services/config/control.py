@@ -156,7 +156,7 @@ class Planner(Strict):
     )
     fz_max_blend: Literal["linear", "cosine"] = Field(
         default="cosine",
-        description="Fz_max ramp over a transition: linear (paper text) or (1-cos)/2 (authors' code)",
+        description="Fz_max ramp in a transition: linear (paper) or (1-cos)/2 (authors' code)",
     )
     uncertainty: Uncertainty = Field(default_factory=Uncertainty)
 

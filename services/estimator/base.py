@@ -36,7 +36,6 @@ from filterpy.kalman import KalmanFilter
 from services.config import RobotConfig
 from services.config.estimator import Estimator
 from services.estimator.orientation import (
-    blend_rotation,
     cross,
     integrate_gyro,
     quat_xyzw,
@@ -49,8 +48,8 @@ _I3 = np.eye(3)
 
 
 def _finite(a: np.ndarray) -> bool:
-    """All entries finite (a NaN or inf anywhere makes the sum non-finite); ~1 us."""
-    return math.isfinite(a.sum())
+    """All entries finite (a NaN or inf anywhere makes the sum non-finite); ~0.2 us."""
+    return math.isfinite(sum(a.ravel().tolist()))
 
 
 @dataclass(frozen=True)
@@ -65,7 +64,7 @@ class MocapFrame:
     visible: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class BaseState:
     """Estimated base state at time t (world frame unless stated)."""
 
@@ -75,12 +74,17 @@ class BaseState:
     quat_xyzw: np.ndarray  # (4,) base orientation
     rotation: np.ndarray  # (3, 3) base -> world
     angular_velocity: np.ndarray  # (3,) in the BASE frame (gyro)
-    covariance: np.ndarray  # (6, 6) of [position; velocity]
+    covariance_axis: np.ndarray  # (2, 2) of [p, v] along each world axis (all three equal)
     contacts: tuple[bool, ...]  # per side, cfg.sides order
     stance_foot: str | None  # side in contact longest; None if no contact
     foot_positions: np.ndarray  # (n_sides, 3) estimated contact points (valid in stance)
     base_point_position: np.ndarray  # (3,) paper 6.3's CoM stand-in
     base_point_velocity: np.ndarray  # (3,)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """(6, 6) covariance of [position; velocity] (axes independent, equal per axis)."""
+        return (self.covariance_axis[:, None, :, None] * _I3[None, :, None, :]).reshape(6, 6)
 
     @property
     def angular_velocity_world(self) -> np.ndarray:
@@ -92,6 +96,26 @@ def _vec(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
     if a.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
     return a
+
+
+def _lever_arm_free(f, w, w_prev, dt: float, r: tuple[float, float, float]) -> np.ndarray:
+    """Specific force at the base origin from the IMU's at r (base frame):
+    f - alpha x r - w x (w x r), with alpha = (w - w_prev) / dt. Scalar code: ~10x faster
+    than numpy on 3-vectors."""
+    fx, fy, fz = f.tolist()
+    wx, wy, wz = w.tolist()
+    px, py, pz = w_prev.tolist()
+    rx, ry, rz = r
+    ax, ay, az = (wx - px) / dt, (wy - py) / dt, (wz - pz) / dt
+    wr = wx * rx + wy * ry + wz * rz
+    ww = wx * wx + wy * wy + wz * wz
+    return np.array(
+        (
+            fx - (ay * rz - az * ry) - (wx * wr - rx * ww),
+            fy - (az * rx - ax * rz) - (wy * wr - ry * ww),
+            fz - (ax * ry - ay * rx) - (wz * wr - rz * ww),
+        )
+    )
 
 
 class BaseEstimator:
@@ -112,6 +136,7 @@ class BaseEstimator:
         base = cfg.body.base
         self.leds = np.array(base.mocap_leds, dtype=float)
         self.imu_pos = np.array(base.imu_pos, dtype=float)
+        self._imu_pos_t = tuple(float(c) for c in base.imu_pos)
         self.base_point = np.array(base.base_point, dtype=float)
         # pinocchio's standard gravity, the same the control model uses; no number here.
         self.gravity = pin.Model().gravity.linear.copy() if gravity is None else gravity
@@ -154,7 +179,7 @@ class BaseEstimator:
         v = np.zeros(3) if velocity is None else _vec("velocity", velocity, (3,))
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
             raise ValueError("initialize: position and velocity must be finite")
-        self._start(t, p, R, v, n_orientation_frames=1_000_000)
+        self._start(t, p, R, v, n_orientation_frames=10**9)  # trusted: constant gain only
 
     def _start(self, t: float, p: np.ndarray, R: np.ndarray, v: np.ndarray, n_orientation_frames):
         x = np.zeros((self.n, 3))
@@ -181,6 +206,8 @@ class BaseEstimator:
         self._cloned = [False] * self.n_feet
         self._touchdown_t = [math.inf] * self.n_feet
         self._orient_t = -math.inf
+        self._win = np.zeros((len(self.leds), 3))
+        self._n_win = 0
         self.initialized = True
 
     def _try_start_from_mocap(self, t: float, frame: MocapFrame) -> bool:
@@ -213,16 +240,19 @@ class BaseEstimator:
         c = np.asarray(contacts)
         if c.shape != (self.n_feet,):
             raise ValueError(f"contacts: expected shape ({self.n_feet},), got {c.shape}")
-        contacts = [bool(x) for x in c]
+        contacts = [bool(x) for x in c.tolist()]
         foot_in_base = _vec("foot_in_base", foot_in_base, (self.n_feet, 3))
         if mocap is not None:
-            _vec("mocap.positions", mocap.positions, self.leds.shape)
-            if np.asarray(mocap.visible).shape != (len(self.leds),):
+            pos = _vec("mocap.positions", mocap.positions, self.leds.shape)
+            vis = np.asarray(mocap.visible, dtype=bool)
+            if vis.shape != (len(self.leds),):
                 raise ValueError(
-                    f"mocap.visible: expected shape ({len(self.leds)},), "
-                    f"got {np.asarray(mocap.visible).shape}"
+                    f"mocap.visible: expected shape ({len(self.leds)},), got {vis.shape}"
                 )
-        if not np.isfinite(t):
+            if pos is not mocap.positions or vis is not mocap.visible:
+                mocap = MocapFrame(t=float(mocap.t), positions=pos, visible=vis)
+        t = float(t)
+        if not math.isfinite(t):
             self.rejected["time"] += 1
             return None
         if not self.initialized:
@@ -255,9 +285,7 @@ class BaseEstimator:
         omega = self._omega
         w_prev = omega if self._omega_prev is None else self._omega_prev
         self.R = integrate_gyro(self.R, 0.5 * (w_prev + omega), dt)  # midpoint rate
-        alpha = (omega - w_prev) / dt
-        r = self.imu_pos
-        f_base = self._accel_body - cross(alpha, r) - cross(omega, cross(omega, r))
+        f_base = _lever_arm_free(self._accel_body, omega, w_prev, dt, self._imu_pos_t)
         acc = self.R @ f_base + self.gravity
         a_prev = acc if self._acc_prev is None else self._acc_prev
         self._omega_prev, self._acc_prev = omega, acc
@@ -368,29 +396,37 @@ class BaseEstimator:
                 var.append(self._var_occluded[:n_held])
 
     def _orientation_from_triad(self, tf: float, world: np.ndarray, ok, all_ok: bool) -> None:
-        """Complementary step toward the LED-triad orientation: a running mean over the first
-        frames, then a constant gain with time constant `orientation_time_constant_s`,
-        applied at `orientation_rate_hz` (it moves by ~1e-3 per frame: no need for 500 Hz)."""
+        """Complementary correction toward the LED-triad orientation.
+
+        Every full frame adds its LEDs, seen in the estimated base frame and centred, to a
+        window; at `orientation_rate_hz` the window mean is fitted to the body LED positions
+        (Kabsch: the orientation error M = R_est^T R_true) and R moves toward R M with the
+        gain of a running mean over the first frames, then of the time constant
+        `orientation_time_constant_s`. Averaging every frame but fitting at 50 Hz keeps the
+        500 Hz frames cheap without throwing their information away.
+        """
         tau = self.params.mocap.orientation_time_constant_s
-        if tau == 0:
-            if self._n_orient > 1:
-                return
-            gain = 1.0 / (self._n_orient + 1)
-        elif self._n_orient + 1 < tau / self.mocap_period:
-            gain = 1.0 / (self._n_orient + 1)  # running mean of the first frames
-        else:
-            elapsed = tf - self._orient_t
-            if elapsed < self._orient_period:
-                return
-            gain = min(1.0, elapsed / tau)
+        if (tau == 0 and self._n_orient >= 1) or not all_ok:
+            return  # tau 0: gyro only after the first frame; partial frames: too few LEDs
+        y = world @ self.R
+        self._win += y - y.mean(axis=0)
+        self._n_win += 1
+        total = self._n_orient + self._n_win
+        mean_phase = tau > 0 and total < tau / self.mocap_period
+        if not mean_phase and tf - self._orient_t < self._orient_period:
+            return
         try:
-            body = self._leds_centered if all_ok else self.leds[ok]
-            R_mc = triad_rotation(body, world, body_centered=all_ok)
+            M = triad_rotation(self._leds_centered, self._win / self._n_win, body_centered=True)
         except ValueError:
             self.rejected["mocap_triad"] += 1
             return
-        self._n_orient += 1
-        self.R = blend_rotation(self.R, R_mc, gain)
+        gain = self._n_win / total
+        if tau > 0:
+            gain = max(gain, min(1.0, self._n_win * self.mocap_period / tau))
+        self.R = self.R @ pin.exp3(gain * pin.log3(M))
+        self._n_orient = total
+        self._win[:] = 0.0
+        self._n_win = 0
         self._orient_t = tf
 
     # ---- output -------------------------------------------------------------------------
@@ -410,7 +446,7 @@ class BaseEstimator:
             quat_xyzw=quat_xyzw(R),
             rotation=R.copy(),
             angular_velocity=self._omega.copy(),
-            covariance=(Pm[:2, None, :2, None] * _I3[None, :, None, :]).reshape(6, 6),
+            covariance_axis=Pm[:2, :2].copy(),
             contacts=contacts,
             stance_foot=stance,
             foot_positions=x[2:].copy(),

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from scipy.linalg.lapack import dposv
 
 from services.config import RobotConfig
 from services.config.control import ContactWeights
@@ -310,12 +311,13 @@ class DynWBC:
         """
         nj, nv, nf = self.nj, self.nv, self.nf
         K, k0, rhs = self._K, self._k0, self._rhs
-        rhs[:, :nj] = A[:6, 6:]
-        np.negative(rhs[:, :nj], out=rhs[:, :nj])
+        np.negative(A[:6, 6:], out=rhs[:, :nj])
         rhs[:, nj : nj + nf] = Jc[:, :6].T
-        rhs[:, -1] = Aq[:6]
-        np.negative(rhs[:, -1], out=rhs[:, -1])
-        X = np.linalg.solve(A[:6, :6], rhs)
+        np.negative(Aq[:6], out=rhs[:, -1])
+        # A[:6, :6] (base inertia block) is symmetric positive definite: Cholesky solve
+        _, X, info = dposv(A[:6, :6], rhs)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"base inertia block not positive definite (info {info})")
         K[:6] = X[:, :-1]
         k0[:6] = X[:, -1]
         np.matmul(Jc, K[:nv], out=K[nv:])

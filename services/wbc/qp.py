@@ -97,7 +97,7 @@ def kkt_residuals(qp: DenseQP, r: QPResult) -> dict[str, float]:
         [np.maximum(qp.l - gx, 0), np.maximum(gx - qp.u, 0)]
         + [np.maximum(qp.xl - x, 0), np.maximum(x - qp.xu, 0)]
     )
-    # complementarity: z+ * (u - Gx), z- * (Gx - l), infinite sides have zero multipliers
+    # complementarity: multiplier x gap per side (infinite sides carry zero multipliers)
     zp, zm = np.maximum(r.z, 0), np.maximum(-r.z, 0)
     bp, bm = np.maximum(r.zb, 0), np.maximum(-r.zb, 0)
 

@@ -1,5 +1,6 @@
 """Walking state machine (section 6.1, Fig. 6, Table 2) and the Table 4 weight schedule."""
 
+import itertools
 import json
 
 import numpy as np
@@ -247,3 +248,16 @@ def test_bad_input_rejected():
     sm.update(w.inp(1.0, (True, True)))
     with pytest.raises(ValueError, match="backwards"):
         sm.update(w.inp(0.5, (True, True)))
+
+
+def test_walking_in_place_on_the_lip_stays_bounded():
+    """Closed loop with the LIP world: TVR keeps the CoM near the target for 10 s of steps."""
+    sm, log = run(PH.lift_s + PH.initial_hold_s + 10.0, ground_contact)
+    assert len(sm.footsteps) >= 24
+    sides = [p.swing_side for t, p, ch in log if ch and p.phase == Phase.SWING and p.footstep]
+    assert all(a != b for a, b in itertools.pairwise(sides))  # alternating
+    late = sm.footsteps[len(sm.footsteps) // 2 :]
+    target = np.asarray(sm.target.position)
+    for f in late:
+        assert np.linalg.norm(f.predicted_com - target) < 0.1
+        assert np.linalg.norm(f.predicted_vel) < 0.3

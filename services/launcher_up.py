@@ -1,0 +1,415 @@
+"""`wblc-hil up`: start the whole stack, one OS process per service, watch it, stop it cleanly.
+
+    wblc-hil up --robot mercury --scenario step-in-place --duration 60 --mode lockstep \
+                --log run.mcap --summary run.json
+
+- Each service runs as `python -m services.cli run NAME ...`, its stdout+stderr in
+  `<logdir>/<name>.log`, in its own process group (so Ctrl-C reaches the launcher only and
+  the launcher decides the stop order) and with a parent-death signal (no orphan if the
+  launcher itself is killed).
+- Health: liveliness tokens (Zenoh) and Health messages; a progress line every health period.
+  Once every token is up the launcher publishes RobotInfo: the "go" for the plant.
+- End: a TickClock with `done`, a child exiting 0 (it finished), Ctrl-C/SIGTERM, or
+  `--wall-timeout`. A child that dies with an error is reported (exit code, last log lines) and
+  the rest keeps running (the boards' watchdog takes over), unless `--stop-on-death`.
+- Stop: every service but the recorder, then the recorder (so it logs the others' last words
+  and finishes the MCAP): SIGINT, then SIGTERM, then SIGKILL, with the deployment's timeouts.
+- `--single-process`: the same Service objects in this process (deterministic lockstep).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from services import keys as K
+from services import msgs
+from services.launcher import STACK, add_common, resolve
+
+TAIL_LINES = 20
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_common(p)
+    p.add_argument("--summary", default=None, help="summary JSON output")
+    p.add_argument("--services", default=None, help=f"comma list (default: {','.join(STACK)})")
+    p.add_argument("--logdir", default=None, help="per-service logs (default: <log>.d/)")
+    p.add_argument("--single-process", action="store_true", help="all services in this process")
+    p.add_argument("--wall-timeout", type=float, default=None, help="stop after this wall time")
+    p.add_argument("--stop-on-death", action="store_true", help="stop the stack if one dies")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+    reported: bool = False
+
+    def tail(self, n: int = TAIL_LINES) -> list[str]:
+        try:
+            with open(self.log_path, errors="replace") as f:
+                return [line.rstrip("\n") for line in deque(f, maxlen=n)]
+        except OSError:
+            return []
+
+
+def _set_pdeathsig() -> None:  # runs in the child before exec (Linux): die with the launcher
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def child_command(name: str, args: argparse.Namespace) -> list[str]:
+    cmd = [sys.executable, "-m", "services.cli", "run", name, "--robot", args.robot]
+    cmd += ["--mode", args.mode, "--log", args.log]
+    if args.deployment:
+        cmd += ["--deployment", str(args.deployment)]
+    if args.scenario:
+        cmd += ["--scenario", str(args.scenario)]
+    if args.duration is not None:
+        cmd += ["--duration", repr(args.duration)]
+    return cmd
+
+
+def spawn(name: str, args: argparse.Namespace, logdir: Path) -> Child:
+    logdir.mkdir(parents=True, exist_ok=True)
+    log_path = logdir / f"{resolve(name).name}.log"
+    out = open(log_path, "wb")  # noqa: SIM115 - the child owns it; closed below after fork
+    try:
+        proc = subprocess.Popen(
+            child_command(name, args),
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+            preexec_fn=_set_pdeathsig,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+    finally:
+        out.close()
+    return Child(resolve(name).name, proc, log_path)
+
+
+def stop_children(children: list[Child], timeouts: tuple[float, float]) -> None:
+    """SIGINT, wait; SIGTERM, wait; SIGKILL. Always reaps, so no zombie or orphan is left."""
+    live = [c for c in children if c.proc.poll() is None]
+    for sig, wait in ((signal.SIGINT, timeouts[0]), (signal.SIGTERM, timeouts[1]), (signal.SIGKILL, None)):
+        for c in live:
+            with contextlib.suppress(ProcessLookupError):
+                c.proc.send_signal(sig)
+        deadline = time.monotonic() + (wait if wait is not None else 10.0)
+        for c in live:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        live = [c for c in live if c.proc.poll() is None]
+        if not live:
+            return
+
+
+def report_death(c: Child, out=sys.stderr) -> dict:
+    rc = c.proc.returncode
+    how = f"signal {-rc}" if rc is not None and rc < 0 else f"exit code {rc}"
+    lines = c.tail()
+    print(f"[up] service '{c.name}' died ({how}); last log lines ({c.log_path}):", file=out)
+    for line in lines:
+        print(f"[up]   | {line}", file=out)
+    out.flush()
+    c.reported = True
+    return {"service": c.name, "exit_code": rc, "log": str(c.log_path), "last_lines": lines}
+
+
+@dataclass
+class Watch:
+    """What the launcher learns over Zenoh (filled by callbacks: only dict updates)."""
+
+    alive: set[str] = field(default_factory=set)
+    ever_alive: set[str] = field(default_factory=set)
+    health: dict[str, msgs.Health] = field(default_factory=dict)
+    done: threading.Event = field(default_factory=threading.Event)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_live(self, name: str, up: bool) -> None:
+        with self.lock:
+            (self.alive.add if up else self.alive.discard)(name)
+            if up:
+                self.ever_alive.add(name)
+
+
+class _HealthSink:
+    def __init__(self, w: Watch) -> None:
+        self.w = w
+
+    def put(self, m: msgs.Health) -> None:
+        with self.w.lock:
+            self.w.health[m.service] = m
+
+
+class _TickSink:
+    def __init__(self, w: Watch) -> None:
+        self.w = w
+
+    def put(self, m: msgs.TickClock) -> None:
+        if m.done:
+            self.w.done.set()
+
+
+def run(args: argparse.Namespace) -> int:
+    from services.config import resolve_robot_path
+    from services.config.deployment import load_deployment
+    from services.runtime import StopFlag
+
+    names = args.services.split(",") if args.services else list(STACK)
+    for n in names:
+        resolve(n)  # fail fast on an unknown or broken service
+    deployment = load_deployment(args.deployment)
+    robot_name = resolve_robot_path(args.robot).stem
+    stop = StopFlag().install()
+    if args.single_process:
+        result = _run_single(names, args, deployment, robot_name, stop)
+    else:
+        result = _run_multi(names, args, deployment, robot_name, stop)
+    if args.summary:
+        summary = build_summary(args, result)
+        Path(args.summary).write_text(json.dumps(summary, indent=2))
+        print(f"[up] summary -> {args.summary}", file=sys.stderr)
+    return 0 if not result["deaths"] else 1
+
+
+def _run_single(names, args, deployment, robot_name, stop) -> dict:
+    from services.launcher import options_of
+    from services.runtime import run_in_process
+
+    t0 = time.monotonic()
+    services = run_in_process(
+        [resolve(n) for n in names],
+        robot_name=robot_name,
+        deployment=deployment,
+        mode=args.mode,
+        options=options_of(args),
+        stop=stop,
+    )
+    health = {s.ctx.name: s.health() for s in services}
+    return {"health": health, "deaths": [], "exit_codes": {}, "wall_s": time.monotonic() - t0}
+
+
+def _run_multi(names, args, deployment, robot_name, stop) -> dict:
+    from services.keys import Keys
+    from services.runtime import robot_info
+    from services.transport import ZenohBus
+
+    rt = deployment.runtime
+    logdir = Path(args.logdir) if args.logdir else Path(str(args.log) + ".d")
+    watch = Watch()
+    bus = ZenohBus(deployment, Keys(robot_name, deployment.prefix), "launcher")
+    children: list[Child] = []
+    deaths: list[dict] = []
+    t0 = time.monotonic()
+
+    def say(msg: str) -> None:
+        if not args.quiet:
+            print(f"[up {time.monotonic() - t0:7.1f}s] {msg}", file=sys.stderr, flush=True)
+
+    try:
+        bus.watch_liveliness(watch.on_live)
+        bus.subscribe(K.HEALTH_ANY, _HealthSink(watch))
+        bus.subscribe(K.TICK, _TickSink(watch), max_age_s=None)
+        go = bus.publisher(K.ROBOT_INFO)
+        for n in names:
+            children.append(spawn(n, args, logdir))
+            say(f"started {children[-1].name} (pid {children[-1].proc.pid})")
+        expected = {c.name for c in children}
+
+        def check_deaths() -> bool:
+            """Report new deaths; True if a child finished normally (exit 0)."""
+            finished = False
+            for c in children:
+                rc = c.proc.poll()
+                if rc is not None and not c.reported:
+                    if rc == 0:
+                        say(f"{c.name} finished (exit 0)")
+                        c.reported = True
+                        finished = True
+                    else:
+                        deaths.append(report_death(c))
+            return finished
+
+        # 1. every token up (or a child dies / times out)
+        deadline = time.monotonic() + rt.startup_timeout_s
+        while not stop.is_set() and time.monotonic() < deadline:
+            with watch.lock:
+                missing = expected - watch.alive
+            if not missing:
+                break
+            if check_deaths() or deaths:
+                break
+            time.sleep(0.02)
+        with watch.lock:
+            missing = expected - watch.alive
+        if missing and not deaths and not stop.is_set():
+            say(f"startup timeout: no liveliness from {sorted(missing)}")
+            deaths.extend(report_death(c) for c in children if c.name in missing)
+        if not deaths and not stop.is_set():
+            say(f"all alive: {sorted(expected)}; go")
+            info = robot_info(robot_name, args.mode, _robot_or_none(args.robot))
+            go.publish(info, 0)
+            # 2. run until the end
+            next_progress = time.monotonic() + rt.health_period_s
+            while not stop.is_set() and not watch.done.is_set():
+                if check_deaths():
+                    break
+                if deaths and args.stop_on_death:
+                    break
+                if args.wall_timeout is not None and time.monotonic() - t0 > args.wall_timeout:
+                    say("wall timeout")
+                    break
+                if time.monotonic() >= next_progress:
+                    next_progress = time.monotonic() + rt.health_period_s
+                    go.publish(robot_info(robot_name, args.mode), 0)  # late joiners get the go
+                    with watch.lock:
+                        lost = watch.ever_alive & expected - watch.alive
+                        parts = [
+                            f"{h.service}:{h.ticks}t/{h.errors}e/{h.rejected}r"
+                            for h in watch.health.values()
+                        ]
+                    say(("lost: " + ",".join(sorted(lost)) + " | " if lost else "") + " ".join(parts))
+                time.sleep(0.05)
+        if stop.is_set():
+            say(f"signal {stop.signal}: stopping")
+    finally:
+        others = [c for c in children if c.name != "recorder"]
+        rec = [c for c in children if c.name == "recorder"]
+        stop_children(others, rt.stop_timeouts_s)
+        time.sleep(min(0.2, rt.health_period_s))  # let the recorder take the last messages
+        stop_children(rec, rt.stop_timeouts_s)
+        for c in children:
+            rc = c.proc.returncode
+            if rc not in (0, None, -signal.SIGINT, 130) and not c.reported:
+                deaths.append(report_death(c))
+        bus.close()
+    say("stopped")
+    with watch.lock:
+        health = dict(watch.health)
+    return {
+        "health": health,
+        "deaths": deaths,
+        "exit_codes": {c.name: c.proc.returncode for c in children},
+        "wall_s": time.monotonic() - t0,
+    }
+
+
+def _robot_or_none(robot: str):
+    with contextlib.suppress(Exception):
+        from services.config import load_robot
+
+        return load_robot(robot)
+    return None
+
+
+def _quat_tilt(q) -> float:
+    """Angle between the base z axis and world z, from a unit quaternion (x, y, z, w)."""
+    zz = 1.0 - 2.0 * (q.x * q.x + q.y * q.y)
+    return math.acos(max(-1.0, min(1.0, zz)))
+
+
+def _pcts(xs: list[float]) -> dict:
+    if not xs:
+        return {"p50": None, "p99": None, "max": None}
+    s = sorted(xs)
+
+    def q(p: float) -> float:
+        return s[min(len(s) - 1, round(p * (len(s) - 1)))]
+
+    return {"p50": q(0.5), "p99": q(0.99), "max": s[-1]}
+
+
+def summarize_mcap(path: Path, fall, touchdown_force_n: float, sides=("right", "left")) -> dict:
+    """Score a run from its MCAP (ground truth, plans, timing, tick clock): issue 5 item 6."""
+    from services.mcap_io import read_messages
+
+    first = last = None
+    fell = False
+    ticks = 0
+    lat: list[float] = []
+    landing: list[float] = []
+    pending: dict[int, tuple[float, float]] = {}  # swing side index -> latest footstep target
+    in_contact = [True] * len(sides)
+    for rec in read_messages(path):
+        m = rec.message
+        if rec.schema == "wblc_hil.GroundTruth":
+            first = first or m
+            last = m
+            if m.base_position.z < fall.min_base_height_m or _quat_tilt(m.base_orientation) > fall.max_tilt_rad:
+                fell = True
+            for i, f in enumerate(list(m.contact_forces)[: len(sides)]):
+                touching = f.z > touchdown_force_n
+                if touching and not in_contact[i] and i in pending:
+                    tx, ty = pending.pop(i)
+                    p = m.foot_positions[i]
+                    landing.append(math.hypot(p.x - tx, p.y - ty))
+                in_contact[i] = touching
+        elif rec.schema == "wblc_hil.Plan":
+            side = m.swing_side - 1  # SIDE_RIGHT = 1 -> index 0
+            if m.phase == msgs.Phase.PHASE_SWING and 0 <= side < len(sides) and m.HasField("footstep_target"):
+                pending[side] = (m.footstep_target.x, m.footstep_target.y)
+        elif rec.schema == "wblc_hil.WblcTiming":
+            if m.loop_latency_us > 0:
+                lat.append(m.loop_latency_us)
+        elif rec.schema == "wblc_hil.TickClock":
+            ticks = max(ticks, m.tick)
+    out: dict = {
+        "fell": fell,
+        "sim_time_s": msgs.seconds(last.header.stamp_ns) if last else 0.0,
+        "steps": len(landing),
+        "landing_error_m": {k: v for k, v in _pcts(landing).items() if k != "p99"},
+        "base_drift_m": (
+            math.hypot(
+                last.base_position.x - first.base_position.x, last.base_position.y - first.base_position.y
+            )
+            if first and last
+            else None
+        ),
+        "loop": {"ticks": ticks, "misses": None, "latency_us": _pcts(lat)},
+    }
+    return out
+
+
+def build_summary(args: argparse.Namespace, result: dict) -> dict:
+    services = {
+        name: {"ticks": h.ticks, "errors": h.errors, "rejected": h.rejected, "misses": h.misses}
+        for name, h in result["health"].items()
+    }
+    summary: dict = {
+        "mode": "single-process" if args.single_process else args.mode,
+        "wall_s": result["wall_s"],
+        "services": services,
+        "deaths": result["deaths"],
+        "exit_codes": result["exit_codes"],
+    }
+    log = Path(args.log)
+    if log.exists() and args.scenario:
+        from services.config.scenario import load_scenario
+
+        sc = load_scenario(args.scenario, args.duration)
+        cfg = _robot_or_none(args.robot)
+        thr = cfg.body.leg.foot.switch_threshold_n if cfg else 0.0
+        summary.update(summarize_mcap(log, sc.fall, thr, tuple(cfg.sides) if cfg else ("right", "left")))
+        plant = services.get("plant")
+        summary["loop"]["misses"] = plant["misses"] if plant else None
+        summary["realtime_factor"] = (
+            summary["sim_time_s"] / result["wall_s"] if result["wall_s"] > 0 else None
+        )
+    return summary

@@ -1,0 +1,128 @@
+"""Task Jacobians and J-dot q-dot against central finite differences on the pinocchio model.
+
+Velocity: for position rows d/dt x(q (+) t v); for angular rows the world angular velocity
+log3(R(+h) R(-h)^T) / 2h. J-dot q-dot: d/dt (J(q (+) t v) v) at zero acceleration. The swing
+task's Jacobian has its floating-base columns zeroed (section 6.2), so its velocity is that of
+the foot when only the joints move, and its J-dot is the derivative of that modified J.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from services.robot.model import RobotModel
+from services.wbc.tasks import BodyPostureTask, JointTask, SwingFootTask, Task
+
+from .conftest import random_state
+
+H = 1e-6
+SEEDS = range(8)
+
+
+def _at(robot: RobotModel, task: Task, q: np.ndarray, v: np.ndarray) -> Task:
+    robot.update(q, v)
+    task.compute(robot, q)
+    return task
+
+
+def _fd_velocity(robot, task, q, v, ang_rows):
+    """Finite-difference task velocity along v (angular rows by the log map)."""
+    qp, qm = pin.integrate(robot.model, q, H * v), pin.integrate(robot.model, q, -H * v)
+    _at(robot, task, qp, v)
+    xp = task.position(robot, qp)
+    _at(robot, task, qm, v)
+    xm = task.position(robot, qm)
+    vel = (xp - xm) / (2 * H)
+    if ang_rows:
+        robot.update(qp, v)
+        Rp = robot.data.oMf[task.frame].rotation.copy()
+        robot.update(qm, v)
+        Rm = robot.data.oMf[task.frame].rotation.copy()
+        w = pin.log3(Rp @ Rm.T) / (2 * H)
+        vel[1:] = w[: len(ang_rows)]
+    return vel
+
+
+def _fd_jdot(robot, task, q, v):
+    qp, qm = pin.integrate(robot.model, q, H * v), pin.integrate(robot.model, q, -H * v)
+    Jp = _at(robot, task, qp, v).jacobian.copy()
+    Jm = _at(robot, task, qm, v).jacobian.copy()
+    return (Jp - Jm) @ v / (2 * H)
+
+
+def _tasks(robot):
+    return [
+        (BodyPostureTask(robot), [3, 4]),
+        (BodyPostureTask(robot, yaw=True), [3, 4, 5]),
+        (SwingFootTask(robot, "right"), []),
+        (SwingFootTask(robot, "left"), []),
+        (JointTask(robot, ["right_hip", "left_knee"]), []),
+    ]
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_jacobian_and_jdot_qdot_against_finite_differences(robot: RobotModel, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    q, v = random_state(robot, rng)
+    for task, ang in _tasks(robot):
+        task.set_target(np.zeros(task.dim))
+        J = _at(robot, task, q, v).jacobian.copy()
+        jd = task.jdot_qdot.copy()
+        v_eff = v.copy()
+        if isinstance(task, SwingFootTask):
+            assert np.all(J[:, :6] == 0)
+            v_eff[:6] = 0.0  # zeroed base columns: the foot velocity when only joints move
+        np.testing.assert_allclose(J @ v, _fd_velocity(robot, task, q, v_eff, ang), atol=1e-6)
+        np.testing.assert_allclose(jd, _fd_jdot(robot, task, q, v), atol=1e-5, err_msg=task.name)
+
+
+def test_swing_jdot_qdot_differs_from_classical_acceleration(robot: RobotModel) -> None:
+    """The modified J-dot is not the foot's classical acceleration when the base rotates."""
+    q, v = random_state(robot, np.random.default_rng(42))
+    t = _at(robot, SwingFootTask(robot, "left"), q, v)
+    acc = robot.frame_jdot_qdot(t.frame, q, v)
+    assert np.linalg.norm(t.jdot_qdot - acc) > 1e-3
+
+
+def test_errors(robot: RobotModel) -> None:
+    rng = np.random.default_rng(3)
+    q, v = random_state(robot, rng)
+    body = BodyPostureTask(robot)
+    robot.update(q, v)
+    x = body.position(robot, q)
+    body.set_target(x)  # target = current: zero error (current yaw kept)
+    body.compute(robot, q)
+    np.testing.assert_allclose(body.error, 0, atol=1e-9)
+    # small roll/pitch offsets: log-map error ~ the world-frame rotation between them
+    d = np.array([0.02, 0.01, -0.015])
+    body.set_target(x + d)
+    body.compute(robot, q)
+    R = robot.data.oMf[body.frame].rotation
+    R_des = pin.rpy.rpyToMatrix(x[1] + d[1], x[2] + d[2], pin.rpy.matrixToRpy(R)[2])
+    np.testing.assert_allclose(body.error[0], d[0])
+    np.testing.assert_allclose(body.error[1:], pin.log3(R_des @ R.T)[:2])
+    assert np.linalg.norm(body.error[1:]) > 0.005
+    foot = SwingFootTask(robot, "right")
+    foot.set_target([0.1, -0.2, 0.05])
+    foot.compute(robot, q)
+    np.testing.assert_allclose(foot.error, [0.1, -0.2, 0.05] - foot.position(robot, q))
+    joint = JointTask(robot, ["left_abduct"])
+    joint.set_target([0.1])
+    joint.compute(robot, q)
+    np.testing.assert_allclose(joint.error, 0.1 - q[robot.q_index[3]])
+
+
+def test_bad_targets_rejected(robot: RobotModel) -> None:
+    body = BodyPostureTask(robot)
+    with pytest.raises(ValueError, match="3 finite"):
+        body.set_target([0.9, 0.0])
+    with pytest.raises(ValueError, match="finite"):
+        body.set_target([0.9, np.nan, 0.0])
+    with pytest.raises(ValueError, match="velocity"):
+        body.set_target([0.9, 0.0, 0.0], velocity=[np.inf, 0, 0])
+    with pytest.raises(ValueError, match="unknown side"):
+        SwingFootTask(robot, "middle")
+    with pytest.raises(ValueError, match="unknown"):
+        JointTask(robot, ["tail"])
