@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("services.bench", "benchmarks: plant, can, wblc, stack"),
     "run": ("services.launcher", "run one service in this process"),
     "up": ("services.launcher_up", "start the whole stack, one process per service"),
+    "review": ("services.review", "figures and numbers from a recorded run (MCAP)"),
 }
 
 

@@ -4,7 +4,8 @@ that spells them out. Everything else asks `Keys(prefix, robot)` or a `Topic` co
 A `Topic` binds a path to its message type (the receiver checks the type tag against it) and
 says whether it is a periodic stream (subject to the deployment's staleness bound) or an
 event (plans, user commands, disturbances: valid until replaced, never "stale").
-Liveliness tokens live in Zenoh's separate liveliness space under `<prefix>/<robot>/alive/<service>`.
+Liveliness tokens live in Zenoh's separate liveliness space under
+`<prefix>/<robot>/alive/<service>`.
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ BASE_ESTIMATE = Topic("estimate/base", msgs.BaseEstimate, periodic=True)
 PLAN = Topic("plan", msgs.Plan, periodic=False)
 WBLC_TIMING = Topic("timing/wblc", msgs.WblcTiming, periodic=True)
 TICK = Topic("clock/tick", msgs.TickClock, periodic=True)
+# Lockstep: the planner has consumed the estimate of this tick (and published any new plan).
+PLANNER_TICK = Topic("clock/planner", msgs.TickClock, periodic=True)
 # Events and metadata.
 DISTURBANCE = Topic("disturbance", msgs.Disturbance, periodic=False)
 USER_COMMAND = Topic("user/command", msgs.UserCommand, periodic=False)
@@ -60,6 +63,7 @@ TOPICS: tuple[Topic, ...] = (
     PLAN,
     WBLC_TIMING,
     TICK,
+    PLANNER_TICK,
     DISTURBANCE,
     USER_COMMAND,
     ROBOT_INFO,

@@ -31,7 +31,9 @@ def resolve(name: str) -> type[Service]:
     """The Service class of a registry name or a 'module:Class' spec; clear error otherwise."""
     spec = SERVICES.get(name, name)
     if ":" not in spec:
-        raise SystemExit(f"wblc-hil: unknown service '{name}' (known: {sorted(SERVICES)}, or module:Class)")
+        raise SystemExit(
+            f"wblc-hil: unknown service '{name}' (known: {sorted(SERVICES)}, or module:Class)"
+        )
     module, _, cls_name = spec.partition(":")
     try:
         cls = getattr(importlib.import_module(module), cls_name)
@@ -75,7 +77,9 @@ def run(args: argparse.Namespace) -> int:
     from services.transport import ZenohBus
 
     logging.basicConfig(
-        level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(name)s %(levelname)s %(message)s"
+        level=logging.INFO,
+        stream=sys.stderr,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
     cls = resolve(args.name)
     instance = args.instance or cls.name
@@ -84,7 +88,9 @@ def run(args: argparse.Namespace) -> int:
     stop = StopFlag().install()
     bus = ZenohBus(deployment, Keys(robot_name, deployment.prefix), instance)
     try:
-        ctx = ServiceContext(instance, robot_name, deployment, bus, args.mode, False, options_of(args))
+        ctx = ServiceContext(
+            instance, robot_name, deployment, bus, args.mode, False, options_of(args)
+        )
         svc = cls(ctx)
     except BaseException:
         bus.close()

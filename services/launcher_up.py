@@ -88,7 +88,7 @@ def child_command(name: str, args: argparse.Namespace) -> list[str]:
 def spawn(name: str, args: argparse.Namespace, logdir: Path) -> Child:
     logdir.mkdir(parents=True, exist_ok=True)
     log_path = logdir / f"{resolve(name).name}.log"
-    out = open(log_path, "wb")  # noqa: SIM115 - the child owns it; closed below after fork
+    out = open(log_path, "wb")
     try:
         proc = subprocess.Popen(
             child_command(name, args),
@@ -107,7 +107,11 @@ def spawn(name: str, args: argparse.Namespace, logdir: Path) -> Child:
 def stop_children(children: list[Child], timeouts: tuple[float, float]) -> None:
     """SIGINT, wait; SIGTERM, wait; SIGKILL. Always reaps, so no zombie or orphan is left."""
     live = [c for c in children if c.proc.poll() is None]
-    for sig, wait in ((signal.SIGINT, timeouts[0]), (signal.SIGTERM, timeouts[1]), (signal.SIGKILL, None)):
+    for sig, wait in (
+        (signal.SIGINT, timeouts[0]),
+        (signal.SIGTERM, timeouts[1]),
+        (signal.SIGKILL, None),
+    ):
         for c in live:
             with contextlib.suppress(ProcessLookupError):
                 c.proc.send_signal(sig)
@@ -285,7 +289,10 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
                             f"{h.service}:{h.ticks}t/{h.errors}e/{h.rejected}r"
                             for h in watch.health.values()
                         ]
-                    say(("lost: " + ",".join(sorted(lost)) + " | " if lost else "") + " ".join(parts))
+                    say(
+                        ("lost: " + ",".join(sorted(lost)) + " | " if lost else "")
+                        + " ".join(parts)
+                    )
                 time.sleep(0.05)
         if stop.is_set():
             say(f"signal {stop.signal}: stopping")
@@ -352,7 +359,10 @@ def summarize_mcap(path: Path, fall, touchdown_force_n: float, sides=("right", "
         if rec.schema == "wblc_hil.GroundTruth":
             first = first or m
             last = m
-            if m.base_position.z < fall.min_base_height_m or _quat_tilt(m.base_orientation) > fall.max_tilt_rad:
+            if (
+                m.base_position.z < fall.min_base_height_m
+                or _quat_tilt(m.base_orientation) > fall.max_tilt_rad
+            ):
                 fell = True
             for i, f in enumerate(list(m.contact_forces)[: len(sides)]):
                 touching = f.z > touchdown_force_n
@@ -363,7 +373,11 @@ def summarize_mcap(path: Path, fall, touchdown_force_n: float, sides=("right", "
                 in_contact[i] = touching
         elif rec.schema == "wblc_hil.Plan":
             side = m.swing_side - 1  # SIDE_RIGHT = 1 -> index 0
-            if m.phase == msgs.Phase.PHASE_SWING and 0 <= side < len(sides) and m.HasField("footstep_target"):
+            if (
+                m.phase == msgs.Phase.PHASE_SWING
+                and 0 <= side < len(sides)
+                and m.HasField("footstep_target")
+            ):
                 pending[side] = (m.footstep_target.x, m.footstep_target.y)
         elif rec.schema == "wblc_hil.WblcTiming":
             if m.loop_latency_us > 0:
@@ -377,7 +391,8 @@ def summarize_mcap(path: Path, fall, touchdown_force_n: float, sides=("right", "
         "landing_error_m": {k: v for k, v in _pcts(landing).items() if k != "p99"},
         "base_drift_m": (
             math.hypot(
-                last.base_position.x - first.base_position.x, last.base_position.y - first.base_position.y
+                last.base_position.x - first.base_position.x,
+                last.base_position.y - first.base_position.y,
             )
             if first and last
             else None
@@ -406,7 +421,9 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
         sc = load_scenario(args.scenario, args.duration)
         cfg = _robot_or_none(args.robot)
         thr = cfg.body.leg.foot.switch_threshold_n if cfg else 0.0
-        summary.update(summarize_mcap(log, sc.fall, thr, tuple(cfg.sides) if cfg else ("right", "left")))
+        summary.update(
+            summarize_mcap(log, sc.fall, thr, tuple(cfg.sides) if cfg else ("right", "left"))
+        )
         plant = services.get("plant")
         summary["loop"]["misses"] = plant["misses"] if plant else None
         summary["realtime_factor"] = (

@@ -50,7 +50,8 @@ def read_messages(path: str | Path, topics: list[str] | None = None) -> Iterator
                     yield rec
         except (McapError, EOFError, ValueError, OSError) as e:
             warnings.warn(
-                f"{path}: truncated or corrupt MCAP after {reader.count} messages ({type(e).__name__}: {e})",
+                f"{path}: truncated or corrupt MCAP after {reader.count} messages "
+                f"({type(e).__name__}: {e})",
                 TruncatedMcapWarning,
                 stacklevel=2,
             )
@@ -94,3 +95,19 @@ def summary(path: str | Path) -> dict[str, int]:
     for rec in read_messages(path):
         counts[rec.topic] = counts.get(rec.topic, 0) + 1
     return counts
+
+
+def planned_footsteps(path: str | Path) -> list[tuple[int, int, float, float]]:
+    """Every TVR footstep decision of a run, in order: (plan id, swing side, x, y), from the
+    recorded plans (the first plan that carries each decision)."""
+    out: list[tuple[int, int, float, float]] = []
+    seen: set[tuple[int, float, float]] = set()
+    for rec in read_messages(path):
+        if rec.schema != "wblc_hil.Plan" or not rec.message.has_footstep:
+            continue
+        m = rec.message
+        key = (m.swing_side, m.footstep_target.x, m.footstep_target.y)
+        if key not in seen:
+            seen.add(key)
+            out.append((m.plan_id, m.swing_side, m.footstep_target.x, m.footstep_target.y))
+    return out

@@ -35,7 +35,11 @@ from services.transport import BoundedQueue, type_of_encoding
 log = logging.getLogger("wblc.recorder")
 
 WORLD = "world"
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+_COMPRESSION = {
+    "zstd": CompressionType.ZSTD,
+    "lz4": CompressionType.LZ4,
+    "none": CompressionType.NONE,
+}
 
 
 def _stamp(ts, ns: int) -> None:
@@ -114,7 +118,9 @@ def eval_piecewise(pp: msgs.PiecewisePolynomial, t: float) -> float:
         raise ValueError("piecewise polynomial needs at least two breaks")
     n = pp.order + 1
     if len(pp.coeffs) != (len(b) - 1) * n:
-        raise ValueError(f"{len(pp.coeffs)} coefficients for {len(b) - 1} segments of order {pp.order}")
+        raise ValueError(
+            f"{len(pp.coeffs)} coefficients for {len(b) - 1} segments of order {pp.order}"
+        )
     t = min(max(t, b[0]), b[-1])
     k = next((i for i in range(len(b) - 1) if t <= b[i + 1]), len(b) - 2)
     c = pp.coeffs[k * n : (k + 1) * n]
@@ -157,7 +163,7 @@ class McapSink:
     def __init__(self, path: Path, chunk_size: int, compression: str):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
+        self._f = open(self.path, "wb")
         self._w = Writer(self._f, chunk_size=chunk_size, compression=_COMPRESSION[compression])
         self._w.start(profile="", library="wblc-hil recorder")
         self._schemas: dict[str, int] = {}
@@ -180,7 +186,9 @@ class McapSink:
 
     def write(self, topic: str, msg_type: type[Message], payload: bytes, log_time_ns: int) -> None:
         t = max(int(log_time_ns), 0)
-        self._w.add_message(self._channel(topic, msg_type), log_time=t, data=payload, publish_time=t)
+        self._w.add_message(
+            self._channel(topic, msg_type), log_time=t, data=payload, publish_time=t
+        )
         self.messages += 1
 
     def flush(self) -> None:
@@ -213,7 +221,9 @@ class RecorderService(Service):
         super().__init__(ctx)
         rc = ctx.deployment.recorder
         self.path = Path(ctx.options.get("log") or "run.mcap")
-        self._inbox: BoundedQueue[tuple[str, str, bytes]] = BoundedQueue(rc.queue_depth, self._wake.set)
+        self._inbox: BoundedQueue[tuple[str, str, bytes]] = BoundedQueue(
+            rc.queue_depth, self._wake.set
+        )
         self._sink: McapSink | None = None
         self._viz_period_ns = round(1e9 / rc.viz_rate_hz)
         self._next_viz_ns = 0
@@ -228,7 +238,9 @@ class RecorderService(Service):
             self._base_boxes = [(b.half_size, b.pos) for b in cfg.body.base.boxes]
         self._sink = McapSink(self.path, rc.chunk_size, rc.compression)
         # raw: keep the exact bytes; the callback only enqueues (never blocks, never calls Zenoh)
-        self.bus.subscribe_raw(self.ctx.keys.everything(), lambda k, e, p: self._inbox.put((k, e, p)))
+        self.bus.subscribe_raw(
+            self.ctx.keys.everything(), lambda k, e, p: self._inbox.put((k, e, p))
+        )
 
     def step(self) -> bool:
         n = 0
@@ -258,16 +270,22 @@ class RecorderService(Service):
         if isinstance(msg, msgs.GroundTruth) and t >= self._next_viz_ns:
             self._next_viz_ns = t + self._viz_period_ns
             tf = frame_transforms(msg, self._sides)
-            self._sink.write(self.ctx.keys.key(K.VIZ_TF), msgs.FrameTransforms, tf.SerializeToString(), t)
+            self._sink.write(
+                self.ctx.keys.key(K.VIZ_TF), msgs.FrameTransforms, tf.SerializeToString(), t
+            )
             sc = truth_scene(msg, self._base_boxes, self._sides)
-            self._sink.write(self.ctx.keys.key(K.VIZ_SCENE), msgs.SceneUpdate, sc.SerializeToString(), t)
+            self._sink.write(
+                self.ctx.keys.key(K.VIZ_SCENE), msgs.SceneUpdate, sc.SerializeToString(), t
+            )
         elif isinstance(msg, msgs.Plan):
             try:
                 sc = plan_scene(msg)
             except ValueError as e:  # a malformed swing polynomial: still recorded, not drawn
                 self.bus.rejects.add(key, "schema", f"plan not drawable: {e}")
                 return
-            self._sink.write(self.ctx.keys.key(K.VIZ_SCENE), msgs.SceneUpdate, sc.SerializeToString(), t)
+            self._sink.write(
+                self.ctx.keys.key(K.VIZ_SCENE), msgs.SceneUpdate, sc.SerializeToString(), t
+            )
 
     def teardown(self) -> None:
         if self._sink is None:

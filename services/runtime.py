@@ -104,7 +104,9 @@ class Service:
         self, topic: Topic, depth: int | None = None, *, max_age_s: float | None = _DEFAULT
     ) -> BoundedQueue:
         """Bounded FIFO for `topic` (oldest dropped and counted when full); wakes `step()`."""
-        q: BoundedQueue = BoundedQueue(depth or self.ctx.deployment.runtime.queue_depth, self._wake.set)
+        q: BoundedQueue = BoundedQueue(
+            depth or self.ctx.deployment.runtime.queue_depth, self._wake.set
+        )
         self.bus.subscribe(topic, q, max_age_s=max_age_s)
         return q
 
@@ -344,9 +346,7 @@ def run_in_process(
         for make in factories:
             name = getattr(make, "name", None) or "service"
             bus = LocalBus(hub, deployment, keys, name)
-            ctx = ServiceContext(
-                name, robot_name, deployment, bus, mode, True, dict(options or {})
-            )
+            ctx = ServiceContext(name, robot_name, deployment, bus, mode, True, dict(options or {}))
             services.append(make(ctx))
         for s in services:
             s.setup()
@@ -383,4 +383,3 @@ def run_in_process(
             with contextlib.suppress(Exception):
                 s.teardown()
             s.bus.close()
-

@@ -317,7 +317,7 @@ class _BusBase:
         self.clock = RobotClock()
         self._closed = False
 
-    def _validator(self, topic: Topic, max_age_s: float | None | object) -> Validator:
+    def _validator(self, topic: Topic, max_age_s: float | object | None) -> Validator:
         if max_age_s is _DEFAULT:
             max_age_s = self.deployment.validation.max_age_s if topic.periodic else None
         return Validator(
@@ -404,13 +404,17 @@ class ZenohBus(_BusBase):
             priority=zenoh.Priority.REAL_TIME if topic.periodic else zenoh.Priority.DATA,
         )
         self._entities.append(pub)
-        return TypedPublisher(topic, key, self.source, lambda b: None if self._closed else pub.put(b))
+        return TypedPublisher(
+            topic, key, self.source, lambda b: None if self._closed else pub.put(b)
+        )
 
     def put_raw(self, topic: Topic, payload: bytes) -> None:
         """Publish bytes under a topic's key and type tag, unchecked (tests of bad input)."""
         import zenoh
 
-        self.session.put(self.keys.key(topic), payload, encoding=zenoh.Encoding(encoding_of(topic.msg)))
+        self.session.put(
+            self.keys.key(topic), payload, encoding=zenoh.Encoding(encoding_of(topic.msg))
+        )
 
     def put_raw_encoded(self, topic: Topic, payload: bytes, encoding: str) -> None:
         import zenoh
@@ -437,7 +441,9 @@ class ZenohBus(_BusBase):
         self._entities.append(self.session.declare_subscriber(key_expr, on_sample))
 
     def declare_token(self, service: str) -> None:
-        self._entities.append(self.session.liveliness().declare_token(self.keys.liveliness(service)))
+        self._entities.append(
+            self.session.liveliness().declare_token(self.keys.liveliness(service))
+        )
 
     def watch_liveliness(self, callback: Callable[[str, bool], None]) -> None:
         import zenoh

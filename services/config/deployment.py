@@ -33,7 +33,8 @@ class Validation(Strict):
     """Receive-side checks of every subscription (issue 5 item 7)."""
 
     max_age_s: float = Field(
-        gt=0, description="a periodic message older than this vs the receiver's robot clock is stale"
+        gt=0,
+        description="a periodic message older than this vs the receiver's robot clock is stale",
     )
     check_sequence: bool = True
 
@@ -56,7 +57,9 @@ class Recorder(Strict):
     chunk_size: int = Field(ge=1024, description="bytes per MCAP chunk before it is flushed")
     compression: str = Field(pattern=r"^(zstd|lz4|none)$")
     queue_depth: int = Field(ge=1, description="messages buffered between callback and writer")
-    viz_rate_hz: float = Field(gt=0, description="robot-time rate of derived FrameTransforms/SceneUpdate")
+    viz_rate_hz: float = Field(
+        gt=0, description="robot-time rate of derived FrameTransforms/SceneUpdate"
+    )
 
 
 class Deployment(Strict):
@@ -77,7 +80,9 @@ class Deployment(Strict):
         for name, loc in v.items():
             proto, _, addr = loc.partition("/")
             if proto not in ("tcp", "udp", "tls", "quic", "unixsock-stream") or not addr:
-                raise ValueError(f"endpoint of '{name}': {loc!r} is not a '<proto>/<address>' locator")
+                raise ValueError(
+                    f"endpoint of '{name}': {loc!r} is not a '<proto>/<address>' locator"
+                )
             if loc in seen:
                 raise ValueError(f"endpoint {loc!r} used by both '{seen[loc]}' and '{name}'")
             seen[loc] = name

@@ -11,11 +11,14 @@ config. Times are robot (sim) seconds from the start of the run.
       - {t: 10.0, mode: position, position: [0.5, 0.0]}         # m, world x/y
       - {t: 20.0, mode: stop}
     disturbances:
-      - {kind: impulse, t: 5.0, body: body, point: [0,0,0.2], mass: 0.5, speed: 4.0, direction: [0,1,0]}
+      - {kind: impulse, t: 5.0, body: body, point: [0,0,0.2], mass: 0.5, speed: 4.0,
+         direction: [0,1,0]}
       - {kind: force, t: 8.0, duration_s: 0.1, body: body, point: [0,0,0.2], force: [0,30,0]}
     terrain: {kind: flat, friction: 0.8}      # optional: deep-merged over plant.terrain
     sensors: {mocap: {occlusion_rate: 0.2}}   # optional: deep-merged over the robot's sensors
     fall: {min_base_height_m: 0.5, max_tilt_rad: 0.6}   # the summary's `fell` criterion
+    support_release_s: 2.0      # optional: when the bring-up support lets go (default: at the
+                                # end of the planner's lift + initial hold)
 """
 
 from __future__ import annotations
@@ -112,6 +115,19 @@ class Scenario(Strict):
     terrain: dict[str, Any] | None = None
     sensors: dict[str, Any] | None = None
     fall: FallCriterion
+    support_release_s: float | None = Field(
+        default=None,
+        ge=0,
+        description="the bring-up base support (plant.support) lets go at this robot time; "
+        "default: when the planner's bring-up ends (planner.phases lift_s + initial_hold_s)",
+    )
+
+    def support_release_time(self, cfg) -> float:
+        """When the plant releases the base (cfg: the RobotConfig of the run)."""
+        if self.support_release_s is not None:
+            return self.support_release_s
+        ph = cfg.planner.phases
+        return ph.lift_s + ph.initial_hold_s
 
     @model_validator(mode="after")
     def _times(self) -> Scenario:

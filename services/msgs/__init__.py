@@ -64,9 +64,7 @@ STAMPED: tuple[type[Message], ...] = (
 )
 FOXGLOVE: tuple[type[Message], ...] = (FrameTransforms, SceneUpdate, Log)
 
-_BY_NAME: dict[str, type[Message]] = {
-    m.DESCRIPTOR.full_name: m for m in (*STAMPED, *FOXGLOVE)
-}
+_BY_NAME: dict[str, type[Message]] = {m.DESCRIPTOR.full_name: m for m in (*STAMPED, *FOXGLOVE)}
 
 
 def by_full_name(name: str) -> type[Message]:
@@ -76,6 +74,16 @@ def by_full_name(name: str) -> type[Message]:
 
 def seconds(stamp_ns: int) -> float:
     return stamp_ns / NS_PER_S
+
+
+def period_ns(rate_hz: float) -> int:
+    """The loop period in integer ns; tick k is stamped k * period_ns(rate) (lockstep)."""
+    return to_ns(1.0 / rate_hz)
+
+
+def tick_of(stamp_ns: int, period: int) -> int:
+    """The tick a stamp belongs to (nearest multiple of the period)."""
+    return (stamp_ns + period // 2) // period
 
 
 def to_ns(t_s: float) -> int:
@@ -118,6 +126,8 @@ __all__ = [
     "Vec3",
     "WblcTiming",
     "by_full_name",
+    "period_ns",
     "seconds",
+    "tick_of",
     "to_ns",
 ]

@@ -19,7 +19,9 @@ def generate(out_dir: Path = MSGS_DIR) -> Path:
     try:
         from grpc_tools import protoc
     except ImportError as e:  # a clear hint instead of a bare ImportError
-        raise RuntimeError("regenerating the messages needs grpcio-tools: pip install grpcio-tools") from e
+        raise RuntimeError(
+            "regenerating the messages needs grpcio-tools: pip install grpcio-tools"
+        ) from e
     out_dir.mkdir(parents=True, exist_ok=True)
     rc = protoc.main(
         ["grpc_tools.protoc", f"-I{MSGS_DIR}", f"--python_out={out_dir}", str(PROTO.name)]

@@ -32,7 +32,9 @@ class Ping(Service):
     def _emit(self) -> None:
         self.k += 1
         done = self.k > self.n_ticks
-        self.tick_pub.publish(msgs.TickClock(tick=self.k, period_ns=PERIOD_NS, done=done), self.k * PERIOD_NS)
+        self.tick_pub.publish(
+            msgs.TickClock(tick=self.k, period_ns=PERIOD_NS, done=done), self.k * PERIOD_NS
+        )
         self.bus.clock.observe(self.k * PERIOD_NS)
         self.waiting = not done
         if done:

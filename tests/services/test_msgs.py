@@ -14,7 +14,11 @@ from services.msgs import generate
 def _fill(m, depth: int = 0) -> None:
     """Populate every field with a distinct non-default value (descriptor-driven)."""
     for i, f in enumerate(m.DESCRIPTOR.fields, start=1):
-        rep = f.is_repeated if hasattr(f, "is_repeated") else f.label == FieldDescriptor.LABEL_REPEATED
+        rep = (
+            f.is_repeated
+            if hasattr(f, "is_repeated")
+            else f.label == FieldDescriptor.LABEL_REPEATED
+        )
         if f.type == FieldDescriptor.TYPE_MESSAGE:
             if depth > 3:
                 continue

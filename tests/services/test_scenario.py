@@ -21,7 +21,8 @@ def test_duration_override_and_targets_over_time(tmp_path):
         "name: s\nduration_s: 5\nfall: {min_base_height_m: 0.5, max_tilt_rad: 0.6}\n"
         "targets:\n  - {t: 0, mode: velocity, velocity: [0.1, 0]}\n"
         "  - {t: 2, mode: position, position: [1, 0]}\n  - {t: 4, mode: stop}\n"
-        "disturbances:\n  - {kind: impulse, t: 1, body: body, mass: 0.5, speed: 4, direction: [0, 1, 0]}\n"
+        "disturbances:\n"
+        "  - {kind: impulse, t: 1, body: body, mass: 0.5, speed: 4, direction: [0, 1, 0]}\n"
         "  - {kind: force, t: 3, duration_s: 0.1, body: body, force: [0, 30, 0]}\n"
         "sensors: {mocap: {occlusion_rate: 0.2}}\nterrain: {kind: flat, friction: 0.8}\nseed: 7\n"
     )
@@ -40,14 +41,23 @@ def test_duration_override_and_targets_over_time(tmp_path):
     [
         ("targets: [{t: 0, mode: velocity}]", "needs 'velocity'"),
         ("targets: [{t: 2, mode: stop}, {t: 1, mode: stop}]", "sorted"),
-        ("disturbances: [{kind: impulse, t: 1, body: b, mass: 1, speed: 1, direction: [0, 0, 0]}]", "nonzero"),
-        ("disturbances: [{kind: force, t: 99, duration_s: 1, body: b, force: [1, 0, 0]}]", "after the end"),
+        (
+            "disturbances: [{kind: impulse, t: 1, body: b, mass: 1, speed: 1, "
+            "direction: [0, 0, 0]}]",
+            "nonzero",
+        ),
+        (
+            "disturbances: [{kind: force, t: 99, duration_s: 1, body: b, force: [1, 0, 0]}]",
+            "after the end",
+        ),
         ("bogus: 1", "unknown key"),
     ],
 )
 def test_bad_scenarios(tmp_path, body, needle):
     p = tmp_path / "bad.yaml"
-    p.write_text(f"name: bad\nduration_s: 5\nfall: {{min_base_height_m: 0.5, max_tilt_rad: 0.6}}\n{body}\n")
+    p.write_text(
+        f"name: bad\nduration_s: 5\nfall: {{min_base_height_m: 0.5, max_tilt_rad: 0.6}}\n{body}\n"
+    )
     with pytest.raises(ConfigError, match=needle):
         load_scenario(p)
 

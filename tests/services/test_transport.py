@@ -153,7 +153,13 @@ def test_bad_messages_rejected_and_counted(pair):
     assert wait_for(lambda: b.rejects.total >= 8 and len(q) >= 3)
     ticks = [m.tick for m in q.drain()]
     assert ticks == [1, 6, 8]
-    assert b.rejects.by_reason() == {"schema": 3, "decode": 1, "nonfinite": 2, "stale": 1, "sequence": 1}
+    assert b.rejects.by_reason() == {
+        "schema": 3,
+        "decode": 1,
+        "nonfinite": 2,
+        "stale": 1,
+        "sequence": 1,
+    }
     # schema: wrong type tag, no type tag, missing header
 
 

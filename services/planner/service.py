@@ -1,0 +1,116 @@
+"""The planner process: the walking state machine and TVR (section 6.1) on the estimator's
+base-point state, publishing event-driven plans.
+
+Per BaseEstimate (tick k, in order): update the state machine; publish the Plan when it
+changed; then publish `clock/planner` (tick k, the plan id in force), which the wblc waits
+for in lockstep, so every run with the same inputs plans the same footsteps. Walking targets
+come from the scenario (robot-time schedule) and from UserCommand messages.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services import keys as K
+from services import msgs
+from services.config.scenario import Scenario, Target, load_scenario
+from services.planner.messages import plan_to_msg
+from services.planner.state_machine import PlannerInput, WalkingStateMachine
+from services.planner.tvr import WalkingTarget
+from services.runtime import Service, ServiceContext
+
+
+def yaw_of(q: msgs.Quat) -> float:
+    """Heading of a (x, y, z, w) quaternion: the yaw of its ZYX Euler angles."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def walking_target(target: Target, t: float, com_xy: np.ndarray) -> WalkingTarget | None:
+    """A scenario target in force from time t, as the TVR's moving x_des (eq. 26);
+    None for "stop". A velocity target starts from where the CoM is now."""
+    if target.mode == "velocity":
+        return WalkingTarget((float(com_xy[0]), float(com_xy[1])), tuple(target.velocity), t0=t)
+    if target.mode == "position":
+        return WalkingTarget(tuple(target.position), t0=t)
+    return None
+
+
+class PlannerService(Service):
+    name = "planner"
+
+    def __init__(self, ctx: ServiceContext):
+        super().__init__(ctx)
+        cfg = ctx.robot
+        self.period_ns = msgs.period_ns(cfg.wbc.rate_hz)
+        self.sm = WalkingStateMachine(cfg)
+        scenario = ctx.options.get("scenario")
+        self.scenario: Scenario | None = (
+            load_scenario(scenario, ctx.options.get("duration")) if scenario else None
+        )
+        self._target_index = -1  # scenario targets applied so far
+        self.plans_published = 0
+
+    def setup(self) -> None:
+        self.estimates = self.queue(K.BASE_ESTIMATE)
+        self.user = self.latest(K.USER_COMMAND)
+        self.pub_plan = self.publisher(K.PLAN)
+        self.pub_tick = self.publisher(K.PLANNER_TICK)
+
+    def _apply_targets(self, t: float, com_xy: np.ndarray) -> None:
+        if self.scenario is not None:
+            targets = self.scenario.targets
+            while self._target_index + 1 < len(targets) and targets[self._target_index + 1].t <= t:
+                self._target_index += 1
+                self._set(walking_target(targets[self._target_index], t, com_xy))
+        cmd = self.user.take()
+        if cmd is not None:
+            if cmd.mode == msgs.UserCommandMode.USER_VELOCITY:
+                v = (cmd.target_velocity.x, cmd.target_velocity.y)
+                self._set(WalkingTarget((float(com_xy[0]), float(com_xy[1])), v, t0=t))
+            elif cmd.mode == msgs.UserCommandMode.USER_POSITION:
+                p = (cmd.target_position.x, cmd.target_position.y)
+                self._set(WalkingTarget(p, t0=t))
+            else:
+                self._set(None)
+
+    def _set(self, target: WalkingTarget | None) -> None:
+        if target is None:
+            self.sm.walking = False  # finish the current step, then stand in double stance
+        else:
+            self.sm.walking = True
+            self.sm.set_target(target)
+
+    def step(self) -> bool:
+        worked = False
+        for est in self.estimates.drain():
+            self.plan_one(est)
+            worked = True
+        return worked
+
+    def plan_one(self, est: msgs.BaseEstimate) -> None:
+        if len(est.contacts) != 2 or len(est.foot_positions) != 2:
+            raise ValueError(
+                f"estimate needs 2 contacts and 2 foot positions, got "
+                f"{len(est.contacts)} and {len(est.foot_positions)}"
+            )
+        stamp = est.header.stamp_ns
+        t = msgs.seconds(stamp)
+        com = np.array([est.position.x, est.position.y, est.position.z])
+        self._apply_targets(t, com[:2])
+        feet = np.array([[f.x, f.y, f.z] for f in est.foot_positions])
+        vel = (est.velocity.x, est.velocity.y, est.velocity.z)
+        inp = PlannerInput.make(
+            t, tuple(est.contacts), com, vel, feet, heading=yaw_of(est.orientation)
+        )
+        plan = self.sm.update(inp)
+        if self.sm.changed:
+            self.pub_plan.publish(plan_to_msg(plan), stamp)
+            self.plans_published += 1
+        self.pub_tick.publish(
+            msgs.TickClock(
+                tick=stamp // self.period_ns, period_ns=self.period_ns, plan_id=plan.seq
+            ),
+            stamp,
+        )

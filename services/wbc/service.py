@@ -1,0 +1,198 @@
+"""The wblc process: every tick, sample the current plan and run KinWBC + DynWBC
+(services.walking.WalkingController), publish joint commands and the timing.
+
+Tick k needs the bridge's JointState(k), the estimator's BaseEstimate(k) and, in lockstep,
+the planner's `clock/planner`(k) with the plan it names: then exactly one JointCommand(k)
+goes out. In real time it runs on each new estimate with the newest joint state and plan.
+
+Safe hold (issue 5 item 7): with no plan yet, no estimate within the bounded wait, joints
+too stale, or a controller failure, the command holds the last measured joint posture with
+the boards' gains and no feedforward (mode SAFE_HOLD), and the reason is counted. A dead
+wblc sends nothing: the boards' watchdog takes over.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+
+import numpy as np
+import pinocchio as pin
+
+from services import keys as K
+from services import msgs
+from services.planner.messages import PlanDecodeError, plan_from_msg
+from services.planner.plan import Plan
+from services.runtime import Service, ServiceContext
+from services.walking import WalkingController
+
+# Joints whose last fresh reply is older than this are not trusted for control.
+MAX_JOINT_AGE_TICKS = 15
+
+
+def floating_base_state(
+    est: msgs.BaseEstimate, js: msgs.JointState
+) -> tuple[np.ndarray, np.ndarray]:
+    """(q, v) in the control model's convention: free-flyer origin, quaternion (x, y, z, w),
+    joints; base twist in the base frame (pinocchio's free-flyer velocity)."""
+    o, w = est.orientation, est.angular_velocity
+    quat = np.array([o.x, o.y, o.z, o.w])
+    R = pin.Quaternion(quat).toRotationMatrix()
+    p = est.origin_position
+    vw = est.origin_velocity
+    q = np.concatenate([[p.x, p.y, p.z], quat, js.q])
+    v = np.concatenate([R.T @ [vw.x, vw.y, vw.z], R.T @ [w.x, w.y, w.z], js.qd])
+    return q, v
+
+
+class WblcService(Service):
+    name = "wblc"
+
+    def __init__(self, ctx: ServiceContext):
+        super().__init__(ctx)
+        cfg = ctx.robot
+        self.cfg = cfg
+        self.ctrl = WalkingController(cfg)
+        self.n = len(cfg.joint_names)
+        self.period_ns = msgs.period_ns(cfg.wbc.rate_hz)
+        acts = [cfg.actuator_of(j) for j in cfg.joint_names]
+        self.kp = np.array([a.kp for a in acts])
+        self.kd = np.array([a.kd for a in acts])
+        self.lockstep = ctx.mode == "lockstep"
+        self.idle_timeout_s = 0.5 * ctx.deployment.runtime.lockstep_wait_s
+        self.plan: Plan | None = None
+        self._plans: dict[int, Plan] = {}
+        self._states: dict[int, msgs.JointState] = {}
+        self._estimates: dict[int, msgs.BaseEstimate] = {}
+        self._planner_ticks: dict[int, int] = {}
+        self._hold_q: np.ndarray | None = None
+        self.holds: Counter[str] = Counter()
+        self.last_tick = -1
+
+    def setup(self) -> None:
+        self.states = self.queue(K.JOINT_STATE)
+        self.estimates = self.queue(K.BASE_ESTIMATE)
+        self.plan_q = self.queue(K.PLAN)
+        self.planner_ticks = self.queue(K.PLANNER_TICK)
+        self.pub_cmd = self.publisher(K.JOINT_COMMAND)
+        self.pub_timing = self.publisher(K.WBLC_TIMING)
+
+    # -- input bookkeeping --------------------------------------------------------------------
+    def _take_inputs(self) -> None:
+        for m in self.plan_q.drain():
+            try:
+                p = plan_from_msg(m)
+            except PlanDecodeError as e:
+                self.bus.rejects.add(self.keys.key(K.PLAN), "schema", str(e))
+                continue
+            self._plans[p.seq] = p
+        for js in self.states.drain():
+            if len(js.q) != self.n or len(js.qd) != self.n or len(js.fresh) != self.n:
+                self.bus.rejects.add(self.keys.key(K.JOINT_STATE), "schema", "joint count")
+                continue
+            if js.tick > self.last_tick:
+                self._states[js.tick] = js
+        for est in self.estimates.drain():
+            self._estimates[self._tick_of(est.header.stamp_ns)] = est
+        for pt in self.planner_ticks.drain():
+            self._planner_ticks[pt.tick] = pt.plan_id
+
+    def _tick_of(self, stamp_ns: int) -> int:
+        return msgs.tick_of(stamp_ns, self.period_ns)
+
+    def _ready_ticks(self) -> list[int]:
+        ticks = sorted(set(self._states) & set(self._estimates))
+        if not self.lockstep:
+            return ticks[-1:]  # real time: only the newest matters
+        return [
+            k for k in ticks if k in self._planner_ticks and self._planner_ticks[k] in self._plans
+        ]
+
+    def step(self) -> bool:
+        self._take_inputs()
+        worked = False
+        for k in self._ready_ticks():
+            plan_id = self._planner_ticks.get(k)
+            if plan_id is not None:
+                self.plan = self._plans[plan_id]
+            elif self._plans:
+                self.plan = self._plans[max(self._plans)]
+            self._command(k, self._states[k], self._estimates[k])
+            worked = True
+        if worked:
+            self._forget(self.last_tick)
+        return worked
+
+    def _forget(self, upto: int) -> None:
+        for d in (self._states, self._estimates, self._planner_ticks):
+            for k in [k for k in d if k <= upto]:
+                del d[k]
+        if self.plan is not None:
+            for seq in [s for s in self._plans if s < self.plan.seq]:
+                del self._plans[seq]
+
+    def on_idle(self) -> None:
+        """The bounded wait expired with joint states but no estimate/plan: hold safely."""
+        self._take_inputs()
+        if not self._states:
+            return
+        k = max(self._states)
+        js = self._states[k]
+        reason = "no estimate" if k not in self._estimates else "no plan"
+        self._publish(k, js, self._hold(js, reason), msgs.CommandMode.COMMAND_SAFE_HOLD, 0)
+        self._forget(k)
+
+    # -- one tick -----------------------------------------------------------------------------
+    def _hold(self, js: msgs.JointState, reason: str) -> tuple[np.ndarray, ...]:
+        self.holds[reason] += 1
+        if self._hold_q is None:
+            self._hold_q = np.array(js.q)
+        z = np.zeros(self.n)
+        return self._hold_q, z, z
+
+    def _command(self, k: int, js: msgs.JointState, est: msgs.BaseEstimate) -> None:
+        t0 = time.perf_counter()
+        mode = msgs.CommandMode.COMMAND_NORMAL
+        timing: dict[str, float] = {}
+        if self.plan is None:
+            cmd, mode = self._hold(js, "no plan"), msgs.CommandMode.COMMAND_SAFE_HOLD
+        elif max(js.age_s, default=0.0) * self.cfg.wbc.rate_hz > MAX_JOINT_AGE_TICKS:
+            cmd, mode = self._hold(js, "stale joints"), msgs.CommandMode.COMMAND_SAFE_HOLD
+        else:
+            q, v = floating_base_state(est, js)
+            try:
+                out = self.ctrl.step(msgs.seconds(est.header.stamp_ns), q, v, self.plan)
+                ok = out.ok
+            except (ValueError, np.linalg.LinAlgError) as e:
+                self.last_error = f"controller: {e}"
+                ok = False
+            if ok:
+                cmd = (out.q_des, out.qd_des, out.tau_ff)
+                timing = self.ctrl.last.timing_us
+                self._hold_q = None
+            else:
+                cmd, mode = self._hold(js, "controller failed"), msgs.CommandMode.COMMAND_SAFE_HOLD
+        self._publish(k, js, cmd, mode, est.header.stamp_ns)
+        self._publish_timing(k, timing, (time.perf_counter() - t0) * 1e6)
+
+    def _publish(self, k, js, cmd, mode, sensor_stamp_ns: int) -> None:
+        q_des, qd_des, tau_ff = cmd
+        m = msgs.JointCommand(tick=k, mode=mode, sensor_stamp_ns=sensor_stamp_ns)
+        m.q_des.extend(q_des)
+        m.qd_des.extend(qd_des)
+        m.kp.extend(self.kp)
+        m.kd.extend(self.kd)
+        m.tau_ff.extend(tau_ff)
+        self.pub_cmd.publish(m, js.header.stamp_ns)
+        self.last_tick = k
+
+    def _publish_timing(self, k: int, timing: dict[str, float], total_us: float) -> None:
+        m = msgs.WblcTiming(
+            tick=k,
+            total_us=total_us,
+            model_update_us=timing.get("model_us", 0.0),
+            kin_wbc_us=timing.get("kinwbc_us", 0.0),
+            dyn_wbc_us=timing.get("dynwbc_us", 0.0),
+            qp_us=timing.get("dynwbc_solve_us", 0.0),
+        )
+        self.pub_timing.publish(m, k * self.period_ns)
