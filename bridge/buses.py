@@ -1,5 +1,11 @@
 """Open the configured CAN buses with python-can; any interface by configuration alone.
 
+`virtual` buses open as `WakingVirtualBus`: python-can's in-process bus that can also call a
+hook of each peer when it sends, so a service stepped without threads (single-process mode)
+is woken by a frame exactly as a process is woken by its socket. `BusWatcher` wakes a service
+when any of its buses has a frame: hooks on virtual buses, select() on the others' fds (a
+thread), or a short poll period for an interface without a file descriptor.
+
 `udp_multicast` is python-can's cross-process bus. Its stock socket joins the group on the
 default interface; here (`loopback: true`, the default) `LoopbackMulticastBus` speaks the same
 msgpack wire format but joins and sends on 127.0.0.1 only, and drops its own frames (the
@@ -9,13 +15,18 @@ interface (virtual, socketcan, pcan, kvaser, slcan, ...) goes straight to `can.B
 
 from __future__ import annotations
 
+import contextlib
+import os
+import queue
 import select
 import socket
+import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 import can
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
+from can.interfaces.virtual import VirtualBus
 
 from services.config.can import CanBus, CanConfig
 
@@ -42,7 +53,8 @@ class LoopbackMulticastBus(can.BusABC):
             rx.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
             rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
             rx.bind((channel, port))
-            rx.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(channel) + lo)
+            group = socket.inet_aton(channel) + lo
+            rx.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, group)
             rx.setblocking(False)
             tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, lo)
             tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
@@ -90,6 +102,120 @@ class LoopbackMulticastBus(can.BusABC):
         self._tx.close()
 
 
+class WakingVirtualBus(VirtualBus):
+    """python-can's virtual bus; `send` also calls the hooks of the other buses on the channel."""
+
+    _hooks: dict[object, dict[int, Callable[[], None]]] = {}
+    _lock = threading.Lock()
+
+    def on_receive(self, hook: Callable[[], None] | None) -> None:
+        """Call `hook` (no arguments, must not block) whenever a peer sends a frame."""
+        with self._lock:
+            peers = self._hooks.setdefault(self.channel_id, {})
+            if hook is None:
+                peers.pop(id(self), None)
+            else:
+                peers[id(self)] = hook
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """VirtualBus.send with a plain field copy instead of deepcopy (5x cheaper), then
+        the peers' hooks."""
+        self._check_if_open()
+        stamp = msg.timestamp if self.preserve_timestamps else time.time()
+        full = False
+        for q in self.channel:
+            if q is self.queue and not self.receive_own_messages:
+                continue
+            copy = can.Message(
+                timestamp=stamp,
+                arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id,
+                is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame,
+                channel=self.channel_id,
+                dlc=msg.dlc,
+                data=bytes(msg.data),
+                is_fd=msg.is_fd,
+                is_rx=q is not self.queue,
+                bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator,
+                check=False,
+            )
+            try:
+                q.put(copy, block=True, timeout=timeout)
+            except queue.Full:
+                full = True
+        if full:
+            raise can.CanOperationError("Could not send message to one or more recipients")
+        with self._lock:
+            hooks = [h for k, h in self._hooks.get(self.channel_id, {}).items() if k != id(self)]
+        for h in hooks:
+            h()
+
+    def shutdown(self) -> None:
+        self.on_receive(None)
+        super().shutdown()
+
+
+class BusWatcher:
+    """Wakes a service when one of its buses may hold a frame.
+
+    The service drains its buses (non-blocking) in its step and then calls `rearm()`; a frame
+    that arrives meanwhile still wakes it. Virtual buses call `wake` from the sender's send
+    (no thread); buses with a file descriptor are watched by one select() thread; a bus
+    without one makes that thread wake the service every `poll_s`.
+    """
+
+    def __init__(self, buses: Iterable[can.BusABC], wake: Callable[[], None], poll_s=2e-4):
+        self._wake = wake
+        self._fds: list[int] = []
+        self._poll = None
+        for b in buses:
+            if isinstance(b, WakingVirtualBus):
+                b.on_receive(wake)
+                continue
+            try:
+                fd = b.fileno()
+            except (NotImplementedError, AttributeError):
+                fd = -1
+            if fd >= 0:
+                self._fds.append(fd)
+            else:
+                self._poll = poll_s
+        self._thread = None
+        if self._fds or self._poll:
+            self._stop_r, self._stop_w = os.pipe()
+            self._armed = threading.Event()
+            self._armed.set()
+            self._thread = threading.Thread(target=self._run, name="can-watch", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            self._armed.wait(0.05)  # re-check now and then even if the service never rearms
+            r, _, _ = select.select([*self._fds, self._stop_r], [], [], self._poll)
+            if self._stop_r in r:
+                return
+            if r or self._poll:
+                self._armed.clear()
+                self._wake()
+
+    def rearm(self) -> None:
+        """The service has drained its buses: watch again."""
+        if self._thread is not None:
+            self._armed.set()
+
+    def close(self) -> None:
+        if self._thread is not None:
+            os.write(self._stop_w, b"x")
+            self._armed.set()
+            self._thread.join(1.0)
+            for fd in (self._stop_r, self._stop_w):
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+            self._thread = None
+
+
 def open_bus(cfg: CanBus) -> can.BusABC:
     """One python-can bus for a config entry."""
     kwargs = dict(cfg.options)
@@ -98,10 +224,12 @@ def open_bus(cfg: CanBus) -> can.BusABC:
             raise ValueError(f"bus '{cfg.name}': udp_multicast needs a port")
         if cfg.loopback:
             return LoopbackMulticastBus(cfg.channel, cfg.port, **kwargs)
-        return can.Bus(interface="udp_multicast", channel=cfg.channel, port=cfg.port, fd=False, **kwargs)
+        return can.Bus(
+            interface="udp_multicast", channel=cfg.channel, port=cfg.port, fd=False, **kwargs
+        )
     if cfg.interface == "virtual":
         kwargs.setdefault("rx_queue_size", VIRTUAL_RX_QUEUE)
-        return can.Bus(interface="virtual", channel=cfg.channel, **kwargs)
+        return WakingVirtualBus(channel=cfg.channel, **kwargs)
     return can.Bus(interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate, **kwargs)
 
 
@@ -121,7 +249,7 @@ def close_buses(buses: dict[str, can.BusABC]) -> None:
     for bus in buses.values():
         try:
             bus.shutdown()
-        except Exception:  # noqa: S110 - best-effort cleanup of every bus
+        except Exception:
             pass
 
 
@@ -140,3 +268,16 @@ def wait_readable(buses: Iterable[can.BusABC], timeout: float) -> None:
         fds.append(fd)
     if fds:
         select.select(fds, [], [], max(timeout, 0.0))
+
+
+def settle(buses: Iterable[can.BusABC], poll: Callable[[], object], complete, timeout_s: float):
+    """Poll until `complete()` or `timeout_s` (wall clock) passed: once the first frames of
+    a burst are in, the rest is in flight, and waiting on the fds here is cheaper than a
+    wake-up per frame. Multi-process only (a virtual bus has no fd to wait on)."""
+    end = time.perf_counter() + timeout_s
+    while not complete():
+        remaining = end - time.perf_counter()
+        if remaining <= 0:
+            return
+        wait_readable(buses, remaining)
+        poll()

@@ -83,7 +83,9 @@ def bus_loads(can: CanConfig, rate_hz: float) -> list[BusLoad]:
     for bus in can.buses:
         joints = tuple(b.joint for b in can.boards if b.bus == bus.name)
         out.append(
-            BusLoad(bus.name, bus.bitrate, rate_hz, joints, tuple(board_bits(can, j) for j in joints))
+            BusLoad(
+                bus.name, bus.bitrate, rate_hz, joints, tuple(board_bits(can, j) for j in joints)
+            )
         )
     return out
 
@@ -96,13 +98,18 @@ def check_bus_load(can: CanConfig, rate_hz: float, limit: float | None = None) -
     if bad:
         lines = [
             f"bus '{b.bus}' would be loaded {100 * b.load:.2f} % (limit {100 * limit:.0f} %): "
-            f"{len(b.joints)} boards x {b.bits_per_joint[0] if len(set(b.bits_per_joint)) == 1 else b.bits_per_joint} "
+            f"{len(b.joints)} boards x {_per_board(b)} "
             f"bit per tick = {b.bits_per_tick} bit at {b.rate_hz:g} Hz on {b.bitrate} bit/s; "
             f"{b.advice(limit)}"
             for b in bad
         ]
         raise BusLoadError("CAN deployment refused:\n" + "\n".join(lines))
     return loads
+
+
+def _per_board(b: BusLoad) -> str:
+    bits = set(b.bits_per_joint)
+    return str(next(iter(bits))) if len(bits) == 1 else str(b.bits_per_joint)
 
 
 def format_loads(loads: list[BusLoad]) -> str:

@@ -38,7 +38,7 @@ def _scaled(name: str, mux: str, start: int, bits: int, rng: tuple[float, float]
     factor = (hi - lo) / ((1 << bits) - 1)
     m = f" {mux}" if mux else ""
     return (
-        f' SG_ {name}{m} : {start}|{bits}@0+ ({factor!r},{_num(lo)}) [{_num(lo)}|{_num(hi)}] '
+        f" SG_ {name}{m} : {start}|{bits}@0+ ({factor!r},{_num(lo)}) [{_num(lo)}|{_num(hi)}] "
         f'"{unit}" Vector__XXX'
     )
 
@@ -74,12 +74,11 @@ def generate_dbc(can: CanConfig) -> str:
         r = can.profiles[b.profile]
         mux = f"m{b.can_id}"
         out += [
-            _scaled(f"{n}_{b.joint}", mux, s, k, _ranges(r, f), u) for n, s, k, f, u in REPLY_SIGNALS
+            _scaled(f"{n}_{b.joint}", mux, s, k, _ranges(r, f), u)
+            for n, s, k, f, u in REPLY_SIGNALS
         ]
         if b.reply_len == 8:
-            out.append(
-                f' SG_ Temp_{b.joint} {mux} : 55|8@0+ (1,-40) [-40|215] "degC" Vector__XXX'
-            )
+            out.append(f' SG_ Temp_{b.joint} {mux} : 55|8@0+ (1,-40) [-40|215] "degC" Vector__XXX')
             out.append(_raw(f"Error_{b.joint}", mux, 63, 8))
     out.append("")
     comments.append(

@@ -27,8 +27,8 @@ from pathlib import Path
 import can
 import numpy as np
 
-from bridge.busload import check_bus_load
 from bridge.buses import close_buses, open_buses, wait_readable
+from bridge.busload import check_bus_load
 from bridge.protocol import (
     Command,
     FrameError,
@@ -163,30 +163,41 @@ class Bridge:
         self.close()
 
     # --- one tick ----------------------------------------------------------------------------
-    def send(self, cmd: JointCommand) -> np.ndarray:
+    def send(self, cmd: JointCommand, atomic: bool = False) -> np.ndarray:
         """Encode and send one command per joint; return which joints were sent. A joint with
         a NaN or out-of-range field is rejected, counted and not sent (the board holds its
-        last command and its watchdog guards a joint that stays silent)."""
+        last command and its watchdog guards a joint that stays silent). `atomic`: one bad
+        joint rejects the whole command (nothing is sent; counted once, by its reason)."""
         n = len(self.joints)
-        fields = [np.asarray(a, dtype=float) for a in (cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd, cmd.tau_ff)]
-        for name, a in zip(("q_des", "qd_des", "kp", "kd", "tau_ff"), fields, strict=True):
+        names = ("q_des", "qd_des", "kp", "kd", "tau_ff")
+        fields = [np.asarray(getattr(cmd, f), dtype=float) for f in names]
+        for name, a in zip(names, fields, strict=True):
             if a.shape != (n,):
                 raise ValueError(f"JointCommand.{name} must have shape ({n},), got {a.shape}")
         q_des, qd_des, kp, kd, tau_ff = fields
         with np.errstate(invalid="ignore", over="ignore"):
             q_m_des = motor_setpoint(q_des, tau_ff, self.k_s)
-        self._new_tick()
-        sent = np.zeros(n, dtype=bool)
+        frames: list[bytes | None] = [None] * n
         for i in range(n):
             try:
-                data = encode_command(
+                frames[i] = encode_command(
                     Command(q_m_des[i], qd_des[i], kp[i], kd[i], tau_ff[i]), self.ranges[i]
                 )
             except FrameError as e:
                 self.counters._bump(self.counters.rejected_command, e.reason)
-                continue
-            sent[i] = self._send(i, data)
+                if atomic:
+                    return np.zeros(n, dtype=bool)
+        self._new_tick()
+        sent = np.zeros(n, dtype=bool)
+        for i, data in enumerate(frames):
+            if data is not None:
+                sent[i] = self._send(i, data)
         return sent
+
+    def skip(self) -> JointState:
+        """A tick without a command: nothing sent, every joint stale (ages one tick)."""
+        self._new_tick()
+        return self._finish_tick()
 
     def collect(self, timeout_s: float | None = None) -> JointState:
         """Drain replies until every awaited board answered or `timeout_s` (wall clock,
@@ -199,6 +210,15 @@ class Bridge:
             if not self._awaiting.any() or remaining <= 0:
                 break
             wait_readable(self.buses.values(), remaining)
+        return self._finish_tick()
+
+    @property
+    def waiting(self) -> bool:
+        """Some board sent a frame this tick has not answered yet."""
+        return bool(self._awaiting.any())
+
+    def finish_tick(self) -> JointState:
+        """End the tick now (non-blocking collect): whoever has not answered is stale."""
         return self._finish_tick()
 
     def tick(self, cmd: JointCommand, timeout_s: float | None = None) -> JointState:

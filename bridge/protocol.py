@@ -208,7 +208,9 @@ def encode_reply(
     pu = float_to_uint(min(max(p, r.p[0]), r.p[1]), *r.p, 16)
     vu = float_to_uint(min(max(v, r.v[0]), r.v[1]), *r.v, 12)
     tu = float_to_uint(min(max(t, r.t[0]), r.t[1]), *r.t, 12)
-    out = bytes((board_id & 0xFF, pu >> 8, pu & 0xFF, vu >> 4, ((vu & 0xF) << 4) | (tu >> 8), tu & 0xFF))
+    out = bytes(
+        (board_id & 0xFF, pu >> 8, pu & 0xFF, vu >> 4, ((vu & 0xF) << 4) | (tu >> 8), tu & 0xFF)
+    )
     if length == 8:
         temp = min(max(int(temperature_c) + TEMPERATURE_OFFSET_C, 0), 255)
         out += bytes((temp, error & 0xFF))

@@ -105,6 +105,7 @@ class JointBoard:
         self.counters = BoardCounters()
         self.motor_mode = False
         self.tripped = False
+        self.t_trip = math.nan  # sim time the watchdog last tripped
         self.faults = 0
         self.zero_offset = 0.0
         self.zeroed = False
@@ -118,8 +119,9 @@ class JointBoard:
         self.q_j = math.nan
 
     # --- frames ------------------------------------------------------------------------------
-    def on_frame(self, data: bytes, t: float) -> list[tuple[int, bytes]]:
-        """Handle one frame on this board's id at time t; return the frames to send back."""
+    def on_frame(self, data: bytes, t: float, answer: bool = True) -> list[tuple[int, bytes]]:
+        """Handle one frame on this board's id at time t; return the frames to send back
+        (`answer=False`: none now, the caller sends `replies()` later, see BoardRack)."""
         if len(data) != COMMAND_LEN:
             self.counters.reject("length")
             self.faults |= Fault.BAD_FRAME
@@ -142,7 +144,7 @@ class JointBoard:
         else:
             self.counters.ignored += 1
         self.counter = (self.counter + 1) & 0xFF
-        return self.replies()
+        return self.replies() if answer else []
 
     def _on_mode(self, mode: Mode, t: float) -> None:
         self.counters.modes += 1
@@ -190,9 +192,13 @@ class JointBoard:
         return out
 
     # --- control loop ------------------------------------------------------------------------
+    def measure(self, q_m_raw: float, qd_m: float, q_j: float) -> None:
+        """Read the encoders (what the next reply reports)."""
+        self.q_m_raw, self.qd_m, self.q_j = float(q_m_raw), float(qd_m), float(q_j)
+
     def update(self, q_m_raw: float, qd_m: float, q_j: float, t: float) -> float:
         """One firmware step at time t: read the encoders, return the motor torque (eq. 19)."""
-        self.q_m_raw, self.qd_m, self.q_j = float(q_m_raw), float(qd_m), float(q_j)
+        self.measure(q_m_raw, qd_m, q_j)
         self.saturated = False
         if not self.motor_mode:
             self.tau = 0.0
@@ -204,6 +210,7 @@ class JointBoard:
             return 0.0
         if not self.tripped and t - self.t_last >= self.fw.watchdog_s - _TIME_EPS:
             self.tripped = True
+            self.t_trip = t
             self.faults |= Fault.WATCHDOG
             self.counters.trips += 1
         if self.tripped:
@@ -252,7 +259,15 @@ class RackCounters:
 
 
 class BoardRack:
-    """All joint boards of a robot on their CAN buses, driving one plant at the plant rate."""
+    """All joint boards of a robot on their CAN buses, driving one plant at the plant rate.
+
+    Replies: a real board answers a command at once with its latest measurement. In lockstep
+    (`defer=True`) the answer to a command is held until `flush_replies()`, which the plant
+    service calls after stepping to the next tick, so the reply carries the encoders at
+    t_{k+1} and the host's tick k+1 is the same in one process and across processes. Mode
+    frames are always answered at once. `commanded[i]`: board i took a command frame since
+    `new_tick()` (the lockstep plant waits for every board's).
+    """
 
     def __init__(
         self,
@@ -260,19 +275,31 @@ class BoardRack:
         can_cfg: CanConfig,
         plant: MotorPlant,
         buses: dict[str, can.BusABC] | None = None,
+        defer: bool = False,
     ):
         self.plant = plant
         self.boards = make_boards(robot, can_cfg)
         self.buses = buses or {}
+        self.defer = defer
         self.counters = RackCounters()
         self._by_id = {(b.cfg.bus, b.cfg.can_id): i for i, b in enumerate(self.boards)}
         self._others = {can_cfg.master_id} | {
             b.sea_id for b in can_cfg.boards if b.sea_id is not None
         }
         self._tau = np.zeros(len(self.boards))
+        self.commanded = np.zeros(len(self.boards), dtype=bool)
+        self._owed: list[int] = []  # boards whose answer waits for flush_replies()
+        self.sense()
+
+    def sense(self) -> None:
+        """Every board reads the plant's encoders (without a control step)."""
+        p = self.plant
+        q_m, qd_m, q_j = p.motor_position(), p.motor_velocity(), p.joint_position()
+        for i, b in enumerate(self.boards):
+            b.measure(q_m[i], qd_m[i], q_j[i])
 
     def handle(self, bus: str, msg: can.Message) -> list[tuple[int, bytes]]:
-        """Dispatch one received frame to its board; return the frames to send back."""
+        """Dispatch one received frame to its board; return the frames to send back now."""
         self.counters.frames += 1
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
             self.counters.reject("flags")
@@ -284,10 +311,18 @@ class BoardRack:
             else:
                 self.counters.reject("unknown_id")
             return []
-        return self.boards[i].on_frame(bytes(msg.data), self.plant.time)
+        data = bytes(msg.data)
+        command = len(data) == COMMAND_LEN and decode_mode(data) is None
+        if command:
+            self.commanded[i] = True
+        if command and self.defer:
+            self.boards[i].on_frame(data, self.plant.time, answer=False)
+            self._owed.append(i)
+            return []
+        return self.boards[i].on_frame(data, self.plant.time)
 
     def poll(self, max_frames: int = 100_000) -> int:
-        """Drain every bus without blocking, answering each frame at once."""
+        """Drain every bus without blocking, answering each frame (or owing the answer)."""
         n = 0
         for name, bus in self.buses.items():
             while n < max_frames:
@@ -299,12 +334,25 @@ class BoardRack:
                 if msg is None:
                     break
                 n += 1
-                for arb, data in self.handle(name, msg):
-                    try:
-                        bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False), timeout=0)
-                    except can.CanError:
-                        self.counters.tx_dropped += 1
+                self._send(bus, self.handle(name, msg))
         return n
+
+    def flush_replies(self) -> int:
+        """Send the answers owed to the commands taken since the last flush (latest readings)."""
+        owed, self._owed = self._owed, []
+        for i in owed:
+            self._send(self.buses[self.boards[i].cfg.bus], self.boards[i].replies())
+        return len(owed)
+
+    def new_tick(self) -> None:
+        self.commanded[:] = False
+
+    def _send(self, bus: can.BusABC, frames: list[tuple[int, bytes]]) -> None:
+        for arb, data in frames:
+            try:
+                bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False), 0)
+            except can.CanError:
+                self.counters.tx_dropped += 1
 
     def control(self) -> np.ndarray:
         """Every board's firmware step on the plant's present encoders; sets the motor torque."""
@@ -317,10 +365,11 @@ class BoardRack:
         return tau.copy()
 
     def step(self, n: int = 1) -> None:
-        """n plant steps, the boards running at the plant rate."""
+        """n plant steps, the boards running at the plant rate; then they read the encoders."""
         for _ in range(n):
             self.control()
             self.plant.step()
+        self.sense()
 
 
 class LockedLinkBench:

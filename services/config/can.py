@@ -80,6 +80,15 @@ class Firmware(Strict):
     watchdog_kd: float = Field(default=5.0, ge=0, description="damping of the safe state")
 
 
+class CrossProcess(Strict):
+    """What a `virtual` bus becomes when boards and bridge run in separate processes
+    (python-can's virtual bus is in-process only): loopback udp_multicast, bus i on
+    `group`:`base_port` + i. Real interfaces (socketcan, pcan, ...) are never remapped."""
+
+    group: str = Field(default="239.74.0.1", pattern=r"^2(2[4-9]|3[0-9])\.\d+\.\d+\.\d+$")
+    base_port: int = Field(default=47400, ge=1024, le=65000)
+
+
 class CanConfig(Strict):
     """The CAN side of a deployment: buses, boards, ranges, firmware, bridge limits."""
 
@@ -92,6 +101,7 @@ class CanConfig(Strict):
     reply_timeout_s: float = Field(
         default=0.0005, gt=0, description="real-time mode: wait this long for a tick's replies"
     )
+    cross_process: CrossProcess = CrossProcess()
 
     @model_validator(mode="after")
     def _consistent(self) -> CanConfig:
@@ -127,6 +137,25 @@ class CanConfig(Strict):
                 ids[cid] = f"{b.joint}.{key}"
         return self
 
+    def across_processes(self) -> CanConfig:
+        """This deployment with every `virtual` bus on loopback udp_multicast instead."""
+        cp = self.cross_process
+        buses = [
+            b.model_copy(
+                update={
+                    "interface": "udp_multicast",
+                    "channel": cp.group,
+                    "port": cp.base_port + i,
+                    "loopback": True,
+                    "options": {},
+                }
+            )
+            if b.interface == "virtual"
+            else b
+            for i, b in enumerate(self.buses)
+        ]
+        return self.model_copy(update={"buses": buses})
+
     def board_of(self, joint: str) -> Board:
         for b in self.boards:
             if b.joint == joint:
@@ -149,7 +178,9 @@ class CanConfig(Strict):
         missing = [j for j in joint_names if j not in boards]
         extra = sorted(boards - set(joint_names))
         if missing or extra:
-            raise ValueError(f"can.boards: joints without a board {missing}, unknown joints {extra}")
+            raise ValueError(
+                f"can.boards: joints without a board {missing}, unknown joints {extra}"
+            )
         for j in joint_names:
             lo, hi = self.ranges_of(j).t
             tlo, thi = torque_limits[j]

@@ -8,6 +8,8 @@ floor((34 + 8n - 1) / 4) stuff bits.
 Per Mercury joint and tick: command 135 + reply 115 + SEA frame 115 = 365 bit.
     one 1 Mbit/s bus, 6 joints, 1.5 kHz: 6 * 365 * 1500 = 3 285 000 bit/s -> 328.5 %  refused
     one bus per leg, 3 joints, 1.5 kHz:  3 * 365 * 1500 = 1 642 500 bit/s -> 164.25 % refused
+    one bus per leg fits up to 0.8e6 / 1095 = 730.6 Hz:
+        730 Hz: 3 * 365 * 730 = 799 350 -> 79.94 % accepted; 731 Hz: 800 445 -> 80.04 % refused
     two joints per bus, 1.5 kHz:         2 * 365 * 1500 = 1 095 000 bit/s -> 109.5 %  refused
     one bus per joint, 1.5 kHz:              365 * 1500 =   547 500 bit/s -> 54.75 %  accepted
 Plain MIT boards (no SEA frame), 250 bit per joint and tick:
@@ -64,7 +66,7 @@ def test_mercury_on_one_bus_is_refused(mercury_can):
     assert "can0" in msg and "328.50 %" in msg and "limit 80 %" in msg
     # 0.8 * 1e6 / 1500 = 533 bit per tick fits one 365-bit joint; 0.8e6 / 2190 = 365 Hz
     assert "at most 1 of its 6 boards" in msg and "<= 365 Hz" in msg
-    with pytest.raises(BusLoadError, match="225.00 %"):
+    with pytest.raises(BusLoadError, match=r"225\.00 %"):
         check_bus_load(_plain_mit(can), 1500.0)
 
 
@@ -75,8 +77,13 @@ def test_one_bus_per_leg(mercury_can):
     with pytest.raises(BusLoadError) as e:
         check_bus_load(can, 1500.0)
     assert "'right'" in str(e.value) and "'left'" in str(e.value)
+    assert "at most 1 of its 3 boards" in str(e.value) and "<= 730 Hz" in str(e.value)
+    ok = check_bus_load(can, 730.0)  # SEA boards, one bus per leg, at the rate the message names
+    assert [b.load for b in ok] == pytest.approx([0.79935, 0.79935])
+    with pytest.raises(BusLoadError, match=r"80\.04 %"):
+        check_bus_load(can, 731.0)
     plain = _plain_mit(can)
-    with pytest.raises(BusLoadError, match="112.50 %"):
+    with pytest.raises(BusLoadError, match=r"112\.50 %"):
         check_bus_load(plain, 1500.0)
     ok = check_bus_load(plain, 1000.0)  # DRACO's rate: 75 % per leg bus
     assert [b.load for b in ok] == pytest.approx([0.75, 0.75])

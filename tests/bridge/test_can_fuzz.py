@@ -81,7 +81,9 @@ def test_boards_survive_random_frames(mercury, mercury_can):
 
 def test_bridge_survives_random_frames_and_commands(mercury, mercury_can):
     rng = np.random.default_rng(8)
-    buses = {b.name: can.Bus(interface="virtual", channel=f"fuzz_{b.name}") for b in mercury_can.buses}
+    buses = {
+        b.name: can.Bus(interface="virtual", channel=f"fuzz_{b.name}") for b in mercury_can.buses
+    }
     bridge = Bridge(mercury, mercury_can, buses=buses)
     names = list(buses)
     ids = [0, *(b.sea_id for b in mercury_can.boards), *(b.can_id for b in mercury_can.boards)]
@@ -110,8 +112,14 @@ def test_bridge_survives_random_frames_and_commands(mercury, mercury_can):
                 sea[3] &= 0xF3 if rng.random() < 0.9 else 0xFF
                 sea[4] &= 0x0F if rng.random() < 0.9 else 0xFF
                 sea[5] = expect if rng.random() < 0.7 else sea[5]
-                bridge.handle(b.bus, can.Message(arbitration_id=0, is_extended_id=False,
-                                                 data=bytes([b.can_id]) + rng.bytes(5)))
+                bridge.handle(
+                    b.bus,
+                    can.Message(
+                        arbitration_id=0,
+                        is_extended_id=False,
+                        data=bytes([b.can_id]) + rng.bytes(5),
+                    ),
+                )
                 msg = can.Message(arbitration_id=b.sea_id, data=bytes(sea), is_extended_id=False)
                 bus = b.bus
             accepted = bridge.counters.accepted

@@ -95,12 +95,12 @@ def test_missing_reply_is_stale_not_new(rig):
             frames[n].append(m)
     assert all(len(f) == 2 for f in frames.values())  # tick 1's and tick 2's command
     late = rig.bridge.counters.late
-    for n, (old, new) in frames.items():  # answer only the old command first
+    for n, (old, _) in frames.items():  # answer only the old command first
         for arb, data in rig.rack.handle(n, old):
             rig.bridge.handle(n, can.Message(arbitration_id=arb, data=data, is_extended_id=False))
     assert not rig.bridge.state.fresh.any()
     assert rig.bridge.counters.late == late + 6  # each SEA counter named the earlier frame
-    for n, (old, new) in frames.items():
+    for n, (_, new) in frames.items():
         for arb, data in rig.rack.handle(n, new):
             rig.bridge.handle(n, can.Message(arbitration_id=arb, data=data, is_extended_id=False))
     s2 = rig.bridge.collect(0.0)

@@ -96,7 +96,11 @@ def test_reply_and_sea_round_trip_and_cantools(mercury_can, db):
             assert ref[f"V_{j}"] == pytest.approx(y.v, abs=1e-9)
             assert ref[f"T_{j}"] == pytest.approx(y.t, abs=1e-9)
             q, ts = float(rng.uniform(*r.p)), float(rng.uniform(*r.t))
-            st, fl, cnt = int(rng.integers(0, 4)), int(rng.integers(0, 16)), int(rng.integers(0, 256))
+            st, fl, cnt = (
+                int(rng.integers(0, 4)),
+                int(rng.integers(0, 16)),
+                int(rng.integers(0, 256)),
+            )
             sdata = P.encode_sea(q, ts, st, fl, cnt, r)
             s = P.decode_sea(sdata, r)
             assert (s.status, s.faults, s.counter) == (st, fl, cnt)

@@ -116,8 +116,12 @@ def test_spring_compensation_on_a_locked_link(mercury, can_cfg):
     bench = LockedLinkBench(mercury, q_link=q_des)
     import can as pycan
 
-    buses = {b.name: pycan.Bus(interface="virtual", channel=f"comp_{b.name}") for b in can_cfg.buses}
-    rack_buses = {b.name: pycan.Bus(interface="virtual", channel=f"comp_{b.name}") for b in can_cfg.buses}
+    buses = {
+        b.name: pycan.Bus(interface="virtual", channel=f"comp_{b.name}") for b in can_cfg.buses
+    }
+    rack_buses = {
+        b.name: pycan.Bus(interface="virtual", channel=f"comp_{b.name}") for b in can_cfg.buses
+    }
     rack = BoardRack(mercury, can_cfg, bench, rack_buses)
     kp = np.array([mercury.actuator_of(j).kp for j in mercury.joint_names])
     kd = np.array([mercury.actuator_of(j).kd for j in mercury.joint_names])
