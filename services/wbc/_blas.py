@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import ctypes
 
-_SETTERS = ("scipy_openblas_set_num_threads64_", "openblas_set_num_threads64_",
-            "openblas_set_num_threads")
+_SETTERS = (
+    "scipy_openblas_set_num_threads64_",
+    "openblas_set_num_threads64_",
+    "openblas_set_num_threads",
+)
 
 
 def limit_blas_threads(n: int = 1) -> bool:

@@ -7,14 +7,55 @@
 
 Both express forces in the contact frame, z along the surface normal. For a flat floor and a
 world-aligned frame (what the passive-ankle point contacts use) that frame is the world.
+
+Row bounds (`row_bounds`): lo <= U F <= hi. With Fz_max > 0 that is U F >= 0 and the normal
+row capped at Fz_max. With Fz_max = 0 (a swing foot, Table 4) the cone collapses to F = 0, and
+written as U F >= 0, fz <= 0 it is degenerate: all rows of U are active at one point and
+linearly dependent (6 rows on 3 unknowns for the pyramid). Dual active-set solvers then fail
+(quadprog declares "constraints are inconsistent" on a feasible QP: a roundoff-sized violation
+of a dependent row leaves no dual step). So F = 0 is written as `dim` linearly independent
+rows pinned to [0, 0] (`pinned_rows`); the other rows are redundant there and get the finite
+slack bound [-1, inf) (both infinite would make piqp drop the row with a warning each tick).
+Same feasible set, same minimiser.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+_REDUNDANT_LO = -1.0  # lower bound of the rows implied by F = 0 (their value there is 0)
 
-class PointContact:
+
+class _Cone:
+    """Shared row-bound logic of the contact models (U, normal_row, pinned_rows set by each)."""
+
+    dim: int
+    U: np.ndarray
+    normal_row: int
+    pinned_rows: tuple[int, ...]
+
+    def _init_bounds(self) -> None:
+        m = self.U.shape[0]
+        pinned = list(self.pinned_rows)
+        if len(pinned) != self.dim or np.linalg.matrix_rank(self.U[pinned]) != self.dim:
+            raise RuntimeError("pinned rows must be dim linearly independent rows of U")
+        self._lo_open, self._hi_open = np.zeros(m), np.full(m, np.inf)
+        self._lo_zero, self._hi_zero = np.full(m, _REDUNDANT_LO), np.full(m, np.inf)
+        self._lo_zero[pinned] = 0.0
+        self._hi_zero[pinned] = 0.0
+
+    def row_bounds(self, fz_max: float, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Write the bounds of U's rows (eq. 12-13 for this Fz_max) into `lo`, `hi` (views)."""
+        if fz_max > 0.0:
+            lo[:] = self._lo_open
+            hi[:] = self._hi_open
+            hi[self.normal_row] = fz_max
+        else:
+            lo[:] = self._lo_zero
+            hi[:] = self._hi_zero
+
+
+class PointContact(_Cone):
     """3-D point contact: F = (fx, fy, fz). U (5 x 3) and S (1 x 3), U F >= 0, S F <= Fz_max.
 
     Rows of U: fz >= 0 and the four pyramid faces mu fz -/+ fx >= 0, mu fz -/+ fy >= 0.
@@ -38,9 +79,11 @@ class PointContact:
         )
         self.S = np.array([[0.0, 0.0, 1.0]])
         self.normal_row = 0  # U's row equal to S: one two-sided row 0 <= fz <= Fz_max in the QP
+        self.pinned_rows = (0, 1, 3)  # fz, fx + mu fz, fy + mu fz: F = 0 when Fz_max = 0
+        self._init_bounds()
 
 
-class SurfaceContact:
+class SurfaceContact(_Cone):
     """Rectangular surface contact: wrench w = (fx, fy, fz, tx, ty, tz) about the rectangle's
     centre, in its frame. Half-length `X` along x, half-width `Y` along y.
 
@@ -81,6 +124,8 @@ class SurfaceContact:
         self.U = np.array(rows, dtype=float)
         self.S = np.array([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
         self.normal_row = 0
+        self.pinned_rows = (0, 1, 3, 5, 7, 9)  # fz, fx, fy, tx, ty, tz rows: w = 0
+        self._init_bounds()
 
     def corners(self) -> np.ndarray:
         """The rectangle's vertices in its frame (4 x 3), for the generator form of the cone."""

@@ -15,7 +15,8 @@ Decision variables, in this order (the paper's, section 4.1.2):
 qdd_cmd comes from eq. (17) (`acceleration_command`). A carries the rotor inertia on its
 diagonal (model.armature, added by crba). Both feet are always in J_c; contact changes move
 only W_r, W_c and Fz_max (`FootWeights`, Table 4). U's normal row fz >= 0 and S F <= Fz_max
-are one two-sided row 0 <= fz <= Fz_max.
+are one two-sided row 0 <= fz <= Fz_max. At Fz_max = 0 the cone is the point F = 0, written as
+three independent pinned rows (`PointContact.row_bounds`): the paper's rows are degenerate there.
 
 `formulation`:
 - "full": the QP above, 24 variables, 12 equalities, 16 inequalities, handed to the solver.
@@ -72,10 +73,12 @@ class FootWeights:
         return cls(tuple(c.w_r), c.w_c, c.fz_max)
 
     def check(self) -> None:
-        vals = (*self.w_r, self.w_c)
-        if not all(np.isfinite(vals)) or min(vals) <= 0:
+        wx, wy, wz = self.w_r
+        if not (0 < wx < math.inf and 0 < wy < math.inf and 0 < wz < math.inf) or not (
+            0 < self.w_c < math.inf
+        ):  # NaN fails every comparison
             raise ValueError(f"weights must be finite and > 0, got w_r={self.w_r} w_c={self.w_c}")
-        if not (np.isfinite(self.fz_max) and self.fz_max >= 0):
+        if not 0 <= self.fz_max < math.inf:
             raise ValueError(f"fz_max must be finite and >= 0, got {self.fz_max}")
 
     @staticmethod
@@ -164,10 +167,13 @@ class DynWBC:
         self._kw = np.full(nv + nf, 2.0 * self.w_qdd)
         self._rhs = np.zeros((6, self.nj + nf + 1))
         self._p = np.full(self.n, 2.0 * self.w_qdd)
+        self._G_tau = np.zeros((self.nj, self.nz))
+        self._tau_off = np.zeros(self.nj)
         self._inputs: tuple | None = None
         self._full_ready = False
         self._last_key: tuple[bool, ...] = ()
         self._hard_rows = np.zeros(0, dtype=int)
+        self._last_fz: dict[int, list[float | None]] = {}  # per DenseQP: Fz_max last written
 
     @property
     def solver_name(self) -> str:
@@ -184,7 +190,6 @@ class DynWBC:
             for k in range(self.n_feet):
                 r = slice(k * self.n_cone, (k + 1) * self.n_cone)
                 full.G[r, self.nv + 3 * k : self.nv + 3 * k + 3] = self.contact.U
-                full.l[r] = 0.0
             row = 12
             for k, on in enumerate(key):
                 if on:
@@ -196,7 +201,6 @@ class DynWBC:
                 for k in range(self.n_feet):  # U acts on F_r = z[nj:] directly: constant rows
                     r = slice(k * self.n_cone, (k + 1) * self.n_cone)
                     reduced.G[r, self.nj + 3 * k : self.nj + 3 * k + 3] = self.contact.U
-                    reduced.l[r] = 0.0
             spec = self._solver_spec
             solver = make_solver(spec, self._tol, self._max_iter) if isinstance(spec, str) else spec
             self._problems[key] = (full, reduced, solver)
@@ -225,14 +229,16 @@ class DynWBC:
         equality and inequality always; with `kkt=True` also stationarity and
         complementarity (multipliers lifted to the full problem; costs ~100 us, for tests).
         """
-        t0 = time.perf_counter()
+        clock = time.perf_counter
+        t0 = clock()
         if len(feet) != self.n_feet:
             raise ValueError(f"need {self.n_feet} FootWeights (right, left), got {len(feet)}")
         for f in feet:
             f.check()
-        if not (math.isfinite(qdd_cmd.sum()) and math.isfinite(h.sum())):
+        if not math.isfinite(qdd_cmd.sum() + h.sum()):
             raise ValueError("DynWBC: non-finite acceleration command or dynamics")
-        full, reduced, solver = self._problem(tuple(bool(c) for c in contact))
+        hard = self.contact_model == "hard"
+        full, reduced, solver = self._problem(tuple(bool(c) for c in contact) if hard else ())
         self._inputs = (qdd_cmd, A, h, Jc, Jc_dot_qdot, feet)
         # cost (11): 1/2 x'Px with P = 2 W, so the objective equals eq. (11)
         p, nv, nf = self._p, self.nv, self.nf
@@ -240,39 +246,46 @@ class DynWBC:
             p[nv + 3 * k : nv + 3 * k + 3] = f.w_r
             p[nv + nf + 3 * k : nv + nf + 3 * k + 3] = f.w_c
         p[nv:] *= 2.0
-        Aq = A @ qdd_cmd + h
+        Aq = A @ qdd_cmd
+        Aq += h
         if reduced is None:
             self._fill_full(full, qdd_cmd, A, Aq, Jc, Jc_dot_qdot, feet)
             self._full_ready = True
-            t1 = time.perf_counter()
+            t1 = clock()
             res = solver.solve(full)
-            t2 = time.perf_counter()
+            t2 = clock()
             x = res.x
             residuals = self.kkt(x, res) if kkt else primal_residuals(full, x)
+            qdd = qdd_cmd + x[self.i_dq]
+            tau = A[6:] @ qdd
+            tau += h[6:]
+            tau -= Jc[:, 6:].T @ x[self.i_F]
         else:
             self._full_ready = False
             self._fill_reduced(reduced, qdd_cmd, A, Aq, Jc, Jc_dot_qdot, feet)
-            t1 = time.perf_counter()
+            t1 = clock()
             res = solver.solve(reduced)
-            t2 = time.perf_counter()
-            x = self._lift_x(res.x)
+            t2 = clock()
+            z = res.x
+            x = self._lift_x(z)
+            qdd = qdd_cmd + x[self.i_dq]
+            # the torque rows of (18) are rows of G: tau = G_tau z + offset, no second product
+            gz = reduced.G @ z
+            tau = gz[self._tau_rows]
+            tau += self._tau_off
             if kkt:
                 residuals = self.kkt(x, res)
             else:
                 # G rows are the full problem's rows; (14)-(15) hold by construction of x
-                residuals = primal_residuals(reduced, res.x)
+                residuals = primal_residuals(reduced, z, gz)
         self.last_x, self.last_result = x, res
-        i_dq, i_F = self.i_dq, self.i_F
-        qdd = qdd_cmd + x[i_dq]
-        F = x[i_F]
-        tau = (A[6:] @ qdd + h[6:]) - Jc[:, 6:].T @ F
         ok = res.ok and math.isfinite(tau.sum())
         return DynWBCResult(
             tau=tau,
             qdd=qdd,
-            delta_qdd=x[i_dq].copy(),
-            F_r=F.copy(),
-            xdd_c=x[self.i_xc].copy(),
+            delta_qdd=x[self.i_dq],
+            F_r=x[self.i_F],
+            xdd_c=x[self.i_xc],
             x=x,
             ok=ok,
             status=res.status,
@@ -293,15 +306,24 @@ class DynWBC:
         full.A[6:12, i_dq] = A[:6]
         full.A[6:12, i_F] = -Jc[:, :6].T
         full.b[6:12] = -Aq[:6]
-        # (12)-(13): 0 <= fz <= Fz_max on U's normal row
-        for k, f in enumerate(feet):
-            full.u[k * self.n_cone + self.contact.normal_row] = f.fz_max
+        self._cone_bounds(full, feet)  # (12)-(13)
         # (18): tau = A[6:] qdd_cmd + h[6:] + A[6:] delta_qdd - Jc[:, 6:]' F
         r = self._tau_rows
         full.G[r, i_dq] = A[6:]
         full.G[r, i_F] = -Jc[:, 6:].T
         full.l[r] = self.tau_min - Aq[6:]
         full.u[r] = self.tau_max - Aq[6:]
+
+    def _cone_bounds(self, qp: DenseQP, feet: Sequence[FootWeights]) -> None:
+        """(12)-(13): U F >= 0 with fz <= Fz_max per foot; F = 0 by independent rows if
+        Fz_max = 0 (see services.wbc.contacts: the collapsed cone is degenerate otherwise)."""
+        nc, last = self.n_cone, self._last_fz.setdefault(id(qp), [None] * self.n_feet)
+        for k, f in enumerate(feet):
+            if f.fz_max != last[k]:  # rewrite only on change (weights ramp a few ticks)
+                self.contact.row_bounds(
+                    f.fz_max, qp.l[k * nc : (k + 1) * nc], qp.u[k * nc : (k + 1) * nc]
+                )
+                last[k] = f.fz_max
 
     def _fill_reduced(self, red, qdd_cmd, A, Aq, Jc, Jc_dot_qdot, feet) -> None:
         """The same QP in z = [delta_qdd_joints, F_r] after eliminating (14) and (15).
@@ -320,8 +342,10 @@ class DynWBC:
             raise np.linalg.LinAlgError(f"base inertia block not positive definite (info {info})")
         K[:6] = X[:, :-1]
         k0[:6] = X[:, -1]
-        np.matmul(Jc, K[:nv], out=K[nv:])
-        k0[nv:] = Jc @ k0[:nv] + Jc @ qdd_cmd + Jc_dot_qdot
+        Kq, kq = K[:nv], k0[:nv]
+        np.matmul(Jc, Kq, out=K[nv:])
+        k0[nv:] = Jc @ (kq + qdd_cmd)
+        k0[nv:] += Jc_dot_qdot
         kw = self._kw
         kw[nv:] = self._p[nv + nf :]  # W_c rows; W_qdd rows are constant
         Kw = K.T * kw
@@ -329,15 +353,16 @@ class DynWBC:
         red.P.T.reshape(-1)[nj * (self.nz + 1) :: self.nz + 1] += self._p[nv : nv + nf]
         np.matmul(Kw, k0, out=red.c)
         # (18) torque rows: A[6:] (K_dq z + k0_dq) - Jc[:, 6:]' F + Aq[6:]
-        r = self._tau_rows
-        G_t = A[6:] @ K[:nv]
+        G_t = self._G_tau
+        np.matmul(A[6:], Kq, out=G_t)
         G_t[:, nj:] -= Jc[:, 6:].T
-        red.G[r] = G_t
-        off = A[6:] @ k0[:nv] + Aq[6:]
-        red.l[r] = self.tau_min - off
-        red.u[r] = self.tau_max - off
-        for k, f in enumerate(feet):
-            red.u[k * self.n_cone + self.contact.normal_row] = f.fz_max
+        red.G[self._tau_rows] = G_t
+        off = self._tau_off
+        np.matmul(A[6:], kq, out=off)
+        off += Aq[6:]
+        np.subtract(self.tau_min, off, out=red.l[self._tau_rows])
+        np.subtract(self.tau_max, off, out=red.u[self._tau_rows])
+        self._cone_bounds(red, feet)  # (12)-(13)
         if red.n_eq:  # hard contact: xdd_c = 0 rows of the feet in contact
             rows = self._hard_rows
             red.A[:] = K[nv + rows]
@@ -345,7 +370,7 @@ class DynWBC:
 
     def _lift_x(self, z: np.ndarray) -> np.ndarray:
         """Full decision vector x = [delta_qdd, F_r, xdd_c] from the reduced z."""
-        nv, nf = self.nv, self.nf
+        nv = self.nv
         dq_xc = self._K @ z + self._k0
         return np.concatenate([dq_xc[:nv], z[self.nj :], dq_xc[nv:]])
 

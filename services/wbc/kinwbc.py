@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg.lapack import dgesdd
+from scipy.linalg.lapack import dgesdd, dgesvd
 
 from services.wbc.tasks import Task
 
@@ -38,7 +38,15 @@ class KinWBCResult:
 
 
 class KinWBC:
-    """Prioritized IK. `solve(q, tasks, contact_jacobian)`: tasks in priority order (highest first)."""
+    """Prioritized IK. `solve(q, tasks, contact_jacobian)`: tasks in priority order (highest first).
+
+    Implementation: the null spaces are carried as orthonormal bases Z (N_{i-1} = Z Z'), taken
+    from the same thresholded SVDs that give the pseudo-inverses: J N = (J Z) Z' has the
+    singular values of J Z, so (J N)^+ = Z (J Z)^+ and the next null space is spanned by
+    Z V_0, V_0 the right singular vectors of J Z with zeroed (or no) singular value. Same
+    result as forming eq. (4)-(6)'s nv x nv projectors, with one small SVD per task and no
+    projector products. The three recursions of eq. (3), (9), (10) run as one 3-column solve.
+    """
 
     def __init__(self, model: pin.Model, svd_threshold: float):
         if not 0 < svd_threshold < 1:
@@ -47,10 +55,21 @@ class KinWBC:
         self.nv = model.nv
         self.threshold = svd_threshold
         self._eye = np.eye(self.nv)
+        self._X = np.zeros((self.nv, 3))  # columns: delta_q, qd, qdd
 
     def null_space(self, J: np.ndarray) -> np.ndarray:
         """N = I - J^+ J (eq. 6 form), with the thresholded pseudo-inverse."""
         return self._eye - pinv_svd(J, self.threshold) @ J
+
+    def _svd(self, M: np.ndarray, full: bool):
+        """U, s, Vt of M and its rank: the number of singular values above the threshold."""
+        U, s, Vt, info = dgesvd(M, full_matrices=int(full))  # 3 x k: faster than dgesdd
+        if info != 0:
+            raise np.linalg.LinAlgError(f"SVD did not converge (dgesvd info {info})")
+        r = len(s)  # s is sorted, descending; a Python scan beats a numpy reduction here
+        while r and s[r - 1] <= self.threshold:
+            r -= 1
+        return U, s, Vt, r
 
     def solve(
         self,
@@ -65,18 +84,28 @@ class KinWBC:
         """
         if not tasks:
             raise ValueError("KinWBC needs at least one task")
-        N = None if contact_jacobian is None else self.null_space(contact_jacobian)
-        dq = np.zeros(self.nv)
-        qd = np.zeros(self.nv)
-        qdd = np.zeros(self.nv)
-        for task in tasks:
+        Z = None  # orthonormal basis of the current null space; None: the whole space
+        if contact_jacobian is not None:
+            _, _, Vt, r = self._svd(contact_jacobian, True)
+            Z = Vt[r:].T
+        X = self._X
+        X.fill(0.0)
+        last = len(tasks) - 1
+        for i, task in enumerate(tasks):
             J = task.jacobian
-            J_pre = J if N is None else J @ N  # eq. (4)
-            J_pre_inv = pinv_svd(J_pre, self.threshold)
-            dq += J_pre_inv @ (task.error - J @ dq)  # eq. (1)-(3)
-            qd += J_pre_inv @ (task.desired_velocity - J @ qd)  # eq. (9)
-            qdd += J_pre_inv @ (task.desired_acceleration - task.jdot_qdot - J @ qdd)  # eq. (10)
-            # eq. (5)-(6): N_i = N_{i-1} (I - J_pre^+ J_pre)
-            P = self._eye - J_pre_inv @ J_pre
-            N = P if N is None else N @ P
-        return KinWBCResult(q_des=pin.integrate(self.model, q, dq), delta_q=dq, qd_des=qd, qdd_des=qdd)
+            if Z is not None and Z.shape[1] == 0:
+                break  # no freedom left: lower tasks get nothing (their J_pre is zero)
+            U, s, Vt, r = self._svd(J if Z is None else J @ Z, i < last)
+            # eq. (3), (9), (10): targets minus what the higher tasks already produce
+            R = task.rhs - J @ X
+            if r == len(s):  # full row rank, the usual case: no slicing
+                step = Vt[:r].T @ ((U.T @ R) / s[:, None])
+            else:
+                step = Vt[:r].T @ ((U[:, :r].T @ R) / s[:r, None])
+            X += step if Z is None else Z @ step
+            if i < last:
+                Z = Vt[r:].T if Z is None else Z @ Vt[r:].T
+        dq, qd, qdd = X[:, 0].copy(), X[:, 1].copy(), X[:, 2].copy()
+        return KinWBCResult(
+            q_des=pin.integrate(self.model, q, dq), delta_q=dq, qd_des=qd, qdd_des=qdd
+        )

@@ -1,11 +1,12 @@
-"""A small dense-QP interface with interchangeable backends (piqp default; daqp, quadprog, proxsuite).
+"""A small dense-QP interface with interchangeable backends (piqp default; daqp, quadprog,
+proxsuite).
 
 Problem (all backends):
 
     min_x 1/2 x'Px + c'x   s.t.   A x = b,   l <= G x <= u,   xl <= x <= xu
 
-Infinite entries of l, u, xl, xu mean "no bound". Multipliers are returned in one convention,
-whatever the backend, so the KKT conditions read
+Infinite entries of l, u, xl, xu mean "no bound"; xl, xu are read only if `DenseQP.bounds`.
+Multipliers are returned in one convention, whatever the backend, so the KKT conditions read
 
     P x + c + A'y + G'z + zb = 0,   z_i >= 0 where row i is at its upper bound,
                                     z_i <= 0 where it is at its lower bound, 0 if inactive,
@@ -37,6 +38,7 @@ class DenseQP:
     n: int
     n_eq: int
     n_in: int
+    bounds: bool = False  # whether xl, xu are used; fixed, as the backends' structure is
     P: np.ndarray = field(init=False)
     c: np.ndarray = field(init=False)
     A: np.ndarray = field(init=False)
@@ -60,7 +62,7 @@ class DenseQP:
 
     @property
     def has_bounds(self) -> bool:
-        return bool(np.isfinite(self.xl).any() or np.isfinite(self.xu).any())
+        return self.bounds
 
 
 @dataclass
@@ -75,16 +77,17 @@ class QPResult:
     solve_time_us: float  # wall time of the backend call, measured here
 
 
-def primal_residuals(qp: DenseQP, x: np.ndarray) -> dict[str, float]:
-    """Infinity norms of the equality residual and of the inequality/bound violation."""
-    gx = qp.G @ x
-    viol = max(
-        (qp.l - gx).max(initial=0.0),
-        (gx - qp.u).max(initial=0.0),
-        (qp.xl - x).max(initial=0.0),
-        (x - qp.xu).max(initial=0.0),
-    )
-    return {"equality": float(np.abs(qp.A @ x - qp.b).max(initial=0.0)), "inequality": float(viol)}
+def primal_residuals(qp: DenseQP, x: np.ndarray, gx: np.ndarray | None = None) -> dict[str, float]:
+    """Infinity norms of the equality residual and of the inequality/bound violation.
+
+    `gx`: G x if the caller has it already."""
+    if gx is None:
+        gx = qp.G @ x
+    viol = max(0.0, (qp.l - gx).max(initial=0.0), (gx - qp.u).max(initial=0.0))
+    if qp.has_bounds:
+        viol = max(viol, (qp.xl - x).max(initial=0.0), (x - qp.xu).max(initial=0.0))
+    eq = float(np.abs(qp.A @ x - qp.b).max()) if qp.n_eq else 0.0
+    return {"equality": eq, "inequality": float(viol)}
 
 
 def kkt_residuals(qp: DenseQP, r: QPResult) -> dict[str, float]:
@@ -94,8 +97,12 @@ def kkt_residuals(qp: DenseQP, r: QPResult) -> dict[str, float]:
     gx = qp.G @ x
     eq = qp.A @ x - qp.b
     viol = np.concatenate(
-        [np.maximum(qp.l - gx, 0), np.maximum(gx - qp.u, 0)]
-        + [np.maximum(qp.xl - x, 0), np.maximum(x - qp.xu, 0)]
+        [
+            np.maximum(qp.l - gx, 0),
+            np.maximum(gx - qp.u, 0),
+            np.maximum(qp.xl - x, 0),
+            np.maximum(x - qp.xu, 0),
+        ]
     )
     # complementarity: multiplier x gap per side (infinite sides carry zero multipliers)
     zp, zm = np.maximum(r.z, 0), np.maximum(-r.z, 0)
@@ -140,38 +147,50 @@ class PiqpSolver(QPSolver):
         self._piqp = piqp
         self._solver = None
         self._shape: tuple[int, int, int, bool] | None = None
+        self._status: dict = {}  # status enum -> name (str() of a pybind enum costs ~1 us)
 
     def _new(self):
         s = self._piqp.DenseSolver()
         s.settings.eps_abs = self.tolerance
         s.settings.eps_rel = 0.0
+        # the duality gap too, absolute: its default relative test (1e-9 of an objective of
+        # ~1e5) stopped with complementarity 3e-4 and forces off by 1e-3 relative
+        s.settings.eps_duality_gap_abs = self.tolerance
+        s.settings.eps_duality_gap_rel = 0.0
         s.settings.max_iter = self.max_iter
         s.settings.verbose = False
         s.settings.compute_timings = False
+        # the data change little from tick to tick: keep the Ruiz scaling of the setup
+        # (same solution to the tolerance, ~10% less per solve; see services.wbc.bench)
+        s.settings.preconditioner_reuse_on_update = True
         return s
 
     def solve(self, qp: DenseQP) -> QPResult:
-        shape = (qp.n, qp.n_eq, qp.n_in, qp.has_bounds)
-        xl, xu = (qp.xl, qp.xu) if shape[3] else (None, None)
+        shape = (qp.n, qp.n_eq, qp.n_in, qp.bounds)
+        A, b = (qp.A, qp.b) if qp.n_eq else (None, None)
+        xl, xu = (qp.xl, qp.xu) if qp.bounds else (None, None)
         t0 = time.perf_counter()
-        if self._solver is None or shape != self._shape:
-            self._solver = self._new()
-            self._solver.setup(qp.P, qp.c, qp.A, qp.b, qp.G, qp.l, qp.u, xl, xu)
+        s = self._solver
+        if s is None or shape != self._shape:
+            s = self._solver = self._new()
+            s.setup(qp.P, qp.c, A, b, qp.G, qp.l, qp.u, xl, xu)
             self._shape = shape
         else:
-            self._solver.update(qp.P, qp.c, qp.A, qp.b, qp.G, qp.l, qp.u, xl, xu)
-        status = self._solver.solve()
+            s.update(qp.P, qp.c, A, b, qp.G, qp.l, qp.u, xl, xu)
+        status = s.solve()
         dt = (time.perf_counter() - t0) * 1e6
-        res = self._solver.result
-        zb = res.z_bu - res.z_bl if shape[3] else np.zeros(qp.n)
+        res = s.result
+        name = self._status.get(status)
+        if name is None:
+            name = self._status[status] = str(status).split(".")[-1]
         return QPResult(
             x=res.x.copy(),
-            y=res.y.copy(),
+            y=res.y.copy() if qp.n_eq else np.zeros(0),
             z=res.z_u - res.z_l,
-            zb=zb,
+            zb=res.z_bu - res.z_bl if qp.bounds else np.zeros(qp.n),
             ok=status == self._piqp.PIQP_SOLVED,
-            status=str(status).split(".")[-1],
-            iterations=int(res.info.iter),
+            status=name,
+            iterations=res.info.iter,
             solve_time_us=dt,
         )
 
@@ -253,36 +272,47 @@ class QuadprogSolver(QPSolver):
 
     def solve(self, qp: DenseQP) -> QPResult:
         # C'x >= b form: equalities first, then -G x >= -u, G x >= l, bounds the same way.
+        # Two-sided rows with l == u (and bounds with xl == xu) go in as equalities: as a pair
+        # of opposite inequalities they are linearly dependent when active, and quadprog's
+        # Goldfarb-Idnani step then reports a feasible problem as inconsistent.
         fu, fl = np.isfinite(qp.u), np.isfinite(qp.l)
         bu, bl = np.isfinite(qp.xu), np.isfinite(qp.xl)
+        fe, be = fu & fl & (qp.u == qp.l), bu & bl & (qp.xu == qp.xl)
+        fu, fl, bu, bl = fu & ~fe, fl & ~fe, bu & ~be, bl & ~be
         eye = np.eye(qp.n)
-        C = np.vstack([qp.A, -qp.G[fu], qp.G[fl], -eye[bu], eye[bl]]).T
-        rhs = np.concatenate([qp.b, -qp.u[fu], qp.l[fl], -qp.xu[bu], qp.xl[bl]])
+        C = np.vstack([qp.A, qp.G[fe], eye[be], -qp.G[fu], qp.G[fl], -eye[bu], eye[bl]]).T
+        rhs = np.concatenate(
+            [qp.b, qp.l[fe], qp.xl[be], -qp.u[fu], qp.l[fl], -qp.xu[bu], qp.xl[bl]]
+        )
+        n_fe, n_be = int(fe.sum()), int(be.sum())
+        meq = qp.n_eq + n_fe + n_be
         t0 = time.perf_counter()
         try:
             x, _, _, iters, lam, _ = self._qp.solve_qp(
-                np.ascontiguousarray(qp.P), -qp.c, C, rhs, qp.n_eq
+                np.ascontiguousarray(qp.P), -qp.c, C, rhs, meq
             )
             ok, status = True, "solved"
         except ValueError as e:  # quadprog raises on infeasible / non-PD problems
             dt = (time.perf_counter() - t0) * 1e6
             z0 = np.zeros
-            return QPResult(
-                z0(qp.n), z0(qp.n_eq), z0(qp.n_in), z0(qp.n), False, str(e), 0, dt
-            )
+            return QPResult(z0(qp.n), z0(qp.n_eq), z0(qp.n_in), z0(qp.n), False, str(e), 0, dt)
         dt = (time.perf_counter() - t0) * 1e6
-        # KKT of quadprog: P x + c - C lam = 0, lam >= 0 on inequalities.
+        # KKT of quadprog: P x + c - C lam = 0, lam >= 0 on inequalities, free on equalities.
         k = qp.n_eq
         y = -lam[:k]
         z = np.zeros(qp.n_in)
-        z[fu] += lam[k : k + fu.sum()]
-        k += fu.sum()
-        z[fl] -= lam[k : k + fl.sum()]
-        k += fl.sum()
         zb = np.zeros(qp.n)
-        zb[bu] += lam[k : k + bu.sum()]
-        k += bu.sum()
-        zb[bl] -= lam[k : k + bl.sum()]
+        for mult, mask, sign in (
+            (z, fe, -1.0),
+            (zb, be, -1.0),
+            (z, fu, 1.0),
+            (z, fl, -1.0),
+            (zb, bu, 1.0),
+            (zb, bl, -1.0),
+        ):
+            m = int(mask.sum())
+            mult[mask] += sign * lam[k : k + m]
+            k += m
         return QPResult(np.asarray(x), y, z, zb, ok, status, int(iters[0]), dt)
 
 

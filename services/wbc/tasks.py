@@ -14,6 +14,8 @@ kinematics that `RobotModel.update` (computeAllTerms) leaves in `data.a`, so no 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -28,7 +30,12 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 class Task:
-    """Base class: preallocated outputs and a target (position, velocity, acceleration)."""
+    """Base class: preallocated outputs and a target (position, velocity, acceleration).
+
+    `rhs` (dim x 3) holds the right-hand sides of eq. (3), (9), (10) as columns: error,
+    desired velocity and desired acceleration - J-dot q-dot. `error` and `desired_velocity`
+    are views of its first two columns; `compute` fills the third (`_finish`).
+    """
 
     dim: int
     name: str = "task"
@@ -36,30 +43,35 @@ class Task:
     def __init__(self, nv: int, dim: int):
         self.nv = nv
         self.dim = dim
-        self.error = np.zeros(dim)
+        self.rhs = np.zeros((dim, 3))
+        self.error = self.rhs[:, 0]
+        self.desired_velocity = self.rhs[:, 1]
         self.jacobian = np.zeros((dim, nv))
         self.jdot_qdot = np.zeros(dim)
         self.target = np.zeros(dim)
-        self.desired_velocity = np.zeros(dim)
         self.desired_acceleration = np.zeros(dim)
+
+    def _checked(self, val, what: str) -> np.ndarray:
+        arr = val if type(val) is np.ndarray else np.asarray(val, dtype=float)
+        # the sum is finite iff every entry is (short of 1e308 overflow)
+        if arr.shape != (self.dim,) or not math.isfinite(arr.sum()):
+            raise ValueError(f"{self.name}: {what} must be {self.dim} finite values, got {arr}")
+        return arr
 
     def set_target(self, position, velocity=None, acceleration=None) -> None:
         """Desired position (task coordinates), velocity and acceleration (zero if None)."""
-        pos = np.asarray(position, dtype=float)
-        if pos.shape != (self.dim,) or not np.all(np.isfinite(pos)):
-            raise ValueError(f"{self.name}: target must be {self.dim} finite values, got {pos}")
-        self.target[:] = pos
+        self.target[:] = self._checked(position, "target")
         for dst, val, what in (
             (self.desired_velocity, velocity, "velocity"),
             (self.desired_acceleration, acceleration, "acceleration"),
         ):
             if val is None:
-                dst[:] = 0.0
-                continue
-            arr = np.asarray(val, dtype=float)
-            if arr.shape != (self.dim,) or not np.all(np.isfinite(arr)):
-                raise ValueError(f"{self.name}: {what} must be {self.dim} finite values, got {arr}")
-            dst[:] = arr
+                dst.fill(0.0)
+            else:
+                dst[:] = self._checked(val, what)
+
+    def _finish(self) -> None:
+        np.subtract(self.desired_acceleration, self.jdot_qdot, out=self.rhs[:, 2])
 
     def compute(self, robot: RobotModel, q: np.ndarray) -> None:
         """Fill error, jacobian and jdot_qdot from `robot` (after `robot.update(q, v)`, same q)."""
@@ -86,7 +98,7 @@ class BodyPostureTask(Task):
         super().__init__(robot.nv, 4 if yaw else 3)
         self.yaw = yaw
         self.frame = robot.base_frame if frame is None else frame
-        self._ang_rows = [3, 4, 5] if yaw else [3, 4]
+        self._ang = slice(3, 2 + self.dim)  # world angular rows x, y (, z)
 
     def position(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
         oMf = robot.data.oMf[self.frame]
@@ -94,20 +106,21 @@ class BodyPostureTask(Task):
         return np.concatenate([[oMf.translation[2]], rpy[: self.dim - 1]])
 
     def compute(self, robot: RobotModel, q: np.ndarray) -> None:
-        model, data = robot.model, robot.data
-        oMf = data.oMf[self.frame]
+        model, data, f, t = robot.model, robot.data, self.frame, self.target
+        oMf = data.oMf[f]
         R = oMf.rotation
-        yaw = self.target[3] if self.yaw else pin.rpy.matrixToRpy(R)[2]
-        R_des = pin.rpy.rpyToMatrix(self.target[1], self.target[2], yaw)
-        rot_err = pin.log3(R_des @ R.T)  # world frame
-        self.error[0] = self.target[0] - oMf.translation[2]
-        self.error[1:] = rot_err[: self.dim - 1]
-        J = pin.getFrameJacobian(model, data, self.frame, WORLD_ALIGNED)
+        yaw = t[3] if self.yaw else pin.rpy.matrixToRpy(R)[2]
+        rot_err = pin.log3(pin.rpy.rpyToMatrix(t[1], t[2], yaw) @ R.T)  # world frame
+        e = self.error
+        e[0] = t[0] - oMf.translation[2]
+        e[1:] = rot_err[: self.dim - 1]
+        J = pin.getFrameJacobian(model, data, f, WORLD_ALIGNED)
         self.jacobian[0] = J[2]
-        self.jacobian[1:] = J[self._ang_rows]
-        acc = pin.getFrameClassicalAcceleration(model, data, self.frame, WORLD_ALIGNED)
+        self.jacobian[1:] = J[self._ang]
+        acc = pin.getFrameClassicalAcceleration(model, data, f, WORLD_ALIGNED)
         self.jdot_qdot[0] = acc.linear[2]
         self.jdot_qdot[1:] = acc.angular[: self.dim - 1]
+        self._finish()
 
 
 class SwingFootTask(Task):
@@ -139,12 +152,12 @@ class SwingFootTask(Task):
         model, data = robot.model, robot.data
         self.error[:] = self.target - data.oMf[self.frame].translation
         J = pin.getFrameJacobian(model, data, self.frame, WORLD_ALIGNED)
-        self.jacobian[:, 6:] = J[:3, 6:]
-        self.jacobian[:, :6] = 0.0
+        self.jacobian[:, 6:] = J[:3, 6:]  # base columns stay zero (set once)
         acc = pin.getFrameClassicalAcceleration(model, data, self.frame, WORLD_ALIGNED).linear
         p_dot = pin.getFrameVelocity(model, data, self.frame, WORLD_ALIGNED).linear
         w = pin.getFrameVelocity(model, data, self._base_frame, WORLD_ALIGNED).angular
-        self.jdot_qdot[:] = acc - _cross(w, p_dot)
+        np.subtract(acc, _cross(w, p_dot), out=self.jdot_qdot)
+        self._finish()
 
 
 class JointTask(Task):
@@ -166,4 +179,5 @@ class JointTask(Task):
         return q[self.q_index].copy()
 
     def compute(self, robot: RobotModel, q: np.ndarray) -> None:
-        self.error[:] = self.target - q[self.q_index]
+        np.subtract(self.target, q[self.q_index], out=self.error)
+        self._finish()

@@ -6,6 +6,7 @@ and returns the joint commands of section 4.2: q_des, qd_des and the feedforward
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -108,49 +109,76 @@ class WBLC:
         self.kp = np.r_[np.full(6, w.kp_body), np.full(r.n_joints, w.kp_joint)]
         self.kd = np.r_[np.full(6, w.kd_body), np.full(r.n_joints, w.kd_joint)]
         self._A = np.zeros((r.nv, r.nv))
-        self._il = np.tril_indices(r.nv, -1)
+        nv = r.nv
+        lower = np.tril_indices(nv, -1)
+        self._lower = lower[0] * nv + lower[1]  # flat indices of A's strict lower triangle
+        self._upper = lower[1] * nv + lower[0]  # and of their mirror images
         self._Jc = np.zeros((3 * len(cfg.sides), r.nv))
         self._Jc_dot_qdot = np.zeros(3 * len(cfg.sides))
+        self._stance_rows: dict[tuple[bool, ...], np.ndarray] = {}
+        self._q_joints = slice(int(r.q_index[0]), int(r.q_index[-1]) + 1)
+        if not np.array_equal(r.q_index, np.arange(self._q_joints.start, self._q_joints.stop)):
+            raise RuntimeError("actuated joints must be contiguous in q")
 
     def _check_state(self, q: np.ndarray, v: np.ndarray) -> None:
         r = self.robot
         if q.shape != (r.nq,) or v.shape != (r.nv,):
             raise ValueError(f"state shapes {q.shape}, {v.shape}; expected ({r.nq},), ({r.nv},)")
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+        if not math.isfinite(q.sum() + v.sum()):  # finite iff every entry is
             raise ValueError("non-finite robot state")
-        nq = np.linalg.norm(q[3:7])
+        nq = math.sqrt(q[3] * q[3] + q[4] * q[4] + q[5] * q[5] + q[6] * q[6])
         if abs(nq - 1.0) > 1e-3:
             raise ValueError(f"base quaternion not normalised (|q| = {nq:.6f})")
 
     def update_model(self, q: np.ndarray, v: np.ndarray) -> None:
-        """Kinematics and dynamics at (q, v): A (with rotor inertia), b + g, J_c, Jc-dot q-dot."""
+        """Kinematics and dynamics at (q, v): A (with rotor inertia), b + g, J_c, Jc-dot q-dot.
+
+        One pinocchio pass (computeAllTerms: crba, nle, joint Jacobians and the
+        zero-acceleration kinematics that J-dot q-dot reads) plus frame placements; the
+        tasks read the same data afterwards."""
         r = self.robot
+        model, data = r.model, r.data
         r.update(q, v)
-        M = r.data.M
         A = self._A
-        np.copyto(A, M)
-        A[self._il] = A.T[self._il]  # crba fills the upper triangle; mirror it (no per-tick allocation of A)
+        np.copyto(A, data.M)
+        flat = A.reshape(-1)  # crba fills the upper triangle; mirror it in place
+        flat[self._lower] = flat[self._upper]
+        Jc, jd = self._Jc, self._Jc_dot_qdot
         for k, f in enumerate(r.contact_frames):
-            J = pin.getFrameJacobian(r.model, r.data, f, WORLD_ALIGNED)
-            self._Jc[3 * k : 3 * k + 3] = J[:3]
-            acc = pin.getFrameClassicalAcceleration(r.model, r.data, f, WORLD_ALIGNED)
-            self._Jc_dot_qdot[3 * k : 3 * k + 3] = acc.linear
+            Jc[3 * k : 3 * k + 3] = pin.getFrameJacobian(model, data, f, WORLD_ALIGNED)[:3]
+            jd[3 * k : 3 * k + 3] = pin.getFrameClassicalAcceleration(
+                model, data, f, WORLD_ALIGNED
+            ).linear
+
+    def _stance_jacobian(self, contact: tuple[bool, ...]) -> np.ndarray | None:
+        """Rows of J_c of the feet in contact (KinWBC's N_0), None if none or disabled."""
+        rows = self._stance_rows.get(contact)
+        if rows is None:
+            rows = np.array(
+                [3 * k + i for k, c in enumerate(contact) if c for i in range(3)], dtype=int
+            )
+            self._stance_rows[contact] = rows
+        if not self.cfg.wbc.contact_null_space or rows.size == 0:
+            return None
+        return self._Jc[rows]
 
     def step(self, q: np.ndarray, v: np.ndarray, inp: WblcInput) -> WblcOutput:
-        t0 = time.perf_counter()
+        clock = time.perf_counter
+        t0 = clock()
         self._check_state(q, v)
         r = self.robot
         self.update_model(q, v)
+        t_model = clock()
         b = inp.body
         bt = self.body_task
-        target = [b.height, b.roll, b.pitch] + ([b.yaw] if bt.yaw else [])
+        target = (b.height, b.roll, b.pitch, b.yaw) if bt.yaw else (b.height, b.roll, b.pitch)
         bt.set_target(target, b.velocity, b.acceleration)
         bt.compute(r, q)
         tasks: list[Task] = [bt]
         if inp.swing is not None:
-            if inp.swing.side not in self.swing_tasks:
+            st = self.swing_tasks.get(inp.swing.side)
+            if st is None:
                 raise ValueError(f"unknown swing side '{inp.swing.side}'")
-            st = self.swing_tasks[inp.swing.side]
             st.set_target(inp.swing.position, inp.swing.velocity, inp.swing.acceleration)
             st.compute(r, q)
             tasks.append(st)
@@ -163,36 +191,30 @@ class WBLC:
                 raise ValueError(f"joint task needs a target for {e}") from None
             jt.compute(r, q)
             tasks.append(jt)
-        rows = [k for k, c in enumerate(inp.contact) if c]
-        Jc_stance = None
-        if self.cfg.wbc.contact_null_space and rows:
-            Jc_stance = self._Jc[np.concatenate([np.arange(3 * k, 3 * k + 3) for k in rows])]
-        t1 = time.perf_counter()
-        kin = self.kin.solve(q, v, tasks, Jc_stance)
+        kin = self.kin.solve(q, v, tasks, self._stance_jacobian(tuple(inp.contact)))
         qdd_cmd = acceleration_command(kin.qdd_des, kin.qd_des, v, kin.delta_q, self.kp, self.kd)
-        t2 = time.perf_counter()
+        t_kin = clock()
         dyn = self.dyn.solve(
             qdd_cmd, self._A, r.data.nle, self._Jc, self._Jc_dot_qdot, inp.feet, inp.contact
         )
-        t3 = time.perf_counter()
-        q_des = kin.q_des[r.q_index]
-        qd_des = kin.qd_des[r.v_index]
-        tau = dyn.tau
-        ok = dyn.ok and bool(np.all(np.isfinite(q_des)) and np.all(np.isfinite(qd_des)))
+        t_dyn = clock()
+        q_des = kin.q_des[self._q_joints]
+        qd_des = kin.qd_des[6:]
+        ok = dyn.ok and math.isfinite(q_des.sum() + qd_des.sum())
         return WblcOutput(
             q_des=q_des,
             qd_des=qd_des,
-            tau_ff=tau,
+            tau_ff=dyn.tau,
             ok=ok,
             kin=kin,
             dyn=dyn,
             timing_us={
-                "model_us": (t1 - t0) * 1e6,
-                "kinwbc_us": (t2 - t1) * 1e6,
+                "model_us": (t_model - t0) * 1e6,
+                "kinwbc_us": (t_kin - t_model) * 1e6,
                 "dynwbc_build_us": dyn.build_us,
                 "dynwbc_solve_us": dyn.solve_us,
-                "dynwbc_us": (t3 - t2) * 1e6,
-                "total_us": (t3 - t0) * 1e6,
+                "dynwbc_us": (t_dyn - t_kin) * 1e6,
+                "total_us": (t_dyn - t0) * 1e6,
             },
         )
 

@@ -13,7 +13,9 @@ def test_point_pyramid_matches_definition() -> None:
     rng = np.random.default_rng(0)
     c = PointContact(0.3)
     F = rng.normal(size=(2000, 3))
-    inside = (F[:, 2] >= 0) & (np.abs(F[:, 0]) <= 0.3 * F[:, 2]) & (np.abs(F[:, 1]) <= 0.3 * F[:, 2])
+    inside = (
+        (F[:, 2] >= 0) & (np.abs(F[:, 0]) <= 0.3 * F[:, 2]) & (np.abs(F[:, 1]) <= 0.3 * F[:, 2])
+    )
     assert inside.any() and (~inside).any()
     np.testing.assert_array_equal((F @ c.U.T >= 0).all(axis=1), inside)
     np.testing.assert_array_equal(c.S @ np.array([1.0, 2.0, 7.0]), [7.0])
@@ -32,8 +34,13 @@ def _generated(c: SurfaceContact, w: np.ndarray) -> bool:
     pyr = PointContact(c.mu).U
     A_ub = -np.kron(np.eye(4), pyr)  # pyr f_i >= 0
     res = linprog(
-        np.zeros(12), A_ub=A_ub, b_ub=np.zeros(A_ub.shape[0]),
-        A_eq=c.corner_wrench_map(), b_eq=w, bounds=[(None, None)] * 12, method="highs",
+        np.zeros(12),
+        A_ub=A_ub,
+        b_ub=np.zeros(A_ub.shape[0]),
+        A_eq=c.corner_wrench_map(),
+        b_eq=w,
+        bounds=[(None, None)] * 12,
+        method="highs",
     )
     return res.status == 0
 
@@ -59,3 +66,40 @@ def test_surface_cwc_equals_corner_pyramids() -> None:
         n_in += inside
         n_out += not inside
     assert n_in > 20 and n_out > 20
+
+
+def _box_of(U: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Min and max of every coordinate over {F : lo <= U F <= hi} (LP per coordinate)."""
+    fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
+    A_ub = np.vstack([U[fin_hi], -U[fin_lo]])
+    b_ub = np.r_[hi[fin_hi], -lo[fin_lo]]
+    out = []
+    for i in range(U.shape[1]):
+        for sign in (1.0, -1.0):
+            c = np.zeros(U.shape[1])
+            c[i] = sign
+            r = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=[(None, None)] * U.shape[1])
+            assert r.status == 0, r.message
+            out.append(r.fun)
+    return np.array(out)
+
+
+@pytest.mark.parametrize(
+    "c", [PointContact(0.3), SurfaceContact(mu=0.6, half_length=0.11, half_width=0.05)]
+)
+def test_row_bounds(c) -> None:
+    """Fz_max > 0: U F >= 0 with fz <= Fz_max. Fz_max = 0: exactly F = 0, by dim independent
+    pinned rows (no degenerate collapsed cone) and only finite-slack rows besides."""
+    m = c.U.shape[0]
+    lo, hi = np.empty(m), np.empty(m)
+    c.row_bounds(120.0, lo, hi)
+    assert np.all(lo == 0) and hi[c.normal_row] == 120.0 and np.isinf(np.delete(hi, 0)).all()
+    rng = np.random.default_rng(3)
+    for F in rng.normal(0, 60, (500, c.dim)):
+        inside = bool((c.U @ F >= 0).all() and F[2] <= 120.0)
+        assert inside == bool(np.all(lo <= c.U @ F) and np.all(c.U @ F <= hi))
+    c.row_bounds(0.0, lo, hi)
+    pinned = lo == hi
+    assert pinned.sum() == c.dim and np.linalg.matrix_rank(c.U[pinned]) == c.dim
+    assert np.all(lo[~pinned] < 0) and np.isfinite(lo).all()  # strictly slack at F = 0
+    np.testing.assert_allclose(_box_of(c.U, lo, hi), 0.0, atol=1e-9)

@@ -5,9 +5,11 @@ the hard-contact variant pins the stance feet's accelerations."""
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from services.config import RobotConfig, load_robot
+from services.robot.model import RobotModel
 from services.wbc.dynwbc import FootWeights
 from services.wbc.qp import SOLVERS
 from services.wbc.wblc import WBLC, BodyTarget, SwingTarget, WblcInput
@@ -27,28 +29,72 @@ def _inputs(w: WBLC, rng: np.random.Generator, phase: str):
         return q, v, WblcInput(body, w.default_feet(contact), contact)
     contact = (True, False)
     w.robot.update(q, v)
-    p = w.robot.frame_position(w.robot.contact_frames[1]) + [0.02, 0.0, 0.05]
+    p = w.robot.frame_position(w.robot.contact_frames[1]) + np.array([0.02, 0.0, 0.05])
     swing = SwingTarget("left", p, rng.normal(0, 0.3, 3), rng.normal(0, 2.0, 3))
     return q, v, WblcInput(body, w.default_feet(contact), contact, swing)
 
 
-def check_equations(w: WBLC, out, feet, tol=TOL) -> None:
-    """Eq. (12)-(18) at the returned solution, from the model, not from the QP."""
-    d, r = out.dyn, w.robot
-    A, h, Jc = w._A, r.data.nle, w._Jc
+def _model_terms(w: WBLC, q: np.ndarray, v: np.ndarray):
+    """A (crba, rotor inertia included), b + g (rnea at zero acceleration), J_c and
+    Jc-dot q-dot from a fresh pinocchio Data: nothing shared with the controller's update."""
+    m = w.robot.model
+    d = m.createData()
+    A = pin.crba(m, d, q)
+    A = np.triu(A) + np.triu(A, 1).T
+    h = pin.rnea(m, d, q, v, np.zeros(m.nv))
+    pin.forwardKinematics(m, d, q, v, np.zeros(m.nv))
+    pin.computeJointJacobians(m, d, q)
+    pin.updateFramePlacements(m, d)
+    W = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    Jc = np.vstack([pin.getFrameJacobian(m, d, f, W)[:3] for f in w.robot.contact_frames])
+    jd = np.concatenate(
+        [pin.getFrameClassicalAcceleration(m, d, f, W).linear for f in w.robot.contact_frames]
+    )
+    return A, h, Jc, jd
+
+
+def check_equations(w: WBLC, q, v, out, feet, tol=TOL) -> None:
+    """Eq. (12)-(18) at the returned solution, from the model and the config, not the QP."""
+    d, cfg = out.dyn, w.cfg
+    A, h, Jc, jd = _model_terms(w, q, v)
     F = d.F_r
     # (15): all rows, with the returned torque in the actuated rows
     lhs = A @ d.qdd + h - Jc.T @ F
     np.testing.assert_allclose(lhs[:6], 0, atol=tol * 100)
-    np.testing.assert_allclose(lhs[6:], d.tau, atol=1e-9)
-    # (14)
-    np.testing.assert_allclose(d.xdd_c, Jc @ d.qdd + w._Jc_dot_qdot, atol=tol * 100)
-    mu = w.cfg.wbc.mu
+    np.testing.assert_allclose(lhs[6:], d.tau, atol=1e-8)
+    # (17) from KinWBC's outputs and the gains, (16), (14)
+    k = out.kin
+    qdd_cmd = k.qdd_des + w.kd * (k.qd_des - v) + w.kp * k.delta_q
+    np.testing.assert_allclose(d.qdd, qdd_cmd + d.delta_qdd, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(d.xdd_c, Jc @ d.qdd + jd, atol=tol * 100)
+    mu = cfg.wbc.mu
     for k, f in enumerate(feet):
         fx, fy, fz = F[3 * k : 3 * k + 3]
         assert fz >= -tol and fz <= f.fz_max + tol  # (12) normal, (13)
         assert abs(fx) <= mu * fz + tol and abs(fy) <= mu * fz + tol  # (12) pyramid
-    assert np.all(d.tau >= w.dyn.tau_min - tol) and np.all(d.tau <= w.dyn.tau_max + tol)  # (18)
+    lim = cfg.wbc.qp_torque_limit
+    lo = np.array([max(cfg.actuator_of(j).torque_limit[0], -lim) for j in cfg.joint_names])
+    hi = np.array([min(cfg.actuator_of(j).torque_limit[1], lim) for j in cfg.joint_names])
+    assert np.all(d.tau >= lo - tol) and np.all(d.tau <= hi + tol)  # (18)
+
+
+def test_mass_matrix_carries_rotor_inertia(mercury: RobotConfig) -> None:
+    """Eq. (15)'s A is the rigid-body mass matrix plus the rotor inertia on the joint diagonal."""
+    w = WBLC(mercury)
+    q, v, _ = _inputs(w, np.random.default_rng(4), "double")
+    w.update_model(q, v)
+    A, h, Jc, jd = _model_terms(w, q, v)
+    np.testing.assert_allclose(w._A, A, atol=1e-12)
+    np.testing.assert_allclose(w.robot.data.nle, h, atol=1e-10)
+    np.testing.assert_allclose(w._Jc, Jc, atol=1e-12)
+    np.testing.assert_allclose(w._Jc_dot_qdot, jd, atol=1e-10)
+    bare = w.robot.model.copy()
+    bare.armature[:] = 0.0
+    A0 = pin.crba(bare, bare.createData(), q)
+    A0 = np.triu(A0) + np.triu(A0, 1).T
+    rotor = [mercury.actuator_of(j).rotor_inertia for j in mercury.joint_names]
+    np.testing.assert_allclose(A - A0, np.diag(np.r_[np.zeros(6), rotor]), atol=1e-12)
+    assert min(rotor) > 0
 
 
 @pytest.mark.parametrize("formulation", ["full", "reduced"])
@@ -59,7 +105,7 @@ def test_outputs_satisfy_equations_and_kkt(mercury: RobotConfig, formulation, ph
     for _ in range(5):
         q, v, inp = _inputs(w, rng, phase)
         out = w.step(q, v, inp)
-        check_equations(w, out, inp.feet)
+        check_equations(w, q, v, out, inp.feet)
         kkt = w.dyn.kkt(w.dyn.last_x, w.dyn.last_result)
         assert kkt["equality"] < 1e-8 and kkt["inequality"] < 1e-8, kkt
         # interior point: multiplier x gap ends near the barrier parameter, not at zero
@@ -69,9 +115,11 @@ def test_outputs_satisfy_equations_and_kkt(mercury: RobotConfig, formulation, ph
 
 def _tight(mercury: RobotConfig) -> RobotConfig:
     """Torque bound and friction tight enough that (12) and (18) become active."""
-    return load_robot(
-        "mercury", {"wbc": {"qp_torque_limit": 15.0, "mu": 0.05}}
-    ) if mercury.name == "mercury" else mercury
+    return (
+        load_robot("mercury", {"wbc": {"qp_torque_limit": 15.0, "mu": 0.05}})
+        if mercury.name == "mercury"
+        else mercury
+    )
 
 
 def test_active_torque_and_friction_limits(mercury: RobotConfig) -> None:
@@ -82,7 +130,7 @@ def test_active_torque_and_friction_limits(mercury: RobotConfig) -> None:
     for i in range(8):
         q, v, inp = _inputs(w, rng, "swing" if i % 2 else "double")
         out = w.step(q, v, inp)
-        check_equations(w, out, inp.feet)
+        check_equations(w, q, v, out, inp.feet)
         kkt = w.dyn.kkt(w.dyn.last_x, w.dyn.last_result)
         assert kkt["stationarity"] < 1e-6 and kkt["complementarity"] < 1e-3, kkt
         n_tau += int(np.any(np.abs(out.dyn.tau) > 15.0 - 1e-4))
@@ -93,24 +141,53 @@ def test_active_torque_and_friction_limits(mercury: RobotConfig) -> None:
 
 @pytest.mark.parametrize("phase", ["double", "swing"])
 def test_backends_and_formulations_agree(mercury: RobotConfig, phase) -> None:
+    """Every backend and formulation, several states (seeds 12 and 35 once exposed piqp's
+    relative duality-gap stop; swing ticks with Fz_max = 0 once made quadprog fail)."""
     cfg = _tight(mercury)
-    sols = {}
-    for solver in SOLVERS:
-        for formulation in ("full", "reduced"):
-            w = WBLC(cfg, solver=solver, formulation=formulation)
-            q, v, inp = _inputs(w, np.random.default_rng(7), phase)
+    robot = RobotModel(cfg)
+    ws = {
+        (solver, formulation): WBLC(cfg, robot, solver=solver, formulation=formulation)
+        for solver in SOLVERS
+        for formulation in ("full", "reduced")
+    }
+    for seed in (7, 12, 35):
+        sols = {}
+        for (solver, formulation), w in ws.items():
+            q, v, inp = _inputs(w, np.random.default_rng(seed), phase)
             out = w.step(q, v, inp)
+            assert out.ok, (solver, formulation, seed, out.dyn.status)
             try:
-                check_equations(w, out, inp.feet, tol=1e-5)
+                check_equations(w, q, v, out, inp.feet, tol=1e-5)
             except AssertionError as e:
-                raise AssertionError(f"{solver} {formulation}: {e}") from None
+                raise AssertionError(f"{solver} {formulation} seed {seed}: {e}") from None
             kkt = w.dyn.kkt(w.dyn.last_x, w.dyn.last_result)
             assert kkt["stationarity"] < 1e-6 and kkt["complementarity"] < 1e-3, (solver, kkt)
             sols[solver, formulation] = out.dyn.x
-    ref = sols["quadprog", "full"]  # exact active-set solution
-    scale = 1 + np.abs(ref)
-    for key, x in sols.items():
-        assert np.max(np.abs(x - ref) / scale) < 1e-4, key
+        ref = sols["quadprog", "full"]  # exact active-set solution
+        scale = 1 + np.abs(ref)
+        for key, x in sols.items():
+            assert np.max(np.abs(x - ref) / scale) < 1e-6, (key, seed)
+
+
+@pytest.mark.parametrize("formulation", ["full", "reduced"])
+def test_active_set_backends_survive_collapsed_swing_cone(mercury: RobotConfig, formulation):
+    """Fz_max = 0 collapses the swing foot's pyramid to F = 0. Written as U F >= 0, fz <= 0
+    it is degenerate and quadprog declared about a third of these feasible QPs inconsistent;
+    the pinned-row form (contacts.row_bounds) must solve all of them, with F_swing = 0."""
+    robot = RobotModel(mercury)
+    ws = {s: WBLC(mercury, robot, solver=s, formulation=formulation) for s in SOLVERS}
+    for seed in range(12):
+        xs = {}
+        for s, w in ws.items():
+            q, v, inp = _inputs(w, np.random.default_rng(100 + seed), "swing")
+            assert inp.feet[1].fz_max == 0.0
+            out = w.step(q, v, inp)
+            assert out.ok, (s, seed, out.dyn.status)
+            np.testing.assert_allclose(out.dyn.F_r[3:], 0.0, atol=1e-7)
+            xs[s] = out.dyn.x
+        ref = xs["quadprog"]
+        for s, x in xs.items():
+            assert np.max(np.abs(x - ref) / (1 + np.abs(ref))) < 1e-6, (s, seed)
 
 
 def test_swing_foot_force_vanishes_with_zero_bound(mercury: RobotConfig) -> None:
@@ -130,7 +207,7 @@ def test_hard_contact_pins_stance_feet(mercury: RobotConfig) -> None:
         for phase in ("double", "swing", "double"):  # contact state switches instantly
             q, v, inp = _inputs(hard, rng, phase)
             out = hard.step(q, v, inp)
-            check_equations(hard, out, inp.feet)
+            check_equations(hard, q, v, out, inp.feet)
             for k, c in enumerate(inp.contact):
                 if c:
                     np.testing.assert_allclose(out.dyn.xdd_c[3 * k : 3 * k + 3], 0, atol=1e-7)
@@ -159,3 +236,21 @@ def test_blend_is_linear_and_clamped() -> None:
     np.testing.assert_allclose(m.w_r, [2.0, 2.0, 0.1325])
     assert m.w_c == pytest.approx(0.75 * 1000 + 0.25e-3) and m.fz_max == pytest.approx(187.5)
     assert FootWeights.blend(a, b, 2.0) == b and FootWeights.blend(a, b, -1.0) == a
+
+
+@pytest.mark.parametrize("phase", ["double", "swing"])
+def test_draco_with_body_yaw(draco: RobotConfig, phase) -> None:
+    """DRACO's body task holds yaw too (4 rows); every equation still holds, the body task
+    is met exactly in KinWBC's output (stance contact + 4 + 3 rows on 16 DoF)."""
+    assert draco.wbc.body_yaw
+    w = WBLC(draco)
+    assert w.body_task.dim == 4
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        q, v, inp = _inputs(w, rng, phase)
+        out = w.step(q, v, inp)
+        assert out.ok
+        check_equations(w, q, v, out, inp.feet)
+        bt = w.body_task
+        np.testing.assert_allclose(bt.jacobian @ out.kin.qd_des, bt.desired_velocity, atol=1e-9)
+        np.testing.assert_allclose(bt.jacobian @ out.kin.delta_q, bt.error, atol=1e-9)

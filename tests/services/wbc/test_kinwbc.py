@@ -82,9 +82,7 @@ def test_redundant_tasks_solved_exactly(robot: RobotModel, seed: int) -> None:
         J = t.jacobian
         np.testing.assert_allclose(J @ r.delta_q, t.error, atol=1e-9)
         np.testing.assert_allclose(J @ r.qd_des, t.desired_velocity, atol=1e-9)
-        np.testing.assert_allclose(
-            J @ r.qdd_des + t.jdot_qdot, t.desired_acceleration, atol=1e-8
-        )
+        np.testing.assert_allclose(J @ r.qdd_des + t.jdot_qdot, t.desired_acceleration, atol=1e-8)
     np.testing.assert_allclose(Jc @ r.qd_des, 0, atol=1e-9)
     np.testing.assert_allclose(r.q_des, pin.integrate(robot.model, q, r.delta_q))
 
