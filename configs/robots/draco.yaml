@@ -113,6 +113,7 @@ wbc:
   mu: 0.3
   qp_torque_limit: 200.0
   solver: piqp
+  body_yaw: true  # DRACO's body task also holds yaw (paper section 7, simulation)
 
 planner:
   height: 1.0
@@ -124,3 +125,14 @@ planner:
           end_acceleration_z: 5.0, descend_speed: 0.1, min_fraction_before_contact: 0.5}
   first_swing: right
   prediction_transition_fraction: 0.5
+
+estimator:
+  # Paper 6.3: Kalman filter on MoCap LEDs, stance-leg kinematics and the IMU (services/estimator).
+  # Noise levels the filter assumes (they include model errors the sensor figures do not).
+  accel_noise_density: 0.05        # m/s^2/sqrt(Hz): accelerometer input incl. lever-arm/tilt error
+  mocap: {occlusion: skip, max_age_s: 0.01, orientation_time_constant_s: 2.0}
+  leg: {position_noise: 0.002, foot_slip_noise: 0.002}
+  contact: {method: switch}
+  # The service rides through a missing stream this long, then withholds estimates (safe hold).
+  streams: {max_imu_gap_s: 0.01, max_contacts_gap_s: 0.01, max_joint_gap_s: 0.01,
+            max_mocap_gap_s: 1.0, max_position_std: 0.02, max_velocity_std: 0.1}

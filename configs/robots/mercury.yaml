@@ -111,7 +111,11 @@ wbc:
 
 planner:
   height: 0.9
-  t_prime: [0.2, 0.2]
+  # Table 1 has t' = 0.2 s for its T = 0.33 s. Here a step lasts swing + 2 transitions +
+  # double stance = 0.40 s = 2 t', which makes the period-2 (sway) mode of eq. (27) neutral,
+  # |eig| = 1: the lateral sway grew until steps clipped. t' = 0.25 s gives |eig| 0.79, 0.51
+  # at T = 0.40 s (`wblc-hil uncertainty --robot mercury --step-time 0.4 --json`).
+  t_prime: [0.25, 0.25]
   kappa: [0.16, 0.16]
   step_limits: {x: [-0.3, 0.3], y: [0.10, 0.5]}
   phases: {double_stance_s: 0.01, transition_s: 0.03, swing_s: 0.33, lift_s: 2.0, initial_hold_s: 0.5}
@@ -119,3 +123,14 @@ planner:
           end_acceleration_z: 5.0, descend_speed: 0.1, min_fraction_before_contact: 0.5}
   first_swing: right
   prediction_transition_fraction: 0.5
+
+estimator:
+  # Paper 6.3: Kalman filter on MoCap LEDs, stance-leg kinematics and the IMU (services/estimator).
+  # Noise levels the filter assumes (they include model errors the sensor figures do not).
+  accel_noise_density: 0.05        # m/s^2/sqrt(Hz): accelerometer input incl. lever-arm/tilt error
+  mocap: {occlusion: skip, max_age_s: 0.01, orientation_time_constant_s: 2.0}
+  leg: {position_noise: 0.002, foot_slip_noise: 0.002}
+  contact: {method: switch}
+  # The service rides through a missing stream this long, then withholds estimates (safe hold).
+  streams: {max_imu_gap_s: 0.01, max_contacts_gap_s: 0.01, max_joint_gap_s: 0.01,
+            max_mocap_gap_s: 1.0, max_position_std: 0.02, max_velocity_std: 0.1}

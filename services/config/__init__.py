@@ -14,6 +14,7 @@ from pydantic import Field, ValidationError, model_validator
 
 from services.config.base import Strict
 from services.config.control import Planner, Wbc
+from services.config.estimator import Estimator
 from services.config.robot import Plant, RobotBody
 from services.config.sensors import Sensors
 
@@ -35,6 +36,7 @@ class RobotConfig(Strict):
     sensors: Sensors
     wbc: Wbc
     planner: Planner
+    estimator: Estimator = Estimator()
 
     @model_validator(mode="after")
     def _timing(self) -> RobotConfig:

@@ -20,7 +20,7 @@ class MocapFusion(Strict):
     position_noise: float | None = Field(
         default=None,
         gt=0,
-        description="1-sigma per axis of one LED position, m; None uses sensors.mocap.position_noise",
+        description="1-sigma per axis of one LED position, m; None: sensors.mocap.position_noise",
     )
     occlusion: Literal["skip", "inflate"] = Field(
         default="skip",
@@ -69,6 +69,34 @@ class ContactDetection(Strict):
     ankle_debounce_s: float = Field(default=0.0, ge=0)
 
 
+class StreamBounds(Strict):
+    """The estimator service (services.estimator.service): how long it waits for a tick's
+    inputs and how long it rides through a missing stream before it stops publishing (the
+    wblc then holds a safe posture). Gaps are robot time since the stream's last fresh sample."""
+
+    input_wait_s: float = Field(
+        default=0.1,
+        gt=0,
+        description="wall time without input after which an incomplete tick is processed with "
+        "what it has (multi-process only; in one process: when the system is quiescent)",
+    )
+    max_pending_ticks: int = Field(
+        default=4, ge=1, description="incomplete ticks held; beyond this the oldest is processed"
+    )
+    max_imu_gap_s: float = Field(
+        default=0.01, gt=0, description="IMU missing this long: the held sample is no longer safe"
+    )
+    max_contacts_gap_s: float = Field(default=0.01, gt=0, description="contact switches")
+    max_joint_gap_s: float = Field(
+        default=0.01, gt=0, description="any joint without a fresh encoder reading this long"
+    )
+    max_mocap_gap_s: float = Field(
+        default=1.0, gt=0, description="no MoCap LED seen this long (leg odometry drifts)"
+    )
+    max_position_std: float = Field(default=0.02, gt=0, description="1-sigma per axis, m")
+    max_velocity_std: float = Field(default=0.1, gt=0, description="1-sigma per axis, m/s")
+
+
 class Estimator(Strict):
     """Kalman filter on base position/velocity with stance-foot states (paper 6.3)."""
 
@@ -86,3 +114,4 @@ class Estimator(Strict):
     mocap: MocapFusion = MocapFusion()
     leg: LegKinematicsFusion = LegKinematicsFusion()
     contact: ContactDetection = ContactDetection()
+    streams: StreamBounds = StreamBounds()

@@ -80,6 +80,8 @@ class BaseState:
     foot_positions: np.ndarray  # (n_sides, 3) estimated contact points (valid in stance)
     base_point_position: np.ndarray  # (3,) paper 6.3's CoM stand-in
     base_point_velocity: np.ndarray  # (3,)
+    mocap_leds_used: int = 0  # LEDs of the latest MoCap frame used (0: none within max_age_s)
+    mocap_t: float = -math.inf  # time of the latest frame with at least one LED used
 
     @property
     def covariance(self) -> np.ndarray:
@@ -89,6 +91,19 @@ class BaseState:
     @property
     def angular_velocity_world(self) -> np.ndarray:
         return self.rotation @ self.angular_velocity
+
+
+def _small_inv(S: np.ndarray) -> np.ndarray:
+    """Inverse of the innovation covariance: closed form for 1x1 and 2x2 (the stance-only
+    ticks; np.linalg.inv costs ~7 us there, this ~1 us), numpy beyond."""
+    n = S.shape[0]
+    if n == 1:
+        return 1.0 / S
+    if n == 2:
+        (a, b), (c, d) = S.tolist()
+        det = a * d - b * c
+        return np.array(((d / det, -b / det), (-c / det, a / det)))
+    return np.linalg.inv(S)
 
 
 def _vec(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
@@ -129,7 +144,7 @@ class BaseEstimator:
         gravity: np.ndarray | None = None,
     ):
         if params is None:
-            params = getattr(cfg, "estimator", None) or Estimator()
+            params = cfg.estimator
         self.cfg, self.params = cfg, params
         self.sides = tuple(cfg.sides)
         self.n_feet = len(self.sides)
@@ -143,12 +158,14 @@ class BaseEstimator:
         sm = cfg.sensors.mocap
         self.mocap_var = (params.mocap.position_noise or sm.position_noise) ** 2
         self.mocap_period = 1.0 / sm.rate_hz
+        self.max_frame_age = params.mocap.max_age_s
         self.leg_var = params.leg.position_noise**2
         self.q_accel = params.accel_noise_density**2
         self.q_slip = params.leg.foot_slip_noise**2
         self.rejected: Counter[str] = Counter()
         self.n = 2 + self.n_feet
         self.kf = KalmanFilter(dim_x=self.n, dim_z=1, dim_u=1)
+        self.kf.inv = _small_inv  # filterpy's documented hook for the inverse
         self._dt_cached = -1.0
         # Constant measurement rows (per axis; see the module docstring).
         self._H_foot = []
@@ -158,9 +175,7 @@ class BaseEstimator:
             self._H_foot.append(h)
         self._H_led = np.zeros((len(self.leds), self.n))
         self._H_led[:, P] = 1.0
-        self._var_leg = np.array([self.leg_var])
-        self._var_led = np.full(len(self.leds), self.mocap_var)
-        self._var_occluded = self._var_led * params.mocap.occluded_variance_scale
+        self._rows_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._leds_centered = self.leds - self.leds.mean(axis=0)
         self._orient_period = 1.0 / params.mocap.orientation_rate_hz
         self.initialized = False
@@ -200,6 +215,8 @@ class BaseEstimator:
         self._accel_body = -R.T @ self.gravity  # at rest until the first valid sample
         self._n_orient = n_orientation_frames
         self._frame_t = -np.inf
+        self._leds_used = 0
+        self._mocap_t = t  # the start counts as a fix (MoCap or a trusted pose)
         self._held_leds = np.full((len(self.leds), 3), np.nan)
         self._in_contact = [False] * self.n_feet
         self._needs_clone = [False] * self.n_feet
@@ -219,14 +236,15 @@ class BaseEstimator:
         self._start(t, p, R, np.zeros(3), n_orientation_frames=1)
         self._frame_t = frame.t
         self._held_leds[ok] = frame.positions[ok]
+        self._leds_used = int(np.count_nonzero(ok))
         return True
 
     # ---- one control tick -------------------------------------------------------------
     def update(
         self,
         t: float,
-        gyro: np.ndarray,
-        accel: np.ndarray,
+        gyro: np.ndarray | None,
+        accel: np.ndarray | None,
         contacts,
         foot_in_base: np.ndarray,
         mocap: MocapFrame | None = None,
@@ -234,9 +252,13 @@ class BaseEstimator:
         """Advance to time t with this tick's IMU sample (gyro rad/s and specific force m/s^2,
         both in the base frame, the IMU at cfg.body.base.imu_pos), contact states and foot
         contact points in the base frame (cfg.sides order, from the leg kinematics), plus a
-        MoCap frame if one arrived. Returns None until the filter has started."""
-        gyro = _vec("gyro", gyro, (3,))
-        accel = _vec("accel", accel, (3,))
+        MoCap frame if one arrived. `gyro`/`accel` None: no IMU sample this tick (the last valid
+        one is held, not counted). A NaN row of `foot_in_base` is no kinematic measurement.
+        Returns None until the filter has started."""
+        imu_missing = gyro is None or accel is None
+        if not imu_missing:
+            gyro = _vec("gyro", gyro, (3,))
+            accel = _vec("accel", accel, (3,))
         c = np.asarray(contacts)
         if c.shape != (self.n_feet,):
             raise ValueError(f"contacts: expected shape ({self.n_feet},), got {c.shape}")
@@ -268,7 +290,9 @@ class BaseEstimator:
         if dt > self.params.max_gap_s:
             self.rejected["time_gap"] += 1  # still propagated; the covariance grows
 
-        if _finite(gyro) and _finite(accel):
+        if imu_missing:
+            pass  # no sample: hold the last valid one
+        elif _finite(gyro) and _finite(accel):
             self._omega, self._accel_body = gyro, accel
         else:
             self.rejected["imu_nan"] += 1  # hold the last valid sample
@@ -336,40 +360,48 @@ class BaseEstimator:
             self._cloned[i] = True
 
     def _correct(self, t, contacts: list[bool], foot_in_base, mocap: MocapFrame | None) -> None:
-        z: list[np.ndarray] = []
-        H: list[np.ndarray] = []
-        var: list[np.ndarray] = []
+        feet = []
         for i, c in enumerate(contacts):
             if not c or self._cloned[i] or self._needs_clone[i]:
                 continue  # a foot is not measured on the tick it was cloned (same data)
-            fb = foot_in_base[i]
-            if not _finite(fb):
+            if not _finite(foot_in_base[i]):
                 self.rejected["kinematics_nan"] += 1
                 continue
-            z.append((self.R @ fb)[None, :])
-            H.append(self._H_foot[i])
-            var.append(self._var_leg)
+            feet.append(i)
+        z = [foot_in_base[feet] @ self.R.T] if feet else []
+        n_fresh = n_held = 0
         if mocap is not None:
-            self._mocap_rows(t, mocap, z, H, var)
+            n_fresh, n_held = self._mocap_rows(t, mocap, z)
         if z:
-            if len(z) == 1:
-                zz, HH, vv = z[0], H[0], var[0]
-            else:
-                zz, HH, vv = np.concatenate(z), np.concatenate(H), np.concatenate(var)
-            self.kf.update(zz, R=np.diag(vv), H=HH)
+            H, R = self._rows(tuple(feet), n_fresh, n_held)
+            self.kf.update(z[0] if len(z) == 1 else np.concatenate(z), R=R, H=H)
 
-    def _mocap_rows(self, t: float, frame: MocapFrame, z, H, var) -> None:
-        if not math.isfinite(frame.t) or frame.t <= self._frame_t or t - frame.t > (
-            self.params.mocap.max_age_s
-        ):
+    def _rows(self, feet: tuple[int, ...], n_fresh: int, n_held: int):
+        """(H, R) of a tick's measurements: stance feet, fresh LEDs, held LEDs (cached)."""
+        key = (feet, n_fresh, n_held)
+        hr = self._rows_cache.get(key)
+        if hr is None:
+            H = np.vstack([self._H_foot[i] for i in feet] + [self._H_led[: n_fresh + n_held]])
+            var = [self.leg_var] * len(feet) + [self.mocap_var] * n_fresh
+            var += [self.mocap_var * self.params.mocap.occluded_variance_scale] * n_held
+            hr = self._rows_cache[key] = (H, np.diag(var))
+        return hr
+
+    def _mocap_rows(self, t: float, frame: MocapFrame, z: list) -> tuple[int, int]:
+        """Append this frame's LED rows to z; return (fresh, held) row counts."""
+        age = t - frame.t
+        if not math.isfinite(frame.t) or frame.t <= self._frame_t or age > self.max_frame_age:
             self.rejected["mocap_stale"] += 1
-            return
+            return 0, 0
         self._frame_t = frame.t
         visible = np.asarray(frame.visible, dtype=bool)
         pos = frame.positions
         ok = visible & np.isfinite(pos).all(axis=1)
         n_ok = int(ok.sum())
         n_bad = int(visible.sum()) - n_ok
+        self._leds_used = n_ok
+        if n_ok:
+            self._mocap_t = frame.t
         if n_bad:
             self.rejected["mocap_nan"] += n_bad  # a visible LED that reads NaN/inf
         all_ok = n_ok == len(self.leds)
@@ -378,22 +410,18 @@ class BaseEstimator:
         if all_ok:
             self._held_leds[:] = pos
             z.append(pos - self.leds @ self.R.T)
-            H.append(self._H_led)
-            var.append(self._var_led)
-            return
+            return n_ok, 0
         if n_ok:
             self._held_leds[ok] = pos[ok]
             z.append(pos[ok] - self.leds[ok] @ self.R.T)
-            H.append(self._H_led[:n_ok])
-            var.append(self._var_led[:n_ok])
+        n_held = 0
         if self.params.mocap.occlusion == "inflate":
             # The authors' trick: an occluded LED's last valid position, variance x 1e5.
             held = ~visible & np.isfinite(self._held_leds).all(axis=1)
             n_held = int(held.sum())
             if n_held:
                 z.append(self._held_leds[held] - self.leds[held] @ self.R.T)
-                H.append(self._H_led[:n_held])
-                var.append(self._var_occluded[:n_held])
+        return n_ok, n_held
 
     def _orientation_from_triad(self, tf: float, world: np.ndarray, ok, all_ok: bool) -> None:
         """Complementary correction toward the LED-triad orientation.
@@ -439,6 +467,7 @@ class BaseEstimator:
         td = self._touchdown_t
         first = min(range(self.n_feet), key=td.__getitem__)
         stance = self.sides[first] if math.isfinite(td[first]) else None
+        fresh_frame = self.t - self._frame_t <= self.params.mocap.max_age_s
         return BaseState(
             t=self.t,
             position=p,
@@ -452,4 +481,6 @@ class BaseEstimator:
             foot_positions=x[2:].copy(),
             base_point_position=p + r_bp,
             base_point_velocity=v + cross(w_world, r_bp),
+            mocap_leds_used=self._leds_used if fresh_frame else 0,
+            mocap_t=self._mocap_t,
         )

@@ -26,7 +26,7 @@ class ContactDetector:
 
     @classmethod
     def from_config(cls, cfg: RobotConfig, params: Estimator | None = None) -> ContactDetector:
-        params = params or getattr(cfg, "estimator", None) or Estimator()
+        params = params or cfg.estimator
         return cls(
             len(cfg.sides), cfg.sensors.contact_switch.debounce_s, params.contact.release_debounce_s
         )
@@ -74,7 +74,7 @@ class AnkleVelocityContactDetector:
     def from_config(
         cls, cfg: RobotConfig, params: Estimator | None = None
     ) -> AnkleVelocityContactDetector:
-        c = (params or getattr(cfg, "estimator", None) or Estimator()).contact
+        c = (params or cfg.estimator).contact
         return cls(len(cfg.sides), c.ankle_velocity_threshold, c.ankle_blind_s, c.ankle_debounce_s)
 
     def arm(self, side: int, t: float) -> None:

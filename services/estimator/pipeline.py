@@ -1,8 +1,15 @@
 """One estimator tick: encoders -> leg kinematics, switches -> contacts, IMU + MoCap ->
-base filter, then the pinocchio (q, v) the controller uses (paper 6.3). No I/O."""
+base filter, then the pinocchio (q, v) the controller uses (paper 6.3). No I/O.
+
+Bad joint input never reaches (q, v) or the filter: a NaN joint position or rate holds that
+joint's last valid value (counted `joint_nan` / `joint_velocity_nan`), and a leg with a NaN or
+stale joint (`joint_fresh` False: the bridge re-reports the last reply) gives no kinematic
+measurement that tick (counted `joint_stale`) and q keeps its last fresh value.
+"""
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,8 +32,9 @@ class Estimate:
     base: BaseState
     joint_position: np.ndarray
     joint_velocity: np.ndarray
-    q: np.ndarray
-    v: np.ndarray
+    q: np.ndarray  # pinocchio configuration [origin, quat xyzw, joints]
+    v: np.ndarray  # pinocchio velocity [origin lin. vel. (base frame), omega (base), joint rates]
+    foot_positions: np.ndarray  # (n_sides, 3) contact points, world: leg kinematics at the estimate
 
 
 class StateEstimator:
@@ -40,7 +48,7 @@ class StateEstimator:
         robot: RobotModel | None = None,
         motor_velocity_is_joint_referred: bool = False,
     ):
-        params = params or getattr(cfg, "estimator", None) or Estimator()
+        params = params or cfg.estimator
         self.cfg, self.params = cfg, params
         self.robot = robot or RobotModel(cfg, model_error=True)
         self.kinematics = LegKinematics(self.robot)
@@ -54,6 +62,45 @@ class StateEstimator:
             )
         else:
             self.contact = AnkleVelocityContactDetector.from_config(cfg, params)
+        n = len(cfg.joint_names)
+        # side_of[s, j]: joint j belongs to the leg of side s (joint names are "<side>_...")
+        self.side_of = np.array(
+            [[j.startswith(f"{s}_") for j in cfg.joint_names] for s in cfg.sides], dtype=bool
+        )
+        self._qj = np.full(n, np.nan)  # last valid joint positions
+        self._vj = np.zeros(n)  # last valid joint rates
+        self._rejected: Counter[str] = Counter()
+
+    @property
+    def rejected(self) -> Counter[str]:
+        """Every input rejected so far, by reason (filter, contacts and joints)."""
+        out = self._rejected + self.base.rejected
+        if self.contact.rejected:
+            out["contact_input"] = self.contact.rejected
+        return out
+
+    def _joints(self, joint_position, motor_velocity, joint_fresh) -> np.ndarray:
+        """Update the held joint state; return the per-joint 'usable as new' mask."""
+        n = len(self._qj)
+        qj = np.asarray(joint_position, dtype=float)
+        if qj.shape != (n,):
+            raise ValueError(f"joint_position: expected shape ({n},), got {qj.shape}")
+        vj = joint_velocity_from_motor(motor_velocity, self.ratios)
+        ok_q, ok_v = np.isfinite(qj), np.isfinite(vj)
+        if not ok_q.all():
+            self._rejected["joint_nan"] += int(n - ok_q.sum())
+        if not ok_v.all():
+            self._rejected["joint_velocity_nan"] += int(n - ok_v.sum())
+        usable = ok_q
+        if joint_fresh is not None:
+            fresh = np.asarray(joint_fresh, dtype=bool)
+            if fresh.shape != (n,):
+                raise ValueError(f"joint_fresh: expected shape ({n},), got {fresh.shape}")
+            self._rejected["joint_stale"] += int(n - fresh.sum())
+            usable, ok_v = usable & fresh, ok_v & fresh
+        self._qj[usable] = qj[usable]
+        self._vj[ok_v] = vj[ok_v]
+        return usable
 
     def step(
         self,
@@ -64,14 +111,26 @@ class StateEstimator:
         accel: np.ndarray,
         contact_input: np.ndarray,
         mocap: MocapFrame | None = None,
+        joint_fresh: np.ndarray | None = None,
     ) -> Estimate | None:
-        """`contact_input`: switch readings (method 'switch') or ankle rates ('ankle_velocity').
-        Returns None until the base filter has started (first full MoCap frame)."""
-        qj = np.asarray(joint_position, dtype=float)
-        vj = joint_velocity_from_motor(motor_velocity, self.ratios)
+        """`contact_input`: switch readings (method 'switch') or ankle rates ('ankle_velocity');
+        `joint_fresh`: per joint, read this tick (None: all fresh). Returns None until the base
+        filter has started (first MoCap frame with 3 LEDs) and every joint has read once."""
+        usable = self._joints(joint_position, motor_velocity, joint_fresh)
         contacts = self.contact.update(t, contact_input)
-        base = self.base.update(t, gyro, accel, contacts, self.kinematics.foot_in_base(qj), mocap)
-        if base is None:
+        feet = self.kinematics.foot_in_base(self._qj)  # NaN while a joint never read
+        kin_feet = feet.copy()  # last usable joints: the planner's foot positions
+        feet[(self.side_of & ~usable).any(axis=1)] = np.nan  # no new measurement from that leg
+        base = self.base.update(t, gyro, accel, contacts, feet, mocap)
+        if base is None or not np.isfinite(self._qj).all():
             return None
-        q, v = build_configuration(base, qj, vj)
-        return Estimate(base=base, joint_position=qj, joint_velocity=vj, q=q, v=v)
+        q, v = build_configuration(base, self._qj.copy(), self._vj.copy())
+        feet_world = base.position + kin_feet @ base.rotation.T
+        return Estimate(
+            base=base,
+            joint_position=q[7:],
+            joint_velocity=v[6:],
+            q=q,
+            v=v,
+            foot_positions=feet_world,
+        )

@@ -90,7 +90,7 @@ def make_run(
     rng = np.random.default_rng(seed)
     rate = cfg.wbc.rate_hz
     dt = 1.0 / rate
-    n = int(round(duration * rate)) + 1
+    n = round(duration * rate) + 1
     t = np.arange(n) * dt
     p = base_position(t)
     v = (base_position(t + H_FD) - base_position(t - H_FD)) / (2 * H_FD)
@@ -101,9 +101,7 @@ def make_run(
     def imu_point(tt, RR):
         return base_position(tt) + RR @ r_imu
 
-    a_imu = (
-        imu_point(t + H_FD, Rp) - 2 * imu_point(t, R) + imu_point(t - H_FD, Rm)
-    ) / H_FD**2
+    a_imu = (imu_point(t + H_FD, Rp) - 2 * imu_point(t, R) + imu_point(t - H_FD, Rm)) / H_FD**2
     imu = cfg.sensors.imu
     g_sig = imu.gyro_noise_density * np.sqrt(rate)
     a_dens = imu.accel_noise_density if accel_noise_density is None else accel_noise_density
@@ -135,7 +133,7 @@ def make_run(
     # MoCap at its own rate, LED noise, Markov occlusions per LED plus forced windows.
     leds = np.array(cfg.body.base.mocap_leds)
     m = cfg.sensors.mocap
-    every = int(round(rate / m.rate_hz))
+    every = round(rate / m.rate_hz)
     leave = 1.0 / max(1.0, m.occlusion_mean_duration_s * m.rate_hz)
     enter = m.occlusion_rate / (1 - m.occlusion_rate) * leave
     occl = np.zeros(len(leds), bool)

@@ -34,7 +34,8 @@ def test_tracks_walking_base_within_noise(mercury):
     assert np.sqrt((ev**2).mean(axis=0)).max() < 0.01  # m/s (MoCap velocity res. 0.005)
     assert np.abs(ev).max() < 0.04
     # orientation: gyro integration pulled to the LED triad
-    eo = [np.linalg.norm(pin.log3(s.rotation.T @ R)) for s, R in zip(states[k0:], run.R[k0:])]
+    pairs = zip(states[k0:], run.R[k0:], strict=True)
+    eo = [np.linalg.norm(pin.log3(s.rotation.T @ R)) for s, R in pairs]
     assert max(eo) < 3e-3
     # angular velocity is the gyro, in the base frame
     assert np.abs(states[-1].angular_velocity - run.omega_body[-1]).max() < 0.01
@@ -133,7 +134,7 @@ def test_nan_imu_and_kinematics_are_rejected_and_counted(mercury):
     X = np.array([np.r_[s.position, s.velocity, s.quat_xyzw, s.covariance.ravel()]
                   for s in states])  # fmt: skip
     assert np.all(np.isfinite(X))
-    ep, ev, _ = _errors(states, run, 0.5)
+    ep, _, _ = _errors(states, run, 0.5)
     assert np.abs(ep).max() < 0.01
 
 

@@ -1,0 +1,265 @@
+"""The estimator service: IMU, MoCap, contact switches and joint state in, BaseEstimate out.
+
+Lockstep contract (robot time only; no wall clock in the math):
+- For tick k the plant publishes IMU, MOCAP (only when the MoCap, 500 Hz, has a new frame)
+  and CONTACTS, in that order, and the bridge JOINT_STATE, all stamped t_k. Inputs are
+  buffered by stamp; when IMU, CONTACTS and JOINT_STATE of a stamp are in (with the MOCAP that
+  came before CONTACTS, if any), that tick is processed and exactly one BASE_ESTIMATE stamped
+  t_k is published (if safe, below). Ticks are processed in stamp order; an input for a stamp
+  already processed is counted `late` and dropped. Same inputs -> same outputs, whatever the
+  arrival order of the streams (MoCap: as long as it precedes its CONTACTS, as the plant and
+  Zenoh's per-session ordering give).
+- An incomplete tick is processed with what it has (a missing stream is held: the IMU sample,
+  the switch readings and the joint values; missing joints give no kinematic measurement) when
+  a newer tick is complete, when more than `max_pending_ticks` wait, or when no input came for
+  `input_wait_s` of wall time (multi-process) / the system is quiescent (single process).
+  Counted `incomplete_<stream>`.
+- The MoCap message carries no frame time: a frame's time is the stamp it came with, and a
+  message whose LED readings equal the previous one's (a plant re-publishing its latest frame
+  every tick) is the same frame: not used again.
+- Stale joints (JointState.fresh False) are not used as new: their leg gives no kinematic
+  measurement that tick (their held value still enters q).
+- Ride-through: the filter runs on every tick, but the estimate is published only while it is
+  safe (cfg.estimator.streams): the IMU, the switches and every joint read within their gap
+  bounds, a MoCap LED seen within `max_mocap_gap_s`, and the position and velocity 1-sigma
+  under their bounds. Otherwise it is withheld (counted, logged at each change), so the wblc,
+  missing its estimate, holds a safe posture. Publishing resumes when all of it holds again.
+
+BaseEstimate: position/velocity of the base point (the CoM stand-in), the free-flyer origin
+too (pinocchio q[0:3]), orientation base->world (x, y, z, w), angular velocity (world),
+covariance 6x6 row-major of [position; velocity], stance foot (the side in contact longest),
+contacts, and the LEDs used from the latest MoCap frame.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+
+import numpy as np
+from google.protobuf.message import Message
+
+from services import keys as K
+from services import msgs
+from services.estimator.base import BaseState, MocapFrame
+from services.estimator.pipeline import StateEstimator
+from services.runtime import Service, ServiceContext
+
+log = logging.getLogger("wblc.estimator")
+
+IMU, MOCAP, CONTACTS, JOINTS = "imu", "mocap", "contacts", "joints"
+STREAMS = {IMU: K.IMU, MOCAP: K.MOCAP, CONTACTS: K.CONTACTS, JOINTS: K.JOINT_STATE}
+REQUIRED = frozenset((IMU, CONTACTS, JOINTS))  # MoCap comes at its own rate
+_SIDE = {"right": msgs.Side.SIDE_RIGHT, "left": msgs.Side.SIDE_LEFT}
+
+
+def _vec(v: msgs.Vec3) -> np.ndarray:
+    return np.array((v.x, v.y, v.z))
+
+
+def _set(v: msgs.Vec3, a) -> None:
+    v.x, v.y, v.z = (float(x) for x in a)
+
+
+def base_estimate(b: BaseState, foot_positions: np.ndarray) -> msgs.BaseEstimate:
+    """The message of one estimate (header stamped by the publisher); `foot_positions`:
+    the contact points from leg kinematics at the estimated base pose, world, per side."""
+    m = msgs.BaseEstimate(state_dim=6, mocap_leds_used=b.mocap_leds_used)
+    _set(m.position, b.base_point_position)
+    _set(m.velocity, b.base_point_velocity)
+    m.covariance.extend(b.covariance.ravel().tolist())
+    m.stance_foot = _SIDE.get(b.stance_foot, msgs.Side.SIDE_NONE)
+    m.contacts.extend(b.contacts)
+    o = m.orientation
+    o.x, o.y, o.z, o.w = (float(x) for x in b.quat_xyzw)
+    _set(m.angular_velocity, b.angular_velocity_world)
+    _set(m.origin_position, b.position)
+    _set(m.origin_velocity, b.velocity)
+    for f in foot_positions:
+        _set(m.foot_positions.add(), f)
+    return m
+
+
+class EstimatorService(Service):
+    """Thin shell around `StateEstimator` (module docstring: the lockstep contract)."""
+
+    name = "estimator"
+
+    def __init__(self, ctx: ServiceContext):
+        super().__init__(ctx)
+        cfg = ctx.robot
+        self.cfg = cfg
+        self.bounds = cfg.estimator.streams
+        self.idle_timeout_s = self.bounds.input_wait_s
+        # The bridge reports motor rates joint-referred (JointState.motor_qd).
+        self.math = StateEstimator(cfg, motor_velocity_is_joint_referred=True)
+        n, n_sides = len(cfg.joint_names), len(cfg.sides)
+        self.n_joints, self.n_leds = n, len(cfg.body.base.mocap_leds)
+        self._pending: dict[int, dict[str, Message]] = {}
+        self._done_ns: int | None = None
+        # Held inputs (used when a stream is missing) and last-fresh times (robot s).
+        self._gyro: np.ndarray | None = None
+        self._accel: np.ndarray | None = None
+        self._closed = np.zeros(n_sides, dtype=bool)  # no switch reading yet: no contact
+        self._q = np.full(n, np.nan)
+        self._motor_qd = np.zeros(n)
+        self._seen = {IMU: -np.inf, CONTACTS: -np.inf}
+        self._joint_seen = np.full(n, -np.inf)
+        self._last_leds: list[tuple] | None = None
+        self.counts: Counter[str] = Counter()  # published, withheld, late, incomplete_<stream>
+        self.withholding: dict[str, str] = {}  # why the latest estimate was withheld
+        self.last: msgs.BaseEstimate | None = None
+
+    def setup(self) -> None:
+        self.inputs = {s: self.queue(topic) for s, topic in STREAMS.items()}
+        self.pub = self.publisher(K.BASE_ESTIMATE)
+
+    # -- input ----------------------------------------------------------------------------
+    def _reject(self, stream: str, reason: str, detail: str = "") -> None:
+        self.bus.rejects.add(self.bus.keys.key(STREAMS[stream]), reason, detail)
+
+    def _collect(self) -> None:
+        for s, q in self.inputs.items():
+            for m in q.drain():
+                stamp = m.header.stamp_ns
+                if self._done_ns is not None and stamp <= self._done_ns:
+                    self._reject(s, "late", f"stamp {stamp} <= processed {self._done_ns}")
+                    self.counts["late"] += 1
+                elif s in self._pending.setdefault(stamp, {}):
+                    self._reject(s, "duplicate", f"second message for stamp {stamp}")
+                else:
+                    self._pending[stamp][s] = m
+
+    def _ready(self, upto: int | None) -> int | None:
+        """The next stamp to process, or None to keep waiting. Stamps <= `upto` are due."""
+        if not self._pending:
+            return None
+        oldest = min(self._pending)
+        if REQUIRED <= self._pending[oldest].keys() or (upto is not None and oldest <= upto):
+            return oldest
+        newer_complete = any(REQUIRED <= v.keys() for v in self._pending.values())
+        too_many = len(self._pending) > self.bounds.max_pending_ticks
+        return oldest if newer_complete or too_many else None
+
+    def _process(self, upto: int | None = None) -> int:
+        n = 0
+        while (stamp := self._ready(upto)) is not None:
+            self._tick(stamp, self._pending.pop(stamp))
+            self._done_ns = stamp
+            n += 1
+        return n
+
+    def step(self) -> bool:
+        self._collect()
+        n = self._process()
+        self.ticks += max(n - 1, 0)  # the runner counts one
+        return n > 0
+
+    def on_idle(self) -> None:
+        """No input within the bounded wait: process what waited with what it has."""
+        if self._pending:
+            self.ticks += self._process(upto=max(self._pending))
+        self._collect()
+        self.ticks += self._process()
+
+    # -- one tick -------------------------------------------------------------------------
+    def _imu(self, m: msgs.Imu | None, t: float) -> None:
+        if m is not None:
+            self._gyro, self._accel = _vec(m.gyro), _vec(m.accel)
+            self._seen[IMU] = t
+
+    def _contacts(self, m: msgs.ContactSwitches | None, t: float) -> None:
+        if m is None:
+            return
+        if len(m.closed) != len(self._closed):
+            self._reject(CONTACTS, "schema", f"{len(m.closed)} switches")
+            return
+        self._closed = np.array(m.closed, dtype=bool)
+        self._seen[CONTACTS] = t
+
+    def _joints(self, m: msgs.JointState | None, t: float) -> np.ndarray:
+        """Update the held joint state; the per-joint fresh mask of this tick."""
+        n = self.n_joints
+        if m is None:
+            return np.zeros(n, dtype=bool)
+        if len(m.q) != n or len(m.motor_qd) != n or len(m.fresh) not in (0, n):
+            self._reject(JOINTS, "schema", f"{len(m.q)} positions for {n} joints")
+            return np.zeros(n, dtype=bool)
+        fresh = np.array(m.fresh, dtype=bool) if len(m.fresh) else np.ones(n, dtype=bool)
+        if not fresh.all():
+            self._reject(JOINTS, "stale", f"{int(n - fresh.sum())} joints not fresh")
+        self._q, self._motor_qd = np.array(m.q), np.array(m.motor_qd)
+        self._joint_seen[fresh] = t
+        return fresh
+
+    def _mocap(self, m: msgs.Mocap | None, t: float) -> MocapFrame | None:
+        """A new frame, or None if absent or the previous frame held (module docstring)."""
+        if m is None:
+            return None
+        if len(m.leds) != self.n_leds:
+            self._reject(MOCAP, "schema", f"{len(m.leds)} LEDs")
+            return None
+        leds = [(led.position.x, led.position.y, led.position.z, led.occluded) for led in m.leds]
+        if leds == self._last_leds:
+            return None
+        self._last_leds = leds
+        a = np.array(leds)
+        return MocapFrame(t=t, positions=a[:, :3], visible=a[:, 3] == 0)
+
+    def _tick(self, stamp: int, got: dict[str, Message]) -> None:
+        t = msgs.seconds(stamp)
+        for s in REQUIRED - got.keys():
+            self.counts[f"incomplete_{s}"] += 1
+        self._imu(got.get(IMU), t)
+        self._contacts(got.get(CONTACTS), t)
+        fresh = self._joints(got.get(JOINTS), t)
+        frame = self._mocap(got.get(MOCAP), t)
+        est = self.math.step(
+            t, self._q, self._motor_qd, self._gyro, self._accel, self._closed, frame, fresh
+        )
+        why = self._unsafe(t, est.base if est is not None else None)
+        if list(why) != list(self.withholding):  # log changes of cause, not every tick
+            if why:
+                text = "; ".join(why.values())
+                log.warning("%s: withholding estimates at t=%.4f s: %s", self.ctx.name, t, text)
+                self.last_error = f"withholding estimates: {text}"
+            else:
+                log.info("%s: publishing estimates again at t=%.4f s", self.ctx.name, t)
+        self.withholding = why
+        if why:
+            self.counts["withheld"] += 1
+            return
+        self.last = base_estimate(est.base, est.foot_positions)
+        self.pub.publish(self.last, stamp)
+        self.counts["published"] += 1
+
+    def _unsafe(self, t: float, b: BaseState | None) -> dict[str, str]:
+        """Why an estimate at t may not be published, cause -> text (empty: it may)."""
+        if b is None:
+            return {"start": "not started (no MoCap frame with 3 LEDs, or a joint never read)"}
+        c, why = self.bounds, {}
+        gaps = (
+            (IMU, t - self._seen[IMU], c.max_imu_gap_s),
+            (CONTACTS, t - self._seen[CONTACTS], c.max_contacts_gap_s),
+            (JOINTS, t - float(self._joint_seen.min()), c.max_joint_gap_s),
+            (MOCAP, t - b.mocap_t, c.max_mocap_gap_s),
+        )
+        for s, gap, bound in gaps:
+            if gap > bound:
+                why[s] = f"no fresh {s} for {gap:.3g} s"
+        sd_p, sd_v = np.sqrt(np.diag(b.covariance_axis))
+        if sd_p > c.max_position_std:
+            why["position"] = f"position sigma {sd_p:.3g} m"
+        if sd_v > c.max_velocity_std:
+            why["velocity"] = f"velocity sigma {sd_v:.3g} m/s"
+        return why
+
+    # -- health ---------------------------------------------------------------------------
+    def health(self) -> msgs.Health:
+        h = super().health()
+        for reason, n in sorted(self.math.rejected.items()):
+            h.rejects.add(key="estimator/input", reason=reason, count=n)
+        for what, n in sorted(self.counts.items()):
+            if what != "published":
+                h.rejects.add(key="estimator/ticks", reason=what, count=n)
+        return h

@@ -1,0 +1,246 @@
+"""EstimatorService in single-process mode (services.runtime.run_in_process) against a fake
+robot that replays recorded plant sensor frames in lockstep: IMU, MOCAP, CONTACTS and
+JOINT_STATE stamped t_k for tick k, then a (bounded) wait for BASE_ESTIMATE t_k."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from _plant_run import HeldPlant, truth_of
+
+from services import keys as K
+from services import msgs
+from services.config import load_robot
+from services.config.deployment import load_deployment
+from services.estimator.service import EstimatorService
+from services.runtime import Service, ServiceContext, run_in_process
+
+CFG = load_robot("mercury")
+PERIOD_NS = round(1e9 / CFG.wbc.rate_hz)
+STREAM_ORDER = ("imu", "mocap", "contacts", "joints")
+
+
+@functools.lru_cache(maxsize=1)
+def recording(n_ticks: int = 1800):
+    """Sensor frames and ground truth of the held, swayed plant, one per tick."""
+    robot = HeldPlant(CFG, seed=3, duration=n_ticks * robot_period() + 0.1)
+    return [robot.tick() for _ in range(n_ticks)]
+
+
+def robot_period() -> float:
+    return 1.0 / CFG.wbc.rate_hz
+
+
+def _vec3(v, a) -> None:
+    v.x, v.y, v.z = (float(x) for x in a)
+
+
+def sensor_messages(k: int, frame, every_tick_mocap: bool = False) -> dict[str, msgs.Message]:
+    """What the plant and the bridge publish for tick k (as firmware_sim.service: MoCap only
+    with a new frame unless `every_tick_mocap`; occluded LEDs flagged, value 0)."""
+    imu = msgs.Imu()
+    _vec3(imu.gyro, frame.imu.gyro)
+    _vec3(imu.accel, frame.imu.accel)
+    mocap = msgs.Mocap()
+    for p, occ in zip(frame.mocap.positions, frame.mocap.occluded, strict=True):
+        led = mocap.leds.add(occluded=bool(occ))
+        _vec3(led.position, np.zeros(3) if occ else p)
+    if not (frame.mocap.new or every_tick_mocap):
+        mocap = None
+    contacts = msgs.ContactSwitches(closed=[bool(c) for c in frame.contacts])
+    e = frame.encoders
+    n = len(e.q_joint)
+    joints = msgs.JointState(tick=k, q=e.q_joint, qd=e.qd_motor, motor_q=e.q_motor,
+                             motor_qd=e.qd_motor, tau=np.zeros(n), fresh=[True] * n,
+                             age_s=np.zeros(n), fault=[0] * n)  # fmt: skip
+    out = {"imu": imu, "mocap": mocap, "contacts": contacts, "joints": joints}
+    return {s: m for s, m in out.items() if m is not None}
+
+
+Mutate = Callable[[int, dict[str, msgs.Message]], dict[str, msgs.Message]]
+TOPIC = {"imu": K.IMU, "mocap": K.MOCAP, "contacts": K.CONTACTS, "joints": K.JOINT_STATE}
+
+
+class FakeRobot(Service):
+    """Plant + bridge stand-in: replays the recording; lockstep on BASE_ESTIMATE."""
+
+    name = "robot"
+
+    def __init__(self, ctx: ServiceContext, n_ticks: int, mutate: Mutate | None, order, every):
+        super().__init__(ctx)
+        self.frames = recording()[:n_ticks]
+        self.mutate, self.order, self.every = mutate, order, every
+        self.k = -1
+        self.waiting = False
+        self.estimates: dict[int, msgs.BaseEstimate] = {}
+
+    def setup(self) -> None:
+        self.pubs = {s: self.publisher(t) for s, t in TOPIC.items()}
+        self.replies = self.queue(K.BASE_ESTIMATE)
+
+    def _emit(self) -> None:
+        self.k += 1
+        if self.k >= len(self.frames):
+            self.finish()
+            return
+        out = sensor_messages(self.k, self.frames[self.k][0], self.every)
+        if self.mutate:
+            out = self.mutate(self.k, out)
+        stamp = self.k * PERIOD_NS
+        self.bus.clock.observe(stamp)
+        for s in self.order:
+            if s in out:
+                self.pubs[s].publish(out[s], stamp)
+        self.waiting = True
+
+    def _answered(self) -> bool:
+        got = False
+        for m in self.replies.drain():
+            self.estimates[m.header.stamp_ns // PERIOD_NS] = m
+            got = got or m.header.stamp_ns == self.k * PERIOD_NS
+        return got
+
+    def step(self) -> bool:
+        if not self.go:
+            return False
+        if not self.waiting or self._answered():
+            self._emit()
+            return True
+        return False
+
+    def on_idle(self) -> None:
+        if self.go and self.waiting:
+            if not self._answered():
+                self.misses += 1  # the bounded wait expired
+            self._emit()
+
+
+def run(n_ticks: int, *, mutate=None, order=STREAM_ORDER, cfg=CFG, every_tick_mocap=False):
+    def estimator(ctx: ServiceContext) -> EstimatorService:
+        ctx._robot = cfg
+        return EstimatorService(ctx)
+
+    def robot(ctx: ServiceContext) -> FakeRobot:
+        ctx._robot = cfg
+        return FakeRobot(ctx, n_ticks, mutate, order, every_tick_mocap)
+
+    estimator.name, robot.name = "estimator", "robot"  # type: ignore[attr-defined]
+    est, fake = run_in_process(
+        [estimator, robot], robot_name="mercury", deployment=load_deployment(None)
+    )
+    return est, fake
+
+
+def _vec(v) -> np.ndarray:
+    return np.array((v.x, v.y, v.z))
+
+
+def test_lockstep_one_estimate_per_tick_tracks_truth():
+    n = 1200
+    est, fake = run(n)
+    assert fake.misses == 0
+    assert sorted(fake.estimates) == list(range(n))  # tick 0 has a full MoCap frame
+    assert est.counts["published"] == n and est.counts["withheld"] == 0
+    assert est.rejected == 0 and not est.math.rejected
+    errs = []
+    for k in range(450, n):  # after 0.3 s
+        m, tr = fake.estimates[k], truth_of(CFG, recording()[k][1])
+        o = m.orientation
+        R = pin.Quaternion(o.w, o.x, o.y, o.z).toRotationMatrix()
+        errs.append([
+            np.linalg.norm(_vec(m.position) - tr.base_point),
+            np.linalg.norm(_vec(m.velocity) - tr.base_point_velocity),
+            np.linalg.norm(pin.log3(R.T @ tr.rotation)),
+            np.linalg.norm(_vec(m.angular_velocity) - tr.angular_velocity),
+            np.linalg.norm(_vec(m.origin_position) - tr.origin),
+        ])  # fmt: skip
+        assert m.state_dim == 6 and len(m.covariance) == 36 and len(m.contacts) == 2
+    e = np.array(errs).max(axis=0)
+    assert e[0] < 0.005 and e[1] < 0.03 and np.degrees(e[2]) < 0.5 and e[3] < 0.03, e
+    assert e[4] < 0.005
+
+
+def test_same_inputs_same_outputs_whatever_the_arrival_order():
+    n = 300
+    _, a = run(n)
+    _, b = run(n, order=("joints", "imu", "mocap", "contacts"))  # joints first
+    _, c = run(n, every_tick_mocap=True)  # a plant re-publishing its latest MoCap frame
+    assert sorted(a.estimates) == sorted(b.estimates) == sorted(c.estimates) == list(range(n))
+    for k in range(n):
+        x, y, z = a.estimates[k], b.estimates[k], c.estimates[k]
+        for m in (x, y, z):
+            m.header.Clear()
+        assert x.SerializeToString() == y.SerializeToString() == z.SerializeToString(), k
+
+
+def _drop(windows: dict[str, tuple[int, int]]) -> Mutate:
+    def mutate(k, out):
+        gone = {s for s, (a, b) in windows.items() if a <= k < b}
+        return {s: m for s, m in out.items() if s not in gone}
+
+    return mutate
+
+
+def test_missing_streams_ride_through_then_withhold_then_resume():
+    b = CFG.estimator.streams
+    # IMU gone 6 ticks (< 15-tick bound): ridden through. Joints gone 40 ticks: published
+    # while the held joints are younger than max_joint_gap_s, then withheld, then resumed.
+    # MoCap gone 0.2 s: ridden through on the legs and the IMU.
+    est, fake = run(900, mutate=_drop({"imu": (300, 306), "joints": (400, 440),
+                                       "mocap": (600, 900)}))  # fmt: skip
+    gap = b.max_joint_gap_s / robot_period()
+    withheld = [k for k in range(900) if k not in fake.estimates]
+    assert withheld and min(withheld) >= 400 + int(gap) - 1 and max(withheld) < 440, withheld
+    assert len(withheld) == 40 - int(gap) or len(withheld) == 40 - int(gap) + 1
+    assert all(k in fake.estimates for k in range(300, 306))
+    assert all(k in fake.estimates for k in range(600, 900))
+    assert est.counts["incomplete_imu"] == 6 and est.counts["incomplete_joints"] == 40
+    assert "incomplete_mocap" not in est.counts  # MoCap is never required
+    assert fake.misses == len(withheld)  # the wblc would hold a safe posture meanwhile
+    tr = truth_of(CFG, recording()[899][1])
+    assert np.linalg.norm(_vec(fake.estimates[899].position) - tr.base_point) < 0.005
+    assert fake.estimates[899].mocap_leds_used == 0
+
+
+def test_stops_publishing_when_mocap_is_gone_too_long():
+    cfg = load_robot("mercury", {"estimator": {"streams": {"max_mocap_gap_s": 0.1}}})
+    est, fake = run(600, mutate=_drop({"mocap": (300, 600)}), cfg=cfg)
+    last = max(fake.estimates)
+    assert 300 + 0.1 / robot_period() - 5 <= last <= 300 + 0.1 / robot_period() + 1, last
+    assert est.counts["withheld"] == 599 - last
+    assert "mocap" in est.last_error
+
+
+def test_bad_input_rejected_counted_never_propagated():
+    def mutate(k, out):
+        j = out["joints"]
+        if k == 200:
+            j.q[2] = float("nan")  # the transport rejects the whole message (nonfinite)
+        if 300 <= k < 310:
+            j.fresh[3:] = [False] * 3  # left leg boards did not answer: stale
+        if k == 400:
+            out["imu"].accel.z = float("inf")
+        return out
+
+    est, fake = run(500, mutate=mutate)
+    assert sorted(fake.estimates) == list(range(500))  # short faults are ridden through
+    reasons = est.bus.rejects.by_reason()
+    assert reasons["nonfinite"] == 2 and reasons["stale"] == 10, reasons
+    assert est.math.rejected["joint_stale"] == 30 + 6  # + the rejected message's 6 joints
+    assert est.counts["incomplete_joints"] == 1 and est.counts["incomplete_imu"] == 1
+    for m in fake.estimates.values():
+        assert msgs.BaseEstimate.FromString(m.SerializeToString()) == m
+    tr = truth_of(CFG, recording()[499][1])
+    assert np.linalg.norm(_vec(fake.estimates[499].position) - tr.base_point) < 0.005
+    h = est.health()
+    assert any(r.reason == "joint_stale" and r.count == 36 for r in h.rejects)
+
+
+@pytest.mark.parametrize("stream", ["imu", "contacts", "joints"])
+def test_never_started_without_a_stream_publishes_nothing(stream):
+    est, fake = run(40, mutate=_drop({stream: (0, 40)}))
+    assert not fake.estimates and est.counts["withheld"] == 40
