@@ -13,6 +13,7 @@ TARGETS = {
     "can": "bridge.bench",
     "wblc": "services.wbc.bench",
     "stack": "services.bench_stack",
+    "estimator": "services.estimator.bench",
 }
 
 

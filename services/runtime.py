@@ -53,6 +53,7 @@ class ServiceContext:
     single_process: bool = False
     options: dict[str, Any] = field(default_factory=dict)  # CLI/launcher extras (log path, ...)
     _robot: Any = None
+    _scenario: Any = None
 
     @property
     def robot(self):
@@ -60,8 +61,18 @@ class ServiceContext:
         if self._robot is None:
             from services.config import load_robot
 
-            self._robot = load_robot(self.options.get("robot_path") or self.robot_name)
+            overrides = self.scenario.robot_overrides() if self.scenario else None
+            self._robot = load_robot(self.options.get("robot_path") or self.robot_name, overrides)
         return self._robot
+
+    @property
+    def scenario(self):
+        """The run's Scenario (`--scenario`, `--duration` applied), or None."""
+        if self._scenario is None and self.options.get("scenario"):
+            from services.config.scenario import load_scenario
+
+            self._scenario = load_scenario(self.options["scenario"], self.options.get("duration"))
+        return self._scenario
 
     @property
     def keys(self) -> Keys:

@@ -16,6 +16,7 @@ config. Times are robot (sim) seconds from the start of the run.
       - {kind: force, t: 8.0, duration_s: 0.1, body: body, point: [0,0,0.2], force: [0,30,0]}
     terrain: {kind: flat, friction: 0.8}      # optional: deep-merged over plant.terrain
     sensors: {mocap: {occlusion_rate: 0.2}}   # optional: deep-merged over the robot's sensors
+    robot: {planner: {kappa: [0.25, 0.16]}}   # optional: deep-merged over the robot config
     fall: {min_base_height_m: 0.5, max_tilt_rad: 0.6}   # the summary's `fell` criterion
     support_release_s: 2.0      # optional: when the bring-up support lets go (default: at the
                                 # end of the planner's lift + initial hold)
@@ -114,6 +115,7 @@ class Scenario(Strict):
     disturbances: list[Disturbance] = Field(default_factory=list)
     terrain: dict[str, Any] | None = None
     sensors: dict[str, Any] | None = None
+    robot: dict[str, Any] | None = None
     fall: FallCriterion
     support_release_s: float | None = Field(
         default=None,
@@ -154,6 +156,10 @@ class Scenario(Strict):
             out["plant"] = {"terrain": self.terrain}
         if self.sensors is not None:
             out["sensors"] = self.sensors
+        if self.robot is not None:
+            from services.config import deep_merge
+
+            out = deep_merge(self.robot, out)
         return out
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from services import keys as K
 from services import msgs
-from services.config.scenario import Scenario, Target, load_scenario
+from services.config.scenario import Scenario, Target
 from services.planner.messages import plan_to_msg
 from services.planner.state_machine import PlannerInput, WalkingStateMachine
 from services.planner.tvr import WalkingTarget
@@ -45,10 +45,7 @@ class PlannerService(Service):
         cfg = ctx.robot
         self.period_ns = msgs.period_ns(cfg.wbc.rate_hz)
         self.sm = WalkingStateMachine(cfg)
-        scenario = ctx.options.get("scenario")
-        self.scenario: Scenario | None = (
-            load_scenario(scenario, ctx.options.get("duration")) if scenario else None
-        )
+        self.scenario: Scenario | None = ctx.scenario
         self._target_index = -1  # scenario targets applied so far
         self.plans_published = 0
 
