@@ -490,26 +490,31 @@ class LocalHub:
 
     def __init__(self) -> None:
         self._subs: list[tuple[str, RawCallback]] = []
+        self._routes: dict[str, list[RawCallback]] = {}  # key -> matching callbacks (cache)
         self._alive: dict[str, int] = {}
         self._watchers: list[Callable[[str, bool], None]] = []
         self._lock = threading.RLock()
 
     def put(self, key: str, encoding: str, payload: bytes) -> None:
         with self._lock:
-            subs = list(self._subs)
-        for pattern, cb in subs:
-            if _key_matches(pattern, key):
-                cb(key, encoding, payload)
+            route = self._routes.get(key)
+            if route is None:  # matching is costly: once per key until subscriptions change
+                route = [cb for pattern, cb in self._subs if _key_matches(pattern, key)]
+                self._routes[key] = route
+        for cb in route:
+            cb(key, encoding, payload)
 
     def subscribe(self, pattern: str, cb: RawCallback) -> Callable[[], None]:
         entry = (pattern, cb)
         with self._lock:
             self._subs.append(entry)
+            self._routes.clear()
         return lambda: self._remove(entry)
 
     def _remove(self, entry) -> None:
         with self._lock, contextlib.suppress(ValueError):
             self._subs.remove(entry)
+            self._routes.clear()
 
     def token(self, name: str, alive: bool) -> None:
         with self._lock:

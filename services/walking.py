@@ -72,7 +72,11 @@ class WalkingController:
         r = self.robot
         support = supporting(plan)
         r.update(q, v)  # for the stance reference below; WBLC updates again with the same state
-        feet_z = [r.data.oMf[f].translation[2] for f, c in zip(r.contact_frames, support, strict=True) if c]
+        feet_z = [
+            r.data.oMf[f].translation[2]
+            for f, c in zip(r.contact_frames, support, strict=True)
+            if c
+        ]
         h, hd, hdd = plan.body_height.at(t)
         body = BodyTarget(
             height=float(np.mean(feet_z)) + h,

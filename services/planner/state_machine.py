@@ -87,6 +87,9 @@ class WalkingStateMachine:
         self.pc = cfg.planner
         self.tvr = TVRPlanner.from_config(cfg.planner)
         self.standing_height = float(cfg.wbc.body_height)
+        # The body task controls the base height; the input is the base point (paper 6.3),
+        # a fixed torso point this far above the base origin (upright body).
+        self.base_point_z = float(cfg.body.base.base_point[2])
         self.stance_w = FootWeights.from_config(cfg.wbc.stance)
         self.swing_w = FootWeights.from_config(cfg.wbc.swing)
         self.target = target
@@ -182,7 +185,7 @@ class WalkingStateMachine:
         if self.plan is None:
             if self.target is None:  # walk in place about the starting CoM
                 self.target = WalkingTarget((float(inp.com_pos[0]), float(inp.com_pos[1])), t0=t)
-            z0 = float(inp.com_pos[2] - np.mean(inp.foot_pos[:, 2]))
+            z0 = float(inp.com_pos[2] - self.base_point_z - np.mean(inp.foot_pos[:, 2]))
             lift = BodyHeightProfile(z0, self.standing_height, t, t + self.pc.phases.lift_s)
             self.plan = self._new(Phase.LIFT, t, t + self.pc.phases.lift_s, body_height=lift)
         elif t < self.plan.start_time:

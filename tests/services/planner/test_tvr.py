@@ -70,17 +70,27 @@ def test_velocity_reverses_at_t_prime_after_the_step():
 def test_raw_footstep_hand_computed():
     tvr = TVRPlanner.from_config(PC)
     p = tvr.raw_footstep([0.1, -0.02], [0.3, 0.2], [0.05, 0.0])
-    kd = 1 / (W * np.tanh(W * 0.2))
+    (tx, ty), (kx, ky) = PC.t_prime, PC.kappa
+    kdx, kdy = (1 / (W * np.tanh(W * tp)) for tp in (tx, ty))
     np.testing.assert_allclose(
-        p, [0.1 + kd * 0.3 + 0.16 * 0.05, -0.02 + kd * 0.2 + 0.16 * -0.02], rtol=1e-12
+        p, [0.1 + kdx * 0.3 + kx * 0.05, -0.02 + kdy * 0.2 + ky * -0.02], rtol=1e-12
     )
 
 
 def test_table1_eigenvalues_below_one_and_states_converge():
     T = PC.phases.swing_s  # the paper's T of eq. (22)
-    ev = closed_loop_eigenvalues(W, T, 0.2, 0.16)
+    ev = closed_loop_eigenvalues(W, T, 0.2, 0.16)  # Table 1
     assert np.all(ev < 1.0) and ev[0] > 0.5
-    np.testing.assert_allclose(ev, TVRPlanner.from_config(PC).eigenvalues(T, axis=1))
+    # the configured t' (0.25 s) against the whole step period (swing + 2 transitions +
+    # double stance = 0.40 s): both eigenvalues inside the unit circle with a margin
+    ph = PC.phases
+    step = ph.swing_s + 2 * ph.transition_s + ph.double_stance_s
+    tvr = TVRPlanner.from_config(PC)
+    for axis in (0, 1):
+        ev_step = tvr.eigenvalues(step, axis=axis)
+        assert ev_step[0] < 0.9, ev_step
+        tp, k = PC.t_prime[axis], PC.kappa[axis]
+        np.testing.assert_allclose(ev_step, closed_loop_eigenvalues(W, step, tp, k))
     # iterate the real LIP (integrator), placing the foot with eq. (26) each step
     target = 0.3
     x = np.array([-0.1, 0.5])
