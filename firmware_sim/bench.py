@@ -39,17 +39,21 @@ def bench_robot(robot: str, duration: float, held: bool) -> dict:
     n = round(duration * cfg.wbc.rate_hz)
     samples = np.empty(n)
     clock = time.perf_counter
-    t_start = clock()
+    t_start, cpu_start = clock(), time.process_time()
     for i in range(n):
         t0 = clock()
         plant.set_motor_command(q0, zero, kp, kd, zero)
         plant.step(cfg.substeps)
         sensors.sample()
         samples[i] = clock() - t0
-    wall = clock() - t_start
+    wall, cpu = clock() - t_start, time.process_time() - cpu_start
     return {
         "tick_us": percentiles_us(samples),
         "realtime_factor": plant.time / wall,
+        # sim time per CPU second of this process: what the plant sustains on an idle core
+        # (wall-clock RTF also counts the time other processes held the CPU)
+        "realtime_factor_cpu": plant.time / cpu,
+        "realtime_factor_p50": 1.0 / (cfg.wbc.rate_hz * float(np.median(samples))),
         "control_rate_hz": cfg.wbc.rate_hz,
         "plant_timestep_s": cfg.plant.timestep_s,
         "substeps": cfg.substeps,
@@ -66,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
             if not args.json:
                 print(
                     format_us(f"{robot} {load} tick", r["tick_us"]),
-                    f"  RTF {r['realtime_factor']:.1f}x",
+                    f"  RTF {r['realtime_factor']:.1f}x (CPU {r['realtime_factor_cpu']:.1f}x,"
+                    f" p50 {r['realtime_factor_p50']:.1f}x)",
                 )
     write_result(result, args.out, args.json, "plant")
     return 0

@@ -20,6 +20,7 @@ import numpy as np
 from services.config import RobotConfig
 from services.config.robot import Terrain
 from services.robot.description import FLOOR, ROOT_JOINT, Names, build_mjcf
+from services.util.geometry import cross3
 
 _CMD_FIELDS = ("q_des", "qd_des", "kp", "kd", "tau_ff")
 
@@ -279,7 +280,7 @@ class Plant:
                 b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, w.body)
                 r = d.xmat[b].reshape(3, 3) @ w.point + d.xpos[b] - d.xipos[b]
                 xfrc[b, :3] += w.force
-                xfrc[b, 3:] += np.cross(r, w.force)
+                xfrc[b, 3:] += cross3(r, w.force)
         if self.support_enabled:
             s = self.cfg.plant.support
             q = d.qpos[self._root_q : self._root_q + 7]
@@ -291,7 +292,7 @@ class Plant:
             R = d.xmat[b].reshape(3, 3)
             torque = R @ (s.kp_angular * err - s.kd_angular * v[3:6])
             xfrc[b, :3] += f
-            xfrc[b, 3:] += torque + np.cross(d.xpos[b] - d.xipos[b], f)
+            xfrc[b, 3:] += torque + cross3(d.xpos[b] - d.xipos[b], f)
 
     def step(self, n: int = 1) -> None:
         """Advance `n` plant timesteps (external forces re-evaluated at each one)."""

@@ -36,12 +36,12 @@ from filterpy.kalman import KalmanFilter
 from services.config import RobotConfig
 from services.config.estimator import Estimator
 from services.estimator.orientation import (
-    cross,
     integrate_gyro,
     quat_xyzw,
     rotation_from_quat_xyzw,
     triad_rotation,
 )
+from services.util.geometry import cross3
 
 P, V = 0, 1  # state rows; feet follow at 2 + side index
 _I3 = np.eye(3)
@@ -480,7 +480,7 @@ class BaseEstimator:
             stance_foot=stance,
             foot_positions=x[2:].copy(),
             base_point_position=p + r_bp,
-            base_point_velocity=v + cross(w_world, r_bp),
+            base_point_velocity=v + cross3(w_world, r_bp),
             mocap_leds_used=self._leds_used if fresh_frame else 0,
             mocap_t=self._mocap_t,
         )

@@ -10,12 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """3-vector cross product (np.cross costs ~10 us on 3-vectors; this ~1 us)."""
-    return np.array(
-        (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-    )
+from services.util.geometry import cross3
 
 
 def integrate_gyro(R: np.ndarray, omega_body: np.ndarray, dt: float) -> np.ndarray:
@@ -40,7 +35,7 @@ def triad_rotation(
         raise ValueError("triad_rotation: points are collinear, orientation is undetermined")
     V = Vt.T
     M = V @ U.T
-    if M[0] @ cross(M[1], M[2]) < 0:  # reflection: flip the weakest axis
+    if M[0] @ cross3(M[1], M[2]) < 0:  # reflection: flip the weakest axis
         V[:, 2] = -V[:, 2]
         M = V @ U.T
     return M

@@ -20,13 +20,7 @@ import numpy as np
 import pinocchio as pin
 
 from services.robot.model import WORLD_ALIGNED, RobotModel
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """3-vector cross product (np.cross costs ~10 us per call; this ~1 us)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
+from services.util.geometry import cross3
 
 
 class Task:
@@ -156,7 +150,7 @@ class SwingFootTask(Task):
         acc = pin.getFrameClassicalAcceleration(model, data, self.frame, WORLD_ALIGNED).linear
         p_dot = pin.getFrameVelocity(model, data, self.frame, WORLD_ALIGNED).linear
         w = pin.getFrameVelocity(model, data, self._base_frame, WORLD_ALIGNED).angular
-        np.subtract(acc, _cross(w, p_dot), out=self.jdot_qdot)
+        np.subtract(acc, cross3(w, p_dot), out=self.jdot_qdot)
         self._finish()
 
 

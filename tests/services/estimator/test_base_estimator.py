@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from _estimator_synth import make_run, run_estimator
 from scipy.stats import chi2
 
 from services.config import load_robot
 from services.config.estimator import Estimator, LegKinematicsFusion, MocapFusion
 from services.estimator import BaseEstimator, MocapFrame
+from tests.services.estimator._estimator_synth import make_run, run_estimator
 
 RATE = 1500.0
 

@@ -7,10 +7,10 @@ import functools
 import numpy as np
 import pinocchio as pin
 import pytest
-from _plant_run import HeldPlant, truth_of
 
 from services.config import load_robot
 from services.estimator import MocapFrame, StateEstimator
+from tests.services.estimator._plant_run import HeldPlant, truth_of
 
 DURATION, SETTLE = 2.6, 0.3  # s; errors are scored after SETTLE
 OCCLUSION = (1.8, 2.0)  # a full MoCap occlusion of 0.2 s

@@ -10,7 +10,6 @@ from collections.abc import Callable
 import numpy as np
 import pinocchio as pin
 import pytest
-from _plant_run import HeldPlant, truth_of
 
 from services import keys as K
 from services import msgs
@@ -18,6 +17,7 @@ from services.config import load_robot
 from services.config.deployment import load_deployment
 from services.estimator.service import EstimatorService
 from services.runtime import Service, ServiceContext, run_in_process
+from tests.services.estimator._plant_run import HeldPlant, truth_of
 
 CFG = load_robot("mercury")
 PERIOD_NS = round(1e9 / CFG.wbc.rate_hz)
@@ -39,18 +39,28 @@ def _vec3(v, a) -> None:
     v.x, v.y, v.z = (float(x) for x in a)
 
 
-def sensor_messages(k: int, frame, every_tick_mocap: bool = False) -> dict[str, msgs.Message]:
-    """What the plant and the bridge publish for tick k (as firmware_sim.service: MoCap only
-    with a new frame unless `every_tick_mocap`; occluded LEDs flagged, value 0)."""
+@functools.lru_cache(maxsize=1)
+def mocap_frames() -> list[tuple[int, int]]:
+    """(frame number, capture stamp) of the latest MoCap frame at each tick of the recording."""
+    out, n, ns = [], 0, 0
+    for k, (frame, _) in enumerate(recording()):
+        if frame.mocap.new:
+            n, ns = n + 1, k * PERIOD_NS
+        out.append((n, ns))
+    return out
+
+
+def sensor_messages(k: int, frame) -> dict[str, msgs.Message]:
+    """What the plant and the bridge publish for tick k (as firmware_sim.service: the latest
+    MoCap frame every tick, with its number and capture stamp; occluded LEDs flagged, value 0)."""
     imu = msgs.Imu()
     _vec3(imu.gyro, frame.imu.gyro)
     _vec3(imu.accel, frame.imu.accel)
-    mocap = msgs.Mocap()
+    n, capture_ns = mocap_frames()[k]
+    mocap = msgs.Mocap(frame=n, capture_stamp_ns=capture_ns)
     for p, occ in zip(frame.mocap.positions, frame.mocap.occluded, strict=True):
         led = mocap.leds.add(occluded=bool(occ))
         _vec3(led.position, np.zeros(3) if occ else p)
-    if not (frame.mocap.new or every_tick_mocap):
-        mocap = None
     contacts = msgs.ContactSwitches(closed=[bool(c) for c in frame.contacts])
     e = frame.encoders
     n = len(e.q_joint)
@@ -70,10 +80,10 @@ class FakeRobot(Service):
 
     name = "robot"
 
-    def __init__(self, ctx: ServiceContext, n_ticks: int, mutate: Mutate | None, order, every):
+    def __init__(self, ctx: ServiceContext, n_ticks: int, mutate: Mutate | None, order):
         super().__init__(ctx)
         self.frames = recording()[:n_ticks]
-        self.mutate, self.order, self.every = mutate, order, every
+        self.mutate, self.order = mutate, order
         self.k = -1
         self.waiting = False
         self.estimates: dict[int, msgs.BaseEstimate] = {}
@@ -87,7 +97,7 @@ class FakeRobot(Service):
         if self.k >= len(self.frames):
             self.finish()
             return
-        out = sensor_messages(self.k, self.frames[self.k][0], self.every)
+        out = sensor_messages(self.k, self.frames[self.k][0])
         if self.mutate:
             out = self.mutate(self.k, out)
         stamp = self.k * PERIOD_NS
@@ -119,14 +129,14 @@ class FakeRobot(Service):
             self._emit()
 
 
-def run(n_ticks: int, *, mutate=None, order=STREAM_ORDER, cfg=CFG, every_tick_mocap=False):
+def run(n_ticks: int, *, mutate=None, order=STREAM_ORDER, cfg=CFG):
     def estimator(ctx: ServiceContext) -> EstimatorService:
         ctx._robot = cfg
         return EstimatorService(ctx)
 
     def robot(ctx: ServiceContext) -> FakeRobot:
         ctx._robot = cfg
-        return FakeRobot(ctx, n_ticks, mutate, order, every_tick_mocap)
+        return FakeRobot(ctx, n_ticks, mutate, order)
 
     estimator.name, robot.name = "estimator", "robot"  # type: ignore[attr-defined]
     est, fake = run_in_process(
@@ -168,7 +178,7 @@ def test_same_inputs_same_outputs_whatever_the_arrival_order():
     n = 300
     _, a = run(n)
     _, b = run(n, order=("joints", "imu", "mocap", "contacts"))  # joints first
-    _, c = run(n, every_tick_mocap=True)  # a plant re-publishing its latest MoCap frame
+    _, c = run(n, order=("contacts", "joints", "imu", "mocap"))  # MoCap last
     assert sorted(a.estimates) == sorted(b.estimates) == sorted(c.estimates) == list(range(n))
     for k in range(n):
         x, y, z = a.estimates[k], b.estimates[k], c.estimates[k]
@@ -199,7 +209,7 @@ def test_missing_streams_ride_through_then_withhold_then_resume():
     assert all(k in fake.estimates for k in range(300, 306))
     assert all(k in fake.estimates for k in range(600, 900))
     assert est.counts["incomplete_imu"] == 6 and est.counts["incomplete_joints"] == 40
-    assert "incomplete_mocap" not in est.counts  # MoCap is never required
+    assert est.counts["incomplete_mocap"] == 300  # processed with the last frame held
     assert fake.misses == len(withheld)  # the wblc would hold a safe posture meanwhile
     tr = truth_of(CFG, recording()[899][1])
     assert np.linalg.norm(_vec(fake.estimates[899].position) - tr.base_point) < 0.005
@@ -240,7 +250,7 @@ def test_bad_input_rejected_counted_never_propagated():
     assert any(r.reason == "joint_stale" and r.count == 36 for r in h.rejects)
 
 
-@pytest.mark.parametrize("stream", ["imu", "contacts", "joints"])
+@pytest.mark.parametrize("stream", ["imu", "mocap", "contacts", "joints"])
 def test_never_started_without_a_stream_publishes_nothing(stream):
     est, fake = run(40, mutate=_drop({stream: (0, 40)}))
     assert not fake.estimates and est.counts["withheld"] == 40
