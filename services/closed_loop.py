@@ -8,9 +8,11 @@ Per control tick t_k (1 / cfg.wbc.rate_hz):
 
 Bring-up: the plant starts with the base held (Plant.set_support) in the standing pose at
 walking height (the feet just above the floor); the planner's LIFT phase extends the legs to
-the floor and loads them; the base is released when LIFT ends and the robot stands alone
-through HOLD before the first step. Contacts come from the feet's contact switches (the
-plant's touch sensors through firmware_sim.sensors.ContactSwitches, as on the robot).
+the floor and loads them; the base is released at the scenario's support release time, by
+default the first mid-swing TVR decision (services.config.scenario.first_decision_time, the
+same default the distributed stack's plant uses). Contacts come from the feet's contact
+switches (the plant's touch sensors through firmware_sim.sensors.ContactSwitches, as on the
+robot).
 
 Measured: per touchdown the commanded TVR landing point vs the actual touchdown point
 (horizontal), base drift, falls (base height or tilt out of bounds), controller time.
@@ -37,7 +39,13 @@ from bridge.gateway import motor_setpoint
 from firmware_sim.plant import ForceWindow, Plant, quat_xyzw_to_matrix
 from firmware_sim.sensors import ContactSwitches
 from services.config import RobotConfig, load_robot
-from services.config.scenario import FallCriterion, Impulse, Scenario, load_scenario
+from services.config.scenario import (
+    FallCriterion,
+    Impulse,
+    Scenario,
+    first_decision_time,
+    load_scenario,
+)
 from services.planner.plan import Phase
 from services.planner.service import walking_target
 from services.planner.state_machine import PlannerInput, WalkingStateMachine
@@ -72,6 +80,7 @@ class Result:
     landing_error_m: dict[str, float | None]
     base_drift_m: float  # final horizontal distance of the base point from its start
     base_drift_max_m: float  # largest such distance during the walk
+    heading_drift_max_rad: float  # largest |base yaw - yaw at release| during the walk
     clipped_steps: int
     qp_failures: int
     controller_us: dict[str, float]
@@ -118,17 +127,17 @@ class ClosedLoop:
         state: StateSource = "truth",
         *,
         model_error: bool = True,
-        release_steps: int = 0,
     ):
         if state not in ("truth", "com"):
             raise ValueError(f"state must be 'truth' or 'com', got {state!r}")
         self.cfg = cfg
         self.scenario = scenario
         self.state = state
-        self.release_steps = release_steps
         seed = cfg.seed if scenario is None else scenario.seed
         self.fall = DEFAULT_FALL if scenario is None else scenario.fall
-        self.release_time = None if scenario is None else scenario.support_release_s
+        self.release_time = (
+            first_decision_time(cfg) if scenario is None else scenario.support_release_time(cfg)
+        )
         self._targets = [] if scenario is None else list(scenario.targets)
         self.plant = Plant(cfg, seed=seed)
         self.robot = RobotModel(cfg, model_error=model_error)
@@ -164,6 +173,8 @@ class ClosedLoop:
         self.qp_failures = 0
         self.walk_origin: np.ndarray | None = None
         self.drift_max = 0.0
+        self.heading_origin: float | None = None
+        self.heading_drift_max = 0.0
         self._plan = None
         self.trace: dict[str, list] | None = None
 
@@ -235,16 +246,16 @@ class ClosedLoop:
         p.set_motor_command(q_m, cmd.qd_des, self.kp, self.kd, cmd.tau_ff)
         if prev is not None and prev.phase == Phase.SWING and plan.phase == Phase.TOUCHDOWN:
             self._record_touchdown(plan, g)
-        if p.support_enabled and self._release_now(t, plan):
-            # Default: released at a mid-swing TVR decision. A passive-ankle biped cannot stand
-            # (its CoM falls about the feet line), so it is freed while stepping (the authors'
-            # simulator walked from 3.3 s and released the base at 4.5 s), at the instant the
-            # footstep was planned from the CoM at rest: the LIP prediction behind it (free
-            # single stance from here) is exactly what follows.
+        if p.support_enabled and t >= self.release_time:
+            # By default at the first mid-swing TVR decision (first_decision_time): the
+            # authors' simulator, too, walked from 3.3 s and released the base at 4.5 s.
             p.set_support(False)
             self.walk_origin = com[:2].copy()
+            self.heading_origin = heading
         if self.walk_origin is not None:
             self.drift_max = max(self.drift_max, float(np.linalg.norm(com[:2] - self.walk_origin)))
+            turn = abs(np.angle(np.exp(1j * (heading - self.heading_origin))))
+            self.heading_drift_max = max(self.heading_drift_max, float(turn))
         self._plan = plan
         if self.trace is not None:
             self._record_trace(g, plan, contact, com, com_vel, cmd)
@@ -252,15 +263,6 @@ class ClosedLoop:
         self.tick += 1
         if not p.support_enabled:
             self._check_fall(p.ground_truth())
-
-    def _release_now(self, t: float, plan) -> bool:
-        if self.release_time is not None:  # the scenario's support_release_s
-            return t >= self.release_time
-        return (
-            plan.phase == Phase.SWING
-            and plan.footstep is not None
-            and len(self.touchdowns) >= self.release_steps
-        )
 
     def _record_trace(self, g, plan, contact, com, com_vel, cmd) -> None:
         row = {
@@ -314,6 +316,7 @@ class ClosedLoop:
             landing_error_m={"p50": le["p50"], "max": le["max"]},
             base_drift_m=self.drift(),
             base_drift_max_m=self.drift_max,
+            heading_drift_max_rad=self.heading_drift_max,
             clipped_steps=sum(any(td.clipped) for td in free),
             qp_failures=self.qp_failures,
             controller_us=_percentiles(self.controller_us),

@@ -13,6 +13,13 @@ body:
       - {half_size: [0.08, 0.13, 0.16], pos: [-0.01, 0.0, 0.22]}
     # Paper 6.3: the torso point used as CoM stand-in, chosen (as the authors did
     # empirically) where the CoM sits in the standing pose: 2 cm ahead, 1.2 cm below.
+    # Checked in sim stepping in place (truth state, 20 s): the least-squares torso point
+    # R r = CoM - base over the swing phases is [0.0175, 0, -0.0117], and no point r makes
+    # the mid-swing TVR footstep error (from base-point vs CoM position and velocity, eq. 26
+    # through the LIP prediction) smaller than here (0.8 cm x, 1.7 cm y rms): that error is
+    # the swing leg's momentum, which no torso point removes. A causal average of the
+    # velocity over 20-150 ms (with or without the LIP correction) made it worse, 1.2-5 cm:
+    # the swing-leg bias is -0.1 m/s a quarter into the swing and crosses 0 at mid-swing.
     base_point: [0.02, 0.0, -0.012]
     imu_pos: [-0.02, -0.07, 0.22]
     mocap_leds: [[0.06, 0.1, 0.3], [0.06, -0.1, 0.3], [-0.08, 0.0, 0.38]]
@@ -62,11 +69,15 @@ plant:
   # motor-spring mode sqrt(k_s / J) <= 142 rad/s and the board PD sqrt(kp / J) <= 100 rad/s,
   # so omega * dt < 0.1; implicitfast integrates the board's damping implicitly, and
   # ARCHITECTURE.md found this SEA model stable from 1/1500 to 1/6000 s. Contact solref
-  # time constant (2 ms) is >= 2 dt as MuJoCo requires, and keeps a 0.3 m drop of the
-  # robot within 4 mm of floor penetration. A finer step costs real-time factor.
+  # time constant 3 ms (4.5 dt): at 2 ms (3 dt) the light passive foot (0.12 kg) bounced on
+  # its heel/toe contacts, the stance normal force alternating tick by tick between 0 and
+  # ~850 N (93 jumps > 100 N per s of single stance) while the link torques (spring
+  # deflections) and tau_ff stayed smooth, i.e. a plant artifact; 3 ms: ~1 per s, peak
+  # 360 N. It keeps a 0.3 m drop of the robot within 4 mm of floor penetration (4 ms: 8 mm).
+  # A finer step costs real-time factor. Friction cone: elliptic (services/robot/description).
   timestep_s: 6.666666666666667e-04
   integrator: implicitfast
-  solref: [0.002, 1.0]
+  solref: [0.003, 1.0]
   initial_clearance: 0.001
   initial_joints: {right_abduct: 0.0, right_hip: -0.44, right_knee: 0.82,
                    left_abduct: 0.0, left_hip: -0.44, left_knee: 0.82}
@@ -99,9 +110,15 @@ wbc:
   body_height: 0.9
   body_pitch: 0.0
   kp_body: 200.0
-  kd_body: 10.0
+  # kd_body, kd_joint: critically damped, 2 sqrt(kp). At 10 (damping ratio 0.35) the swing
+  # foot rang +/-2 cm about its trajectory and the stance foot unloaded; 60 s stepping in
+  # place, landing error p50 / max: 6.5 / 26 mm with both at 10, 5.8 / 19 mm with kd_joint
+  # 28, 7.1 / 14 mm with both at 28, which also ends the lateral step clipping (42 -> 0 of
+  # 144 steps) and keeps the stance normal force above 140 N. Stiffer (kp_joint 400,
+  # kd_joint 40) destabilised the stance contact.
+  kd_body: 28.0
   kp_joint: 200.0
-  kd_joint: 10.0
+  kd_joint: 28.0
   w_qdd: 100.0
   stance: {w_r: [1.0, 1.0, 0.01], w_c: 1000.0, fz_max: 250.0}
   swing:  {w_r: [5.0, 5.0, 0.5], w_c: 0.001, fz_max: 0.0}
@@ -113,10 +130,20 @@ planner:
   height: 0.9
   # Table 1 has t' = 0.2 s for its T = 0.33 s. Here a step lasts swing + 2 transitions +
   # double stance = 0.40 s = 2 t', which makes the period-2 (sway) mode of eq. (27) neutral,
-  # |eig| = 1: the lateral sway grew until steps clipped. t' = 0.25 s gives |eig| 0.79, 0.51
-  # at T = 0.40 s (`wblc-hil uncertainty --robot mercury --step-time 0.4 --json`).
-  t_prime: [0.25, 0.25]
-  kappa: [0.16, 0.16]
+  # |eig| = 1: the lateral sway grew until steps clipped (t' = 0.25 s: |eig| 0.79, 0.51 at
+  # T = 0.40 s, `wblc-hil uncertainty --robot mercury --step-time 0.4 --json`). Stepping in
+  # place on the base point (paper 6.3), its mid-swing velocity differs from the CoM's by
+  # ~0.03 m/s rms (swing-leg momentum), a footstep error of 1-2 cm rms through the TVR gain
+  # (with the true CoM it walked, on the base point it fell at 29 s). t' = 0.30 s lowers
+  # that gain (coth(omega t') / omega 0.45 -> 0.40 s) and kappa_x = 0.30 makes the x modes
+  # decay faster (|eig| 0.38, 0.03) so the errors do not add up to drift; y keeps kappa 0.16
+  # (|eig| 0.73, 0.18).
+  t_prime: [0.30, 0.30]
+  kappa: [0.30, 0.16]
+  # Nominal foot distance stepping in place (services/planner/tvr.py): without it the sway
+  # decays until the 0.10 m lateral limit holds the feet apart and every estimation error
+  # clips (28 of 68 steps in 30 s) and the robot fell at ~26 s.
+  step_width: 0.2
   step_limits: {x: [-0.3, 0.3], y: [0.10, 0.5]}
   phases: {double_stance_s: 0.01, transition_s: 0.03, swing_s: 0.33, lift_s: 2.0, initial_hold_s: 0.5}
   swing: {height: 0.12, default_lateral: 0.11, landing_depth: 0.002, end_velocity_z: -0.5,

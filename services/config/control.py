@@ -151,6 +151,12 @@ class Planner(Strict):
     phases: Phases
     swing: Swing
     first_swing: Literal["right", "left"] = "right"
+    step_width: float = Field(
+        default=0.0,
+        ge=0,
+        description="nominal lateral foot distance stepping in place, m (services.planner.tvr); "
+        "0: eq. (26) as written",
+    )
     prediction_transition_fraction: float = Field(
         ge=0, le=1, description="horizon = remaining swing + this fraction of the transition"
     )
@@ -160,9 +166,15 @@ class Planner(Strict):
     )
     uncertainty: Uncertainty = Field(default_factory=Uncertainty)
 
+    @property
+    def step_time_s(self) -> float:
+        """One step, landing to landing: swing + two transitions + double stance (Table 2)."""
+        ph = self.phases
+        return ph.swing_s + ph.transition_s * 2 + ph.double_stance_s
+
     @model_validator(mode="after")
     def _t_prime_in_step(self) -> Planner:
-        step = self.phases.swing_s + self.phases.transition_s * 2 + self.phases.double_stance_s
+        step = self.step_time_s
         for t in self.t_prime:
             if not 0 < t < step:
                 raise ValueError(f"t_prime {t} must lie in (0, step period {step:.3f} s)")

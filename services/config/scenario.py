@@ -19,7 +19,7 @@ config. Times are robot (sim) seconds from the start of the run.
     robot: {planner: {kappa: [0.25, 0.16]}}   # optional: deep-merged over the robot config
     fall: {min_base_height_m: 0.5, max_tilt_rad: 0.6}   # the summary's `fell` criterion
     support_release_s: 2.0      # optional: when the bring-up support lets go (default: at the
-                                # end of the planner's lift + initial hold)
+                                # first mid-swing TVR decision, `first_decision_time`)
 """
 
 from __future__ import annotations
@@ -101,6 +101,21 @@ class ForceWindow(Strict):
 Disturbance = Annotated[Impulse | ForceWindow, Field(discriminator="kind")]
 
 
+def first_decision_time(cfg) -> float:
+    """Robot time of the planner's first mid-swing TVR decision (the default support release).
+
+    The walking state machine (services.planner.state_machine) runs LIFT -> HOLD ->
+    DOUBLE_STANCE -> LIFTOFF -> SWING from t = 0, each timed phase ending at its planned time,
+    and picks the first footstep half-way through the swing. A passive-ankle biped cannot
+    stand (its CoM falls about the feet line), so the base is freed there: the footstep was
+    planned from the CoM at rest, and the LIP prediction behind it (free single stance from
+    here) is what follows. Freed at the end of HOLD instead, the robot drifts backward in the
+    double stance and lift-off before its first decision and falls.
+    """
+    ph = cfg.planner.phases
+    return ph.lift_s + ph.initial_hold_s + ph.double_stance_s + ph.transition_s + 0.5 * ph.swing_s
+
+
 class FallCriterion(Strict):
     min_base_height_m: float = Field(gt=0)
     max_tilt_rad: float = Field(gt=0, le=math.pi)
@@ -121,15 +136,14 @@ class Scenario(Strict):
         default=None,
         ge=0,
         description="the bring-up base support (plant.support) lets go at this robot time; "
-        "default: when the planner's bring-up ends (planner.phases lift_s + initial_hold_s)",
+        "default: at the planner's first mid-swing TVR decision (first_decision_time)",
     )
 
     def support_release_time(self, cfg) -> float:
         """When the plant releases the base (cfg: the RobotConfig of the run)."""
         if self.support_release_s is not None:
             return self.support_release_s
-        ph = cfg.planner.phases
-        return ph.lift_s + ph.initial_hold_s
+        return first_decision_time(cfg)
 
     @model_validator(mode="after")
     def _times(self) -> Scenario:

@@ -14,6 +14,20 @@ same term as -kappa (x_des - x). Eq. (34) of the paper writes A_c = A - B K; wit
 B and eq. (29)'s p = K x that is a sign slip (A - B K has an eigenvalue near 6), so the
 uncertainty analysis uses A_c = A + B K.
 
+Stepping in place needs a lateral step width. Eq. (26) alone has no period-2 orbit of nonzero
+width unless A + B K has the eigenvalue -1 (t' = T / 2, a neutral sway mode whose width
+random-walks): with t' > T / 2 the sway decays until every step is held apart only by the
+minimum lateral step limit, a clipping nonlinearity that turns each estimation error into a
+wandering step width. An optional nominal width w (cfg.planner.step_width) adds a lateral
+offset s b to eq. (26), s = +1 for a left swing and -1 for a right one; b is chosen so that
+the period-2 fixed point of eq. (27) (x_{k+1} = -x_k) lands the feet at +/- w / 2 about the
+target:
+
+    b = (w / 2) / (1 - K (I + A + B K)^-1 B)          (A, B of eq. 23-24 over one step T)
+
+The offset does not change A + B K, so the stability and uncertainty analysis of section 5
+hold as they are; the sway converges to that orbit at the eigenvalue rate. w = 0 is eq. (26).
+
 Step limits (Fig. 10 caption) are applied relative to the stance foot, in its heading frame:
 forward offset in step_limits.x, and the lateral distance toward the swing side in
 step_limits.y = (min, max): a right swing lands min..max to the right (-y) of the left
@@ -50,6 +64,19 @@ def closed_loop_matrix(omega: float, duration: float, t_prime: float, kappa: flo
     """A + B K of eq. (27) for step time T = duration."""
     a, b = lip_matrices(omega, duration)
     return a + b @ tvr_gain(omega, t_prime, kappa)
+
+
+def step_width_offset(
+    omega: float, duration: float, t_prime: float, kappa: float, width: float
+) -> float:
+    """Lateral offset b that gives eq. (27) a period-2 orbit with feet +/- width / 2 apart."""
+    if width == 0.0:
+        return 0.0
+    a, b = lip_matrices(omega, duration)
+    k = tvr_gain(omega, t_prime, kappa)
+    m = np.eye(2) + a + b @ k
+    gain = 1.0 - float((k @ np.linalg.solve(m, b))[0, 0])
+    return 0.5 * width / gain
 
 
 def closed_loop_eigenvalues(omega: float, duration: float, t_prime: float, kappa: float) -> NDArray:
@@ -121,7 +148,7 @@ class Footstep:
     """One TVR decision: the landing point and what it was computed from."""
 
     position: NDArray  # (2,) landing point after the step limits, world x-y
-    unclipped: NDArray  # (2,) eq. (26) before the limits
+    unclipped: NDArray  # (2,) eq. (26) with the step-width offset, before the limits
     clipped: tuple[bool, bool]
     landing_time: float
     predicted_com: NDArray  # (2,) CoM position at landing_time (LIP prediction)
@@ -139,7 +166,11 @@ class TVRPlanner:
         t_prime: tuple[float, float],
         kappa: tuple[float, float],
         limits: StepLimits,
+        step_width: float = 0.0,
+        step_time: float | None = None,
     ) -> None:
+        """step_width: nominal lateral distance of the feet stepping in place (module doc);
+        step_time: the step period T it is computed for (needed if step_width > 0)."""
         self.height = height
         self.omega = lip_omega(gravity, height)
         self.t_prime = np.asarray(t_prime, dtype=float)
@@ -151,6 +182,17 @@ class TVRPlanner:
         self.limits = limits
         # k_d = coth(omega t') / omega per axis, eq. (26)
         self.k_d = 1.0 / (self.omega * np.tanh(self.omega * self.t_prime))
+        if step_width < 0:
+            raise ValueError(f"step width must be >= 0, got {step_width}")
+        if step_width > 0 and (step_time is None or step_time <= 0):
+            raise ValueError("a step width needs the step time T > 0")
+        self.lateral_offset = (
+            step_width_offset(
+                self.omega, step_time, float(self.t_prime[1]), float(self.kappa[1]), step_width
+            )
+            if step_width > 0
+            else 0.0
+        )
 
     @classmethod
     def from_config(cls, planner_cfg) -> TVRPlanner:
@@ -162,6 +204,8 @@ class TVRPlanner:
             planner_cfg.t_prime,
             planner_cfg.kappa,
             StepLimits(x=tuple(lim.x), lateral=tuple(lim.y)),
+            step_width=planner_cfg.step_width,
+            step_time=planner_cfg.step_time_s,
         )
 
     def raw_footstep(self, com: ArrayLike, vel: ArrayLike, target: ArrayLike) -> NDArray:
@@ -197,6 +241,9 @@ class TVRPlanner:
         t_land = time + horizon
         x_des = target.at(t_land)
         raw = self.raw_footstep(xc, vc, x_des)
+        if self.lateral_offset:
+            c, s = np.cos(heading), np.sin(heading)
+            raw = raw + lateral_sign(swing_side) * self.lateral_offset * np.array([-s, c])
         p, clipped = self.limits.clip(raw, stance, swing_side, heading)
         return Footstep(p, raw, clipped, t_land, xc, vc, x_des)
 

@@ -115,7 +115,10 @@ def build_mjcf(
         "option",
         timestep=_fmt(cfg.plant.timestep_s),
         integrator=cfg.plant.integrator,
-        cone="pyramidal",
+        # Elliptic: MuJoCo's soft pyramidal friction let the stance line foot creep in yaw
+        # well inside its friction limit (Mercury turned 1.9 rad in 30 s stepping in place;
+        # elliptic: 0.13 rad).
+        cone="elliptic",
     )
     default = ET.SubElement(root, "default")
     ET.SubElement(default, "geom", solref=_fmt(cfg.plant.solref), condim="3")

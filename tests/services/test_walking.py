@@ -1,6 +1,11 @@
 """Mercury stepping in place unsupported in the MuJoCo plant (services.closed_loop), with the
 paper's controller: walking state machine + TVR planner on the base point, WBLC, eq. (20), the
-board law (eq. 19); the control model differs from the plant by cfg.plant.model_error."""
+board law (eq. 19); the control model differs from the plant by cfg.plant.model_error.
+
+The 15 s run is the CI version of issue 5's 60 s "Must show" (no fall, drift < 0.3 m, landing
+error p50 < 1 cm); the bounds below are what the 60 s run meets with margin (`python -m
+services.closed_loop --robot mercury --duration 60`: drift 0.048 m, at most 0.068 m; heading
+within 0.10 rad; landing error p50 7.1 mm, max 14 mm; no clipped step in 144)."""
 
 import numpy as np
 import pytest
@@ -21,16 +26,18 @@ def walk():
 def test_steps_in_place_unsupported_without_falling(walk):
     assert not walk.fell, walk.fall_reason
     assert walk.sim_time_s == pytest.approx(DURATION_S, abs=1e-3)
-    # released at the first mid-swing decision (~2.7 s), then about 2.5 steps per second
+    # released at the first mid-swing decision (2.705 s), then 2.5 steps per second
     assert walk.steps >= 28
     assert walk.qp_failures == 0
-    assert walk.base_drift_max_m < 0.3
+    assert walk.base_drift_max_m < 0.15
+    assert walk.heading_drift_max_rad < 0.3  # the stance foot does not creep in yaw
+    assert walk.clipped_steps <= 3  # the step width keeps the feet off the lateral limit
 
 
 def test_lands_where_the_tvr_planner_commanded(walk):
     le = walk.landing_error_m
-    assert le["p50"] < 0.01
-    assert le["max"] < 0.04
+    assert le["p50"] < 0.009
+    assert le["max"] < 0.025
     free = [td for td in walk.touchdowns if not td.supported]
     assert all(td.commanded is not None for td in free)
 

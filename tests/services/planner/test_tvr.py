@@ -157,3 +157,31 @@ def test_bad_input_rejected():
         tvr.plan(0.0, [0, 0], [0, 0], [0, 0], "middle", 0.1, WalkingTarget((0, 0)))
     with pytest.raises(ValueError):
         StepLimits((0.3, -0.3), (0.1, 0.5))
+
+
+def test_step_width_gives_a_period_two_orbit_of_that_width():
+    """Stepping in place on the exact LIP with a nominal width: the feet converge to +/- w / 2
+    about the target, unclipped; the offset leaves A + B K (eq. 27) as it is."""
+    width = 0.2
+    pc = load_robot("mercury", {"planner": {"step_width": width}}).planner
+    tvr = TVRPlanner.from_config(pc)
+    assert TVRPlanner.from_config(PC.model_copy(update={"step_width": 0.0})).lateral_offset == 0
+    target = WalkingTarget((0.0, 0.0))
+    # off the orbit: 3 cm to the side, sway speed 0.15 m/s at a landing on the right foot
+    com, vel, stance, side = (
+        np.array([0.0, 0.03]),
+        np.array([0.0, 0.15]),
+        np.array([0.0, -0.1]),
+        "left",
+    )
+    feet = []
+    for _ in range(60):
+        step = tvr.plan(0.0, com, vel, stance, side, 0.0, target)
+        assert not any(step.clipped)
+        stance = step.position
+        feet.append(stance)
+        com, vel = (np.array(a) for a in lip_state(com, vel, stance, W, pc.step_time_s))
+        side = "left" if side == "right" else "right"
+    np.testing.assert_allclose(np.abs(np.array(feet[-4:])[:, 1]), 0.5 * width, atol=1e-6)
+    np.testing.assert_allclose(np.array(feet[-4:])[:, 0], 0.0, atol=1e-6)
+    assert feet[-1][1] * feet[-2][1] < 0  # alternating sides
