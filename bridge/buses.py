@@ -67,15 +67,32 @@ class LoopbackMulticastBus(can.BusABC):
             raise can.CanInitializationError(f"loopback multicast {channel}:{port}: {e}") from e
         self._rx, self._tx = rx, tx
         self._own = tx.getsockname()
+        self._rx_lock = threading.Lock()  # recv vs a watcher's discard_own (another thread)
 
     def fileno(self) -> int:
         return self._rx.fileno()
+
+    def discard_own(self) -> bool:
+        """Drop this bus's own frames at the head of the socket (the kernel loops multicast
+        back to the sender); True if a frame from another node is waiting. A watcher calls it
+        so a service is not woken by what it sent itself."""
+        with self._rx_lock:
+            while True:
+                try:
+                    _, src = self._rx.recvfrom(4096, socket.MSG_PEEK)
+                except BlockingIOError:
+                    return False
+                if src != self._own:
+                    return True
+                with contextlib.suppress(BlockingIOError):
+                    self._rx.recvfrom(4096)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             try:
-                data, src = self._rx.recvfrom(4096)
+                with self._rx_lock:
+                    data, src = self._rx.recvfrom(4096)
             except BlockingIOError:
                 remaining = None if deadline is None else deadline - time.monotonic()
                 if remaining is not None and remaining <= 0:
@@ -162,13 +179,15 @@ class BusWatcher:
 
     The service drains its buses (non-blocking) in its step and then calls `rearm()`; a frame
     that arrives meanwhile still wakes it. Virtual buses call `wake` from the sender's send
-    (no thread); buses with a file descriptor are watched by one select() thread; a bus
-    without one makes that thread wake the service every `poll_s`.
+    (no thread); buses with a file descriptor are watched by one select() thread (a loopback
+    multicast bus's own frames, looped back by the kernel, are dropped there and wake nobody);
+    a bus without one makes that thread wake the service every `poll_s`.
     """
 
     def __init__(self, buses: Iterable[can.BusABC], wake: Callable[[], None], poll_s=2e-4):
         self._wake = wake
         self._fds: list[int] = []
+        self._own: dict[int, Callable[[], bool]] = {}  # fd -> discard_own of that bus
         self._poll = None
         for b in buses:
             if isinstance(b, WakingVirtualBus):
@@ -180,6 +199,8 @@ class BusWatcher:
                 fd = -1
             if fd >= 0:
                 self._fds.append(fd)
+                if isinstance(b, LoopbackMulticastBus):
+                    self._own[fd] = b.discard_own
             else:
                 self._poll = poll_s
         self._thread = None
@@ -196,6 +217,8 @@ class BusWatcher:
             r, _, _ = select.select([*self._fds, self._stop_r], [], [], self._poll)
             if self._stop_r in r:
                 return
+            if r and not self._poll and not any(self._own.get(fd, _true)() for fd in r):
+                continue  # only our own frames: nothing to do for the service
             if r or self._poll:
                 self._armed.clear()
                 self._wake()
@@ -214,6 +237,10 @@ class BusWatcher:
                 with contextlib.suppress(OSError):
                     os.close(fd)
             self._thread = None
+
+
+def _true() -> bool:
+    return True
 
 
 def open_bus(cfg: CanBus) -> can.BusABC:

@@ -16,6 +16,12 @@ A thin shell over bridge.gateway.Bridge (eq. 20 lives there, in `motor_setpoint`
     already served ("stale_tick"). NaN/inf, wrong schema and stale stamps are rejected by
     the transport's Validator before.
   - on stop: EXIT on every board.
+Real time: a command is sent as soon as it comes, and every plant tick (TICK) closes a CAN
+  cycle: if no command went out for it, the latest one is sent again (for at most the boards'
+  watchdog time, so a dead controller still lets the watchdog trip; before the first command, ENTER
+  is sent again, which the boards answer and which keeps them limp), and the answers are published
+  as the joint state of the plant's newest tick, so the estimator and the wblc get a state
+  every tick and pipeline.
 Options: can (CAN section override, see bridge.config.service_can_config), can_log (python-can
 log file, .asc or .blf, of every frame sent and received), peers (services seen alive before
 ENTER in multi-process mode; default none).
@@ -114,6 +120,7 @@ class BridgeService(Service):
         self.pending: int | None = None  # tick of the JOINT_STATE being collected
         self.served = -1  # tick of the last command sent
         self.plant_tick = -1
+        self._last: tuple[JointCommand, int] | None = None  # latest command sent, its tick
         self.deadline = 0.0
         self.fresh_tick = np.full(len(self.robot.joint_names), -1, dtype=np.int64)
 
@@ -135,6 +142,9 @@ class BridgeService(Service):
         )
         self.idle_timeout_s = self.wait_s
         self.watcher = BusWatcher(buses.values(), self._wake.set)
+        # real time: re-send the latest command no longer than the boards' own watchdog would
+        # hold it, so a dead controller trips them at most one watchdog period later
+        self.resend_ticks = int(self.can.firmware.watchdog_s * self.robot.wbc.rate_hz)
         self.commands = self.queue(K.JOINT_COMMAND)
         self.ticks_in = self.queue(K.TICK)
         self.state_pub = self.publisher(K.JOINT_STATE)
@@ -165,8 +175,12 @@ class BridgeService(Service):
         for m in self.commands.drain():
             worked |= self._on_command(m)
         if self.lockstep and self.pending is None and self.plant_tick > self.state_tick:
-            # the plant stepped on without a command for the last tick: all stale
-            worked |= self._publish(gw.skip(), self.plant_tick)
+            # the plant stepped on without a command: every tick it stepped is all stale (each
+            # one published, however late this process woke)
+            for tick in range(self.state_tick + 1, self.plant_tick + 1):
+                worked |= self._publish(gw.skip(), tick)
+        elif not self.lockstep and self.pending is None and self.plant_tick > self.state_tick:
+            worked |= self._cycle()
         elif (
             self.pending is not None
             and not self.ctx.single_process
@@ -201,8 +215,29 @@ class BridgeService(Service):
             }
             return self._reject(",".join(sorted(reasons)) or "bus", f"tick {tick}: not sent")
         self.served = tick
-        self._await(tick + 1)
+        self._last = (cmd, tick)
+        self._await(tick + 1 if self.lockstep else self._rt_tick())
         return True
+
+    def _rt_tick(self) -> int:
+        """Real time: the tick a state answered now belongs to: the plant's newest (the boards
+        answer with their latest readings), or the next one if that is already out."""
+        return max(self.plant_tick, self.state_tick + 1)
+
+    def _cycle(self) -> bool:
+        """Real time, a plant tick with no command sent for it yet: the CAN cycle goes on (a
+        joint state every tick, so the estimator and wblc can pipeline). The latest command is
+        sent again while it is at most `resend_ticks` old; after that the boards get nothing and
+        their watchdog guards them (a silent controller), and the state is all stale."""
+        if self._last is None:  # no command yet: ENTER again (the boards answer mode frames)
+            self.gw.start()
+            self._await(self._rt_tick())
+            return True
+        if self.plant_tick - self._last[1] <= self.resend_ticks:
+            if self.gw.send(self._last[0], atomic=True).any():
+                self._await(self._rt_tick())
+                return True
+        return self._publish(self.gw.skip(), self._rt_tick())
 
     def _reject(self, reason: str, detail: str) -> bool:
         self.bus.rejects.add(self.command_key, reason, detail)

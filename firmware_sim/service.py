@@ -6,16 +6,21 @@ are integer ns k * period_ns.
 
 Lockstep (the default; deterministic):
   after `go`, at tick k with the plant at t_k: apply the scenario's disturbances due at t_k
-  (DISTURBANCE events), publish IMU, MOCAP (when the MoCap has a new frame), CONTACTS,
-  GROUND_TRUTH stamped t_k, then TICK(k). Then wait until every board took a command frame
-  for this tick (CAN frames are handled in step(), never in a callback), bounded by
-  deployment.runtime.lockstep_wait_s of wall time (in one process: until the system is
-  quiescent); a miss is counted in `misses` and the plant steps on with whatever the boards
-  hold, their watchdog acting in sim time. Stepping runs every board's PD at each plant
-  substep; then the answers owed to this tick's commands go out on CAN (encoders at
-  t_{k+1}), then tick k+1 is published. At the scenario's end: TICK(done) and finish().
-Real time: the plant is paced by the wall clock (period_s), boards answer at once, nothing
-  waits; the runner counts deadline misses.
+  (DISTURBANCE events), publish IMU, MOCAP (every tick: the latest frame with its number
+  and capture stamp), CONTACTS, GROUND_TRUTH stamped t_k, then TICK(k). Then wait until every
+  board took a command frame for this tick (CAN frames are handled in step(), never in a
+  callback), bounded by deployment.runtime.lockstep_wait_s of wall time (in one process:
+  until the system is quiescent); a miss is counted in `misses` and the plant steps on with
+  whatever the boards hold, their watchdog acting in sim time. Stepping runs every board's PD
+  at each plant substep; then the answers owed to this tick's commands go out on CAN
+  (encoders at t_{k+1}), then tick k+1 is published. At the scenario's end: TICK(done) and finish().
+Real time: the plant is paced by the wall clock (period_s); between steps the boards answer
+  every frame at once (on_input); nothing waits. A step with no complete new command set since
+  the previous one is a deadline miss; a whole period lost is an overrun (the runner's).
+Loop timing (`LoopMeter`, reported in Health.loop): latency = wall time from publishing the
+  sensors of tick k to the moment every board holds the command computed from them. In
+  lockstep that is the command of tick k; in real time the command's tick is read from the
+  JointCommand on Zenoh (a measurement side channel: the CAN frames carry no tick).
 
 Options (ServiceContext.options): scenario, duration, can (CAN section override: CanConfig,
 dict or YAML), peers (services whose liveliness the plant sees before tick 0 in
@@ -39,6 +44,7 @@ from firmware_sim.sensors import SensorFrame, SensorSuite
 from services import keys as K
 from services import msgs
 from services.runtime import Service, ServiceContext
+from services.transport import BoundedQueue
 
 log = logging.getLogger("wblc.plant")
 
@@ -71,17 +77,54 @@ def ground_truth_msg(g) -> msgs.GroundTruth:
     return m
 
 
-def sensor_msgs(f: SensorFrame) -> tuple[msgs.Imu, msgs.Mocap | None, msgs.ContactSwitches]:
-    """IMU, MoCap (None without a new frame) and contact switches of one sample. An occluded
-    LED is flagged with a zero position (a message carries no NaN)."""
+def sensor_msgs(
+    f: SensorFrame, frame: int, capture_ns: int
+) -> tuple[msgs.Imu, msgs.Mocap, msgs.ContactSwitches]:
+    """IMU, MoCap (the latest frame, number `frame` taken at `capture_ns`; re-sent every tick)
+    and contact switches of one sample. An occluded LED is flagged with a zero position (a
+    message carries no NaN)."""
     imu = msgs.Imu(gyro=vec3(f.imu.gyro), accel=vec3(f.imu.accel))
-    mocap = None
-    if f.mocap.new:
-        mocap = msgs.Mocap()
-        for p, occ in zip(f.mocap.positions, f.mocap.occluded, strict=True):
-            mocap.leds.add(position=vec3((0.0, 0.0, 0.0) if occ else p), occluded=bool(occ))
+    mocap = msgs.Mocap(frame=frame, capture_stamp_ns=capture_ns)
+    for p, occ in zip(f.mocap.positions, f.mocap.occluded, strict=True):
+        mocap.leds.add(position=vec3((0.0, 0.0, 0.0) if occ else p), occluded=bool(occ))
     contacts = msgs.ContactSwitches(closed=[bool(c) for c in f.contacts])
     return imu, mocap, contacts
+
+
+class LoopMeter:
+    """Latency (sensors of tick k out -> command of tick k held by every board) and the real-time
+    step lateness, wall clock; `stats()` summarises them as a LoopStats message."""
+
+    KEEP = 256  # publish times of this many recent ticks (a command older than that is lost)
+
+    def __init__(self, period_s: float | None) -> None:
+        self.period_s = period_s
+        self._sent: dict[int, float] = {}
+        self.latency_s: list[float] = []
+        self.lateness_s: list[float] = []
+
+    def sent(self, k: int) -> None:
+        self._sent[k] = time.monotonic()
+        self._sent.pop(k - self.KEEP, None)
+
+    def applied(self, k: int, at: float | None = None) -> None:
+        t0 = self._sent.get(k)
+        if t0 is not None:
+            self.latency_s.append((time.monotonic() if at is None else at) - t0)
+
+    def stats(self, ticks: int, misses: int, overruns: int) -> msgs.LoopStats:
+        m = msgs.Health().loop  # LoopStats, without naming the class outside services.msgs
+        m.ticks, m.misses, m.overruns = max(ticks, 0), misses, overruns
+        m.commands = len(self.latency_s)
+        if self.latency_s:
+            a = np.asarray(self.latency_s) * 1e6
+            m.latency_p50_us, m.latency_p99_us = np.percentile(a, (50, 99))
+            m.latency_max_us = a.max()
+        if self.period_s:
+            m.period_us = self.period_s * 1e6
+            if self.lateness_s:
+                m.jitter_p99_us = float(np.percentile(np.abs(self.lateness_s), 99) * 1e6)
+        return m
 
 
 class PlantService(Service):
@@ -107,9 +150,14 @@ class PlantService(Service):
         else:
             self.support_s = self.scenario.support_release_time(robot) if self.scenario else 0.0
         self.k = -1  # last tick published (-1: not started)
+        self._mocap_frame, self._mocap_ns = 0, 0  # latest MoCap frame: number, capture stamp
         self.deadline = 0.0
         self.buses: dict = {}
         self.watcher: BusWatcher | None = None
+        self.meter = LoopMeter(self.period_s)
+        self._set = np.zeros(0, dtype=bool)  # real time: boards commanded since the last set
+        self._cmd_tick = self._paired = -1  # real time: newest command tick seen / measured
+        self._fresh = False  # real time: a complete command set came since the last step
 
     def setup(self) -> None:
         r = self.robot
@@ -124,6 +172,10 @@ class PlantService(Service):
         self.tick_pub = self.publisher(K.TICK)
         self.dist_pub = self.publisher(K.DISTURBANCE)
         self.peer_watch = PeerWatch(self, self.peers) if self.peers else None
+        self._set = np.zeros(len(self.rack.boards), dtype=bool)
+        if not self.lockstep:  # the command's tick, for the latency only (never woken by it)
+            self.cmd_seen = BoundedQueue(self.ctx.deployment.runtime.queue_depth)
+            self.bus.subscribe(K.JOINT_COMMAND, self.cmd_seen, max_age_s=None)
         self._pending = sorted(
             self.scenario.disturbances if self.scenario else [], key=lambda d: d.t
         )
@@ -142,9 +194,19 @@ class PlantService(Service):
             self._publish()
             return True
         c = self.rack.commanded
-        if self.lockstep and c.any() and not c.all() and not self.ctx.single_process:
+        if not self.lockstep:
+            self._note_commands()
+            if self._fresh or self._paired < 0:
+                self._fresh = False
+            else:
+                self.misses += 1  # the boards step on with an old command
+            self.meter.lateness_s.append(self.lateness_s)
+            self._advance()
+            return True
+        if c.any() and not c.all() and not self.ctx.single_process:
             settle(self.buses.values(), self.rack.poll, c.all, SETTLE_S)
-        if not self.lockstep or c.all():
+        if c.all():
+            self.meter.applied(self.k)
             self._advance()
             return True
         if not self.ctx.single_process and time.monotonic() >= self.deadline:
@@ -152,6 +214,26 @@ class PlantService(Service):
             self._advance()
             return True
         return False
+
+    def on_input(self) -> None:
+        """Real time, between steps: the boards answer at once, as firmware does."""
+        self.rack.poll()
+        self.watcher.rearm()
+        self._note_commands()
+
+    def _note_commands(self) -> None:
+        """Real time: has every board taken a command since the last complete set? Then that
+        set is applied now: if its tick (JointCommand on Zenoh, usually ahead of the CAN
+        frames) is new, it is measured; else it is the bridge's re-send of the last one."""
+        self._set |= self.rack.commanded
+        if not self._set.all():
+            return
+        self._set[:] = False
+        for m in self.cmd_seen.drain():
+            self._cmd_tick = max(self._cmd_tick, int(m.tick))
+        if self._cmd_tick > self._paired:  # a new command (not the bridge's re-send)
+            self.meter.applied(self._cmd_tick)
+            self._paired, self._fresh = self._cmd_tick, True
 
     def on_idle(self) -> None:
         """The bounded wait expired (in one process: the system is quiescent): a miss."""
@@ -176,10 +258,13 @@ class PlantService(Service):
         stamp = self.k * self.period_ns
         self.bus.clock.observe(stamp)
         self._disturb(stamp)
-        imu, mocap, contacts = sensor_msgs(self.sensors.sample())
+        f = self.sensors.sample()
+        if f.mocap.new:
+            self._mocap_frame, self._mocap_ns = self._mocap_frame + 1, stamp
+        imu, mocap, contacts = sensor_msgs(f, self._mocap_frame, self._mocap_ns)
+        self.meter.sent(self.k)
         self.pubs[K.IMU].publish(imu, stamp)
-        if mocap is not None:
-            self.pubs[K.MOCAP].publish(mocap, stamp)
+        self.pubs[K.MOCAP].publish(mocap, stamp)
         self.pubs[K.CONTACTS].publish(contacts, stamp)
         self.pubs[K.GROUND_TRUTH].publish(ground_truth_msg(self.plant.ground_truth()), stamp)
         done = self.n_ticks is not None and self.k >= self.n_ticks
@@ -213,6 +298,11 @@ class PlantService(Service):
                 m.kind = msgs.DisturbanceKind.DISTURBANCE_FORCE_WINDOW
                 m.force, m.duration_ns = vec3(d.force), msgs.to_ns(d.duration_s)
             self.dist_pub.publish(m, stamp_ns)
+
+    def health(self) -> msgs.Health:
+        h = super().health()
+        h.loop.CopyFrom(self.meter.stats(self.k, self.misses, self.overruns))
+        return h
 
     def teardown(self) -> None:
         if self.watcher is not None:

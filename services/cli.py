@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("services.launcher", "run one service in this process"),
     "up": ("services.launcher_up", "start the whole stack, one process per service"),
     "review": ("services.review", "figures and numbers from a recorded run (MCAP)"),
+    "sweep": ("services.sweep", "seeded trial sweeps: ball impacts at random gait phases"),
 }
 
 

@@ -9,9 +9,10 @@
   launcher itself is killed).
 - Health: liveliness tokens (Zenoh) and Health messages; a progress line every health period.
   Once every token is up the launcher publishes RobotInfo: the "go" for the plant.
-- End: a TickClock with `done`, a child exiting 0 (it finished), Ctrl-C/SIGTERM, or
-  `--wall-timeout`. A child that dies with an error is reported (exit code, last log lines) and
-  the rest keeps running (the boards' watchdog takes over), unless `--stop-on-death`.
+- End: the plant's last Health (state "stopping": the scenario is over), a child exiting 0 (it
+  finished), Ctrl-C/SIGTERM, or `--wall-timeout`. A child that dies with an error is reported
+  (exit code, last log lines) and the rest keeps running (the boards' watchdog takes over),
+  unless `--stop-on-death`.
 - Stop: every service but the recorder, then the recorder (so it logs the others' last words
   and finishes the MCAP): SIGINT, then SIGTERM, then SIGKILL, with the deployment's timeouts.
 - `--single-process`: the same Service objects in this process (deterministic lockstep).
@@ -154,20 +155,16 @@ class Watch:
 
 
 class _HealthSink:
-    def __init__(self, w: Watch) -> None:
-        self.w = w
+    """Health of every service; the plant's last one ("stopping") ends the run. (Not the tick
+    clock: a message per tick to the launcher would only load the loop.)"""
+
+    def __init__(self, w: Watch, clock: str = "plant") -> None:
+        self.w, self.clock = w, clock
 
     def put(self, m: msgs.Health) -> None:
         with self.w.lock:
             self.w.health[m.service] = m
-
-
-class _TickSink:
-    def __init__(self, w: Watch) -> None:
-        self.w = w
-
-    def put(self, m: msgs.TickClock) -> None:
-        if m.done:
+        if m.service == self.clock and m.state == "stopping":
             self.w.done.set()
 
 
@@ -207,7 +204,8 @@ def _run_single(names, args, deployment, robot_name, stop) -> dict:
         stop=stop,
     )
     health = {s.ctx.name: s.health() for s in services}
-    return {"health": health, "deaths": [], "exit_codes": {}, "wall_s": time.monotonic() - t0}
+    wall = time.monotonic() - t0
+    return {"health": health, "deaths": [], "exit_codes": {}, "wall_s": wall, "run_s": wall}
 
 
 def _run_multi(names, args, deployment, robot_name, stop) -> dict:
@@ -222,6 +220,8 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
     children: list[Child] = []
     deaths: list[dict] = []
     t0 = time.monotonic()
+    t_go: float | None = None
+    run_s: float | None = None  # from the go to the end (no start-up, no shutdown)
 
     def say(msg: str) -> None:
         if not args.quiet:
@@ -230,7 +230,6 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
     try:
         bus.watch_liveliness(watch.on_live)
         bus.subscribe(K.HEALTH_ANY, _HealthSink(watch))
-        bus.subscribe(K.TICK, _TickSink(watch), max_age_s=None)
         go = bus.publisher(K.ROBOT_INFO)
         for n in names:
             children.append(spawn(n, args, logdir))
@@ -270,6 +269,7 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
             say(f"all alive: {sorted(expected)}; go")
             info = robot_info(robot_name, args.mode, _robot_or_none(args.robot))
             go.publish(info, 0)
+            t_go = time.monotonic()
             # 2. run until the end
             next_progress = time.monotonic() + rt.health_period_s
             while not stop.is_set() and not watch.done.is_set():
@@ -294,6 +294,8 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
                         + " ".join(parts)
                     )
                 time.sleep(0.05)
+        if t_go is not None:
+            run_s = time.monotonic() - t_go
         if stop.is_set():
             say(f"signal {stop.signal}: stopping")
     finally:
@@ -315,6 +317,7 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
         "deaths": deaths,
         "exit_codes": {c.name: c.proc.returncode for c in children},
         "wall_s": time.monotonic() - t0,
+        "run_s": run_s,
     }
 
 
@@ -350,7 +353,6 @@ def summarize_mcap(path: Path, fall, touchdown_force_n: float, sides=("right", "
     first = last = None
     fell = False
     ticks = 0
-    lat: list[float] = []
     landing: list[float] = []
     pending: dict[int, tuple[float, float]] = {}  # swing side index -> latest footstep target
     in_contact = [True] * len(sides)
@@ -379,9 +381,6 @@ def summarize_mcap(path: Path, fall, touchdown_force_n: float, sides=("right", "
                 and m.HasField("footstep_target")
             ):
                 pending[side] = (m.footstep_target.x, m.footstep_target.y)
-        elif rec.schema == "wblc_hil.WblcTiming":
-            if m.loop_latency_us > 0:
-                lat.append(m.loop_latency_us)
         elif rec.schema == "wblc_hil.TickClock":
             ticks = max(ticks, m.tick)
     out: dict = {
@@ -397,8 +396,23 @@ def summarize_mcap(path: Path, fall, touchdown_force_n: float, sides=("right", "
             if first and last
             else None
         ),
-        "loop": {"ticks": ticks, "misses": None, "latency_us": _pcts(lat)},
+        "loop": {"ticks": ticks, "misses": None, "latency_us": _pcts([])},  # from the plant
     }
+    return out
+
+
+def loop_of(plant: msgs.Health | None) -> dict:
+    """The summary's `loop` from the plant's LoopStats (Health.loop): what the boards saw."""
+    if plant is None:
+        return {}
+    lp = plant.loop
+    lat = {"p50": None, "p99": None, "max": None}
+    if lp.commands:
+        lat = {"p50": lp.latency_p50_us, "p99": lp.latency_p99_us, "max": lp.latency_max_us}
+    out = {"misses": lp.misses, "overruns": lp.overruns, "commands": lp.commands}
+    out["latency_us"] = lat
+    if lp.period_us:
+        out["jitter_p99_us"] = lp.jitter_p99_us
     return out
 
 
@@ -424,9 +438,10 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
         summary.update(
             summarize_mcap(log, sc.fall, thr, tuple(cfg.sides) if cfg else ("right", "left"))
         )
-        plant = services.get("plant")
-        summary["loop"]["misses"] = plant["misses"] if plant else None
+        summary["loop"].update(loop_of(result["health"].get("plant")))
         summary["realtime_factor"] = (
             summary["sim_time_s"] / result["wall_s"] if result["wall_s"] > 0 else None
         )
+        run_s = result.get("run_s")
+        summary["loop"]["ticks_per_s"] = summary["loop"]["ticks"] / run_s if run_s else None
     return summary

@@ -35,6 +35,7 @@ from services.transport import BoundedQueue, type_of_encoding
 log = logging.getLogger("wblc.recorder")
 
 WORLD = "world"
+DRAIN_S = 0.02  # multi-process: the inbox is written out this often (wall clock)
 _COMPRESSION = {
     "zstd": CompressionType.ZSTD,
     "lz4": CompressionType.LZ4,
@@ -221,9 +222,13 @@ class RecorderService(Service):
         super().__init__(ctx)
         rc = ctx.deployment.recorder
         self.path = Path(ctx.options.get("log") or "run.mcap")
-        self._inbox: BoundedQueue[tuple[str, str, bytes]] = BoundedQueue(
-            rc.queue_depth, self._wake.set
-        )
+        # Multi-process: drained every DRAIN_S (on_idle), not woken by each of the ~20 messages
+        # of a tick (a wake-up costs more than recording the message). One process: woken, as
+        # the in-process runner has no timer.
+        wake = self._wake.set if ctx.single_process else None
+        self._inbox: BoundedQueue[tuple[str, str, bytes]] = BoundedQueue(rc.queue_depth, wake)
+        if not ctx.single_process:
+            self.idle_timeout_s = DRAIN_S
         self._sink: McapSink | None = None
         self._viz_period_ns = round(1e9 / rc.viz_rate_hz)
         self._next_viz_ns = 0
@@ -250,6 +255,10 @@ class RecorderService(Service):
         if n and self._sink:
             self._sink.flush()
         return n > 0
+
+    def on_idle(self) -> None:
+        if self.step():
+            self.ticks += 1
 
     def _record(self, key: str, encoding: str, payload: bytes) -> None:
         tag = type_of_encoding(encoding)

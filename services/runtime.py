@@ -93,6 +93,8 @@ class Service:
         self.ticks = 0
         self.errors = 0
         self.misses = 0
+        self.overruns = 0  # real time: whole periods lost (the step came a period late)
+        self.lateness_s = 0.0  # real time: how late the latest periodic step started
         self.last_error = ""
         self.state = "starting"
         self._wake = threading.Event()
@@ -112,12 +114,19 @@ class Service:
         return slot
 
     def queue(
-        self, topic: Topic, depth: int | None = None, *, max_age_s: float | None = _DEFAULT
+        self,
+        topic: Topic,
+        depth: int | None = None,
+        *,
+        max_age_s: float | None = _DEFAULT,
+        wake_if: Callable[[Any], bool] | None = None,
     ) -> BoundedQueue:
-        """Bounded FIFO for `topic` (oldest dropped and counted when full); wakes `step()`."""
-        q: BoundedQueue = BoundedQueue(
-            depth or self.ctx.deployment.runtime.queue_depth, self._wake.set
-        )
+        """Bounded FIFO for `topic` (oldest dropped and counted when full); wakes `step()`, or,
+        with `wake_if`, only for a message it accepts (called in the receiving thread: cheap,
+        never blocking). A wake-up costs far more than the test, so a service that needs all
+        of several inputs wakes once they are in, not at each."""
+        depth = depth or self.ctx.deployment.runtime.queue_depth
+        q: BoundedQueue = BoundedQueue(depth, self._wake.set, wake_if)
         self.bus.subscribe(topic, q, max_age_s=max_age_s)
         return q
 
@@ -131,6 +140,10 @@ class Service:
 
     def on_idle(self) -> None:
         """No input within the bounded wait (process) / system quiescent (in-process)."""
+
+    def on_input(self) -> None:
+        """Real time (`period_s` set, process mode): input arrived between two periodic steps
+        (e.g. a CAN frame the plant's boards answer at once). Default: wait for the step."""
 
     def teardown(self) -> None:
         """Release resources (files, devices). Called exactly once, even after errors."""
@@ -164,7 +177,7 @@ class Service:
             ticks=self.ticks,
             errors=self.errors,
             rejected=self.rejected,
-            misses=self.misses,
+            misses=self.misses + self.overruns,
             state=self.state,
             pid=os.getpid(),
             wall_time_s=time.monotonic() - self._t0,
@@ -186,12 +199,18 @@ class Service:
             raise
 
     def _safe_idle(self) -> None:
+        self._guard(self.on_idle)
+
+    def _safe_input(self) -> None:
+        self._guard(self.on_input)
+
+    def _guard(self, fn: Callable[[], None]) -> None:
         try:
-            self.on_idle()
+            fn()
         except Exception as e:
             self.errors += 1
             self.last_error = f"{type(e).__name__}: {e}"
-            log.error("%s: on_idle failed: %s", self.ctx.name, e)
+            log.error("%s: %s failed: %s", self.ctx.name, fn.__name__, e)
             raise
 
 
@@ -262,6 +281,7 @@ def run_service(svc: Service, stop: StopFlag) -> int:
     The bus is closed on every path, so the process never hangs at exit."""
     stop.on_set(svc._wake.set)
     rt = svc.ctx.deployment.runtime
+    svc.bus.lossless = svc.ctx.mode == "lockstep"  # publishers wait rather than drop
     try:
         try:
             svc.setup()
@@ -278,13 +298,17 @@ def run_service(svc: Service, stop: StopFlag) -> int:
         while not stop.is_set() and not svc.done:
             now = time.monotonic()
             if svc.period_s is not None:
-                # real time: sleep to the next deadline, then step whether or not input came
-                delay = next_period - now
-                if delay > 0:
-                    stop.event.wait(delay) if delay > 2e-3 else _spin_until(next_period)
+                # real time: until the next deadline, serve input as it comes (on_input), then
+                # step whether or not input came. Sleep, and spin only the last SPIN_S.
+                while (delay := next_period - time.monotonic()) > SPIN_S and not stop.is_set():
+                    if svc._wake.wait(delay - SPIN_S):
+                        svc._wake.clear()
+                        stepper.guarded(svc._safe_input)
+                _spin_until(next_period)
+                svc.lateness_s = time.monotonic() - next_period
                 next_period += svc.period_s
                 if next_period < time.monotonic() - svc.period_s:
-                    svc.misses += 1  # overran a whole period: skip ahead, count it
+                    svc.overruns += 1  # overran a whole period: skip ahead, count it
                     next_period = time.monotonic() + svc.period_s
                 svc._wake.clear()
                 stepper.guarded(svc._safe_step)
@@ -314,6 +338,9 @@ def run_service(svc: Service, stop: StopFlag) -> int:
         with contextlib.suppress(Exception):
             svc.teardown()
         svc.bus.close()
+
+
+SPIN_S = 1.5e-4  # real time: a sleep overshoots by tens of us; spin the rest to the deadline
 
 
 def _spin_until(t: float) -> None:
@@ -383,8 +410,11 @@ def run_in_process(
             if idle_rounds >= max_idle_rounds:
                 break  # nothing moves even after the bounded waits expired: stop, don't spin
             idle_rounds += 1
+            puts = hub.puts
             for s, st in zip(services, steppers, strict=True):
                 st.guarded(s._safe_idle)
+            if hub.puts != puts:  # a message went out (it may wake nobody yet): not stuck
+                idle_rounds = 0
         for s, st in zip(services, steppers, strict=True):
             s.state = "stopping"
             st.publish_health()

@@ -236,12 +236,19 @@ class LatestSlot(Generic[M]):
 
 
 class BoundedQueue(Generic[M]):
-    """FIFO of at most `depth` messages; when full the OLDEST is dropped and counted."""
+    """FIFO of at most `depth` messages; when full the OLDEST is dropped and counted. `wake` is
+    called after each put, or only for the messages `wake_if` accepts."""
 
-    def __init__(self, depth: int, wake: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        depth: int,
+        wake: Callable[[], None] | None = None,
+        wake_if: Callable[[M], bool] | None = None,
+    ) -> None:
         self._q: collections.deque[M] = collections.deque(maxlen=depth)
         self._lock = threading.Lock()
         self._wake = wake
+        self._wake_if = wake_if
         self.dropped = 0
         self.received = 0
 
@@ -251,7 +258,7 @@ class BoundedQueue(Generic[M]):
                 self.dropped += 1
             self._q.append(msg)
             self.received += 1
-        if self._wake:
+        if self._wake and (self._wake_if is None or self._wake_if(msg)):
             self._wake()
 
     def get(self) -> M | None:
@@ -315,6 +322,7 @@ class _BusBase:
         self.keys, self.source, self.deployment = keys, source, deployment
         self.rejects = Rejects()
         self.clock = RobotClock()
+        self.lossless = False  # ZenohBus: publishers declared from now on wait, never drop
         self._closed = False
 
     def _validator(self, topic: Topic, max_age_s: float | object | None) -> Validator:
@@ -351,9 +359,13 @@ def zenoh_config(deployment: Deployment, service: str):
     c.insert_json5("connect/endpoints", json.dumps(deployment.connect_of(service)))
     c.insert_json5("connect/timeout_ms", json.dumps(z.connect_timeout_ms))
     c.insert_json5("connect/exit_on_failure", "false")
+    # A burst of express messages (the plant's sensors of one tick) takes one batch each: room
+    # for more than zenoh's default 2 before a starved TX thread makes them drop (after 1 ms).
+    c.insert_json5("transport/link/tx/queue/size/real_time", str(TX_QUEUE_BATCHES))
     return c
 
 
+TX_QUEUE_BATCHES = 16  # zenoh's maximum
 _OPEN_SESSIONS: set[Any] = set()
 _OPEN_LOCK = threading.Lock()
 
@@ -384,10 +396,15 @@ def _close_all_sessions() -> None:  # a process that never closed its session ca
 
 
 class ZenohBus(_BusBase):
-    """The bus over a Zenoh session (one per process)."""
+    """The bus over a Zenoh session (one per process). `lossless` (lockstep): a publisher whose
+    queue is full waits instead of dropping (zenoh's BLOCK congestion control), so nothing is
+    lost however starved the machine; real time keeps DROP (a late sample is not waited for)."""
 
-    def __init__(self, deployment: Deployment, keys: Keys, service: str, session=None):
+    def __init__(
+        self, deployment: Deployment, keys: Keys, service: str, session=None, lossless=False
+    ):
         super().__init__(keys, service, deployment)
+        self.lossless = lossless  # run_service sets it from the mode (lockstep: True)
         self._own_session = session is None
         self.session = session if session is not None else open_session(deployment, service)
         self._entities: list[Any] = []
@@ -402,6 +419,9 @@ class ZenohBus(_BusBase):
             # periodic control-loop streams skip batching; the latest value matters most
             express=topic.periodic,
             priority=zenoh.Priority.REAL_TIME if topic.periodic else zenoh.Priority.DATA,
+            congestion_control=(
+                zenoh.CongestionControl.BLOCK if self.lossless else zenoh.CongestionControl.DROP
+            ),
         )
         self._entities.append(pub)
         return TypedPublisher(
@@ -494,9 +514,11 @@ class LocalHub:
         self._alive: dict[str, int] = {}
         self._watchers: list[Callable[[str, bool], None]] = []
         self._lock = threading.RLock()
+        self.puts = 0  # messages delivered so far (a runner's "did anything move?")
 
     def put(self, key: str, encoding: str, payload: bytes) -> None:
         with self._lock:
+            self.puts += 1
             route = self._routes.get(key)
             if route is None:  # matching is costly: once per key until subscriptions change
                 route = [cb for pattern, cb in self._subs if _key_matches(pattern, key)]

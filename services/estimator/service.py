@@ -1,22 +1,24 @@
 """The estimator service: IMU, MoCap, contact switches and joint state in, BaseEstimate out.
 
 Lockstep contract (robot time only; no wall clock in the math):
-- For tick k the plant publishes IMU, MOCAP (only when the MoCap, 500 Hz, has a new frame)
-  and CONTACTS, in that order, and the bridge JOINT_STATE, all stamped t_k. Inputs are
-  buffered by stamp; when IMU, CONTACTS and JOINT_STATE of a stamp are in (with the MOCAP that
-  came before CONTACTS, if any), that tick is processed and exactly one BASE_ESTIMATE stamped
-  t_k is published (if safe, below). Ticks are processed in stamp order; an input for a stamp
-  already processed is counted `late` and dropped. Same inputs -> same outputs, whatever the
-  arrival order of the streams (MoCap: as long as it precedes its CONTACTS, as the plant and
-  Zenoh's per-session ordering give).
+- For tick k the plant publishes IMU, MOCAP (every tick: the latest frame of the 500 Hz
+  MoCap, with its frame number and capture stamp) and CONTACTS, and the bridge JOINT_STATE,
+  all stamped t_k. Inputs are buffered by stamp; when all four streams of a stamp are in, that
+  tick is processed and exactly one BASE_ESTIMATE stamped t_k is published (if safe, below).
+  Ticks are processed in stamp order; an input for a stamp already processed is counted
+  `late` and dropped. Same inputs -> same outputs, whatever the arrival order of the streams:
+  nothing is decided by which message came first.
+- Real time: only the newest complete tick is processed; older ones still waiting are
+  dropped (`skipped`), the filter predicting over the longer step.
 - An incomplete tick is processed with what it has (a missing stream is held: the IMU sample,
   the switch readings and the joint values; missing joints give no kinematic measurement) when
-  a newer tick is complete, when more than `max_pending_ticks` wait, or when no input came for
-  `input_wait_s` of wall time (multi-process) / the system is quiescent (single process).
+  a newer tick is complete, when more than `max_pending_ticks` wait, or when no tick completed
+  for `input_wait_s` of wall time (lockstep: at least deployment.runtime.lockstep_wait_s, the
+  plant's own bounded wait) in multi-process / the system is quiescent (single process).
   Counted `incomplete_<stream>`.
-- The MoCap message carries no frame time: a frame's time is the stamp it came with, and a
-  message whose LED readings equal the previous one's (a plant re-publishing its latest frame
-  every tick) is the same frame: not used again.
+- MoCap frames: a frame is used once, at its capture time (`capture_stamp_ns`); a message
+  whose `frame` number is not newer than the last one used (re-published, or 0: no frame yet)
+  brings no new measurement.
 - Stale joints (JointState.fresh False) are not used as new: their leg gives no kinematic
   measurement that tick (their held value still enters q).
 - Ride-through: the filter runs on every tick, but the estimate is published only while it is
@@ -34,6 +36,7 @@ contacts, and the LEDs used from the latest MoCap frame.
 from __future__ import annotations
 
 import logging
+import threading
 from collections import Counter
 
 import numpy as np
@@ -49,7 +52,7 @@ log = logging.getLogger("wblc.estimator")
 
 IMU, MOCAP, CONTACTS, JOINTS = "imu", "mocap", "contacts", "joints"
 STREAMS = {IMU: K.IMU, MOCAP: K.MOCAP, CONTACTS: K.CONTACTS, JOINTS: K.JOINT_STATE}
-REQUIRED = frozenset((IMU, CONTACTS, JOINTS))  # MoCap comes at its own rate
+REQUIRED = frozenset(STREAMS)  # MoCap too: re-published every tick with its frame number
 _SIDE = {"right": msgs.Side.SIDE_RIGHT, "left": msgs.Side.SIDE_LEFT}
 
 
@@ -90,7 +93,11 @@ class EstimatorService(Service):
         cfg = ctx.robot
         self.cfg = cfg
         self.bounds = cfg.estimator.streams
-        self.idle_timeout_s = self.bounds.input_wait_s
+        self.lockstep = ctx.mode == "lockstep"
+        # Lockstep: give up on a missing stream no sooner than the plant gives up on a command
+        # (a loaded machine must not turn a slow tick into a different input).
+        wait = ctx.deployment.runtime.lockstep_wait_s if self.lockstep else 0.0
+        self.idle_timeout_s = max(self.bounds.input_wait_s, wait)
         # The bridge reports motor rates joint-referred (JointState.motor_qd).
         self.math = StateEstimator(cfg, motor_velocity_is_joint_referred=True)
         n, n_sides = len(cfg.joint_names), len(cfg.sides)
@@ -105,14 +112,30 @@ class EstimatorService(Service):
         self._motor_qd = np.zeros(n)
         self._seen = {IMU: -np.inf, CONTACTS: -np.inf}
         self._joint_seen = np.full(n, -np.inf)
-        self._last_leds: list[tuple] | None = None
+        self._last_frame = 0  # number of the last MoCap frame used
         self.counts: Counter[str] = Counter()  # published, withheld, late, incomplete_<stream>
         self.withholding: dict[str, str] = {}  # why the latest estimate was withheld
         self.last: msgs.BaseEstimate | None = None
 
     def setup(self) -> None:
-        self.inputs = {s: self.queue(topic) for s, topic in STREAMS.items()}
+        self._arrived: Counter[int] = Counter()  # stamp -> messages in (receiving threads)
+        self._arrived_lock = threading.Lock()
+        self.inputs = {
+            s: self.queue(topic, wake_if=self._completes) for s, topic in STREAMS.items()
+        }
         self.pub = self.publisher(K.BASE_ESTIMATE)
+
+    def _completes(self, m: Message) -> bool:
+        """Receiving thread: does `m` complete its stamp? Only then is the step woken (an
+        incomplete tick waits for a newer complete one or the idle path, as before)."""
+        stamp = m.header.stamp_ns
+        with self._arrived_lock:
+            n = self._arrived[stamp] = self._arrived[stamp] + 1
+            if n < len(STREAMS):
+                return False
+            for old in [t for t in self._arrived if t <= stamp]:
+                del self._arrived[old]
+            return True
 
     # -- input ----------------------------------------------------------------------------
     def _reject(self, stream: str, reason: str, detail: str = "") -> None:
@@ -149,18 +172,27 @@ class EstimatorService(Service):
             n += 1
         return n
 
+    def _skip_behind(self) -> None:
+        """Real time: only the newest complete tick matters; the older ones still waiting are
+        dropped (counted `skipped`), so a late estimator catches up instead of falling behind."""
+        complete = [t for t, got in self._pending.items() if REQUIRED <= got.keys()]
+        for t in [t for t in self._pending if complete and t < max(complete)]:
+            del self._pending[t]
+            self.counts["skipped"] += 1
+
     def step(self) -> bool:
         self._collect()
+        if not self.lockstep:
+            self._skip_behind()
         n = self._process()
         self.ticks += max(n - 1, 0)  # the runner counts one
         return n > 0
 
     def on_idle(self) -> None:
         """No input within the bounded wait: process what waited with what it has."""
+        self._collect()
         if self._pending:
             self.ticks += self._process(upto=max(self._pending))
-        self._collect()
-        self.ticks += self._process()
 
     # -- one tick -------------------------------------------------------------------------
     def _imu(self, m: msgs.Imu | None, t: float) -> None:
@@ -192,18 +224,18 @@ class EstimatorService(Service):
         self._joint_seen[fresh] = t
         return fresh
 
-    def _mocap(self, m: msgs.Mocap | None, t: float) -> MocapFrame | None:
+    def _mocap(self, m: msgs.Mocap | None) -> MocapFrame | None:
         """A new frame, or None if absent or the previous frame held (module docstring)."""
         if m is None:
             return None
         if len(m.leds) != self.n_leds:
             self._reject(MOCAP, "schema", f"{len(m.leds)} LEDs")
             return None
-        leds = [(led.position.x, led.position.y, led.position.z, led.occluded) for led in m.leds]
-        if leds == self._last_leds:
+        if m.frame <= self._last_frame:
             return None
-        self._last_leds = leds
-        a = np.array(leds)
+        self._last_frame = m.frame
+        a = np.array([(p.position.x, p.position.y, p.position.z, p.occluded) for p in m.leds])
+        t = msgs.seconds(m.capture_stamp_ns)
         return MocapFrame(t=t, positions=a[:, :3], visible=a[:, 3] == 0)
 
     def _tick(self, stamp: int, got: dict[str, Message]) -> None:
@@ -213,7 +245,7 @@ class EstimatorService(Service):
         self._imu(got.get(IMU), t)
         self._contacts(got.get(CONTACTS), t)
         fresh = self._joints(got.get(JOINTS), t)
-        frame = self._mocap(got.get(MOCAP), t)
+        frame = self._mocap(got.get(MOCAP))
         est = self.math.step(
             t, self._q, self._motor_qd, self._gyro, self._accel, self._closed, frame, fresh
         )

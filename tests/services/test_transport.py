@@ -200,6 +200,14 @@ def test_sinks_are_bounded_and_latest():
     assert s.take() == "y" and s.take() is None and s.peek() == "y" and len(woke) == 2
 
 
+def test_queue_wakes_only_for_what_wake_if_accepts():
+    woke = []
+    q: BoundedQueue = BoundedQueue(8, lambda: woke.append(1), wake_if=lambda m: m % 4 == 3)
+    for i in range(8):
+        q.put(i)
+    assert len(woke) == 2 and list(q.drain()) == list(range(8))  # every message kept
+
+
 def test_first_nonfinite_paths():
     gt = msgs.GroundTruth()
     assert first_nonfinite(gt) is None
