@@ -51,6 +51,8 @@ log = logging.getLogger("wblc.plant")
 # Scenario impulses are a mass hitting the body and staying with it (restitution 0): the body
 # receives mass * speed along `direction` (firmware_sim.plant.ball_impulse).
 IMPULSE_RESTITUTION = 0.0
+DEAD_PEER_MISSES = 20  # consecutive lockstep misses that mean "the controller is gone"
+DEAD_PEER_WAIT_S = 0.002
 SETTLE_S = 5e-4  # multi-process: the rest of a tick's command burst is this close behind
 
 
@@ -152,6 +154,7 @@ class PlantService(Service):
         self.k = -1  # last tick published (-1: not started)
         self._mocap_frame, self._mocap_ns = 0, 0  # latest MoCap frame: number, capture stamp
         self.deadline = 0.0
+        self.miss_streak = 0
         self.buses: dict = {}
         self.watcher: BusWatcher | None = None
         self.meter = LoopMeter(self.period_s)
@@ -207,13 +210,35 @@ class PlantService(Service):
             settle(self.buses.values(), self.rack.poll, c.all, SETTLE_S)
         if c.all():
             self.meter.applied(self.k)
+            self._commanded()
             self._advance()
             return True
         if not self.ctx.single_process and time.monotonic() >= self.deadline:
-            self.misses += 1
+            self._missed()
             self._advance()
             return True
         return False
+
+    def _missed(self) -> None:
+        """A lockstep tick without a command. After DEAD_PEER_MISSES in a row the controller
+        is gone, not slow: wait only DEAD_PEER_WAIT_S per tick from then on, so the boards'
+        watchdog acts in sim time within seconds of wall time (the full bounded wait would
+        take hours over a long run); one commanded tick restores the full wait."""
+        self.misses += 1
+        self.miss_streak += 1
+        if self.miss_streak == DEAD_PEER_MISSES:
+            log.warning(
+                "plant: %d ticks in a row without a command at t=%.4f s: controller presumed "
+                "dead, waiting %.0f ms per tick", self.miss_streak, self.plant.time,
+                1e3 * DEAD_PEER_WAIT_S,
+            )  # fmt: skip
+            self.idle_timeout_s = DEAD_PEER_WAIT_S
+
+    def _commanded(self) -> None:
+        if self.miss_streak >= DEAD_PEER_MISSES:
+            log.info("plant: commands again at t=%.4f s", self.plant.time)
+            self.idle_timeout_s = self.wait_s
+        self.miss_streak = 0
 
     def on_input(self) -> None:
         """Real time, between steps: the boards answer at once, as firmware does."""
@@ -238,7 +263,7 @@ class PlantService(Service):
     def on_idle(self) -> None:
         """The bounded wait expired (in one process: the system is quiescent): a miss."""
         if self.go and self.k >= 0 and self.lockstep and not self.done:
-            self.misses += 1
+            self._missed()
             self._advance()
         elif self.go and self.k < 0:
             log.warning("plant: still waiting for peers %s", self.peers)
@@ -271,7 +296,7 @@ class PlantService(Service):
         self.tick_pub.publish(
             msgs.TickClock(tick=self.k, period_ns=self.period_ns, done=done), stamp
         )
-        self.deadline = time.monotonic() + self.wait_s
+        self.deadline = time.monotonic() + (self.idle_timeout_s or self.wait_s)
         if done:
             trips = [b.counters.trips for b in self.rack.boards]
             log.info("plant: %d ticks, %d misses, watchdog trips %s", self.k, self.misses, trips)

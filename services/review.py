@@ -24,6 +24,7 @@ import numpy as np
 from services.mcap_io import read_messages
 
 SWING = 5  # wblc_hil.Phase.PHASE_SWING
+ZOOM_S = 1.6  # torque close-up: four steps
 
 
 @dataclass
@@ -161,16 +162,23 @@ def figures(d: RunData, out: Path, threshold_n: float) -> dict:
     fig.savefig(out / "phase.png", dpi=110)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(12, 4.5))
+    fig, (ax, zoom) = plt.subplots(2, 1, figsize=(12, 7))
     if d.tau_ff:
         tau = np.asarray(d.tau_ff)
         tc = np.asarray(d.t_cmd)
         ax.plot(tc, tau, lw=0.6)
-        _shade_swings(ax, d)
+        # a window of a few steps in the middle of the run, where the switches can be seen
+        t_mid = 0.5 * (tc[0] + tc[-1])
+        win = (tc >= t_mid) & (tc <= t_mid + ZOOM_S)
+        zoom.plot(tc[win], tau[win], lw=0.8)
+        for a in (ax, zoom):
+            _shade_swings(a, d)
+        zoom.set_xlim(t_mid, t_mid + ZOOM_S)
         jump = np.abs(np.diff(tau, axis=0)).max(axis=1) if len(tau) > 1 else np.zeros(1)
         stats["tau_ff_max_jump_nm"] = float(jump.max())
         stats["tau_ff_jump_p99_nm"] = float(np.percentile(jump, 99))
-    ax.set(xlabel="t [s]", ylabel="tau_ff [N m]", title="feedforward torque (swings shaded)")
+    ax.set(ylabel="tau_ff [N m]", title="feedforward torque per joint (swings shaded)")
+    zoom.set(xlabel="t [s]", ylabel="tau_ff [N m]", title=f"{ZOOM_S} s in the middle of the run")
     fig.tight_layout()
     fig.savefig(out / "torque.png", dpi=110)
     plt.close(fig)

@@ -4,6 +4,7 @@ its embedded schemas; a killed service is reported and the boards' watchdog take
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -13,6 +14,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import psutil
 import pytest
 
 from services.mcap_io import planned_footsteps, read_messages
@@ -31,10 +33,38 @@ def _up(tmp: Path, name: str, *extra: str, duration: float = DURATION_S) -> subp
     return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
 
 
-def _finish(p: subprocess.Popen, timeout: float = 900) -> str:
-    _, err = p.communicate(timeout=timeout)
+def _wait(p: subprocess.Popen, timeout: float) -> str:
+    """The launcher's stderr once it exits; on timeout it is interrupted (it then stops its
+    services) so no stack outlives the test."""
+    try:
+        return p.communicate(timeout=timeout)[1]
+    except subprocess.TimeoutExpired:
+        p.send_signal(signal.SIGINT)
+        try:
+            p.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.communicate()
+        raise
+
+
+def _finish(p: subprocess.Popen, timeout: float = 1200) -> str:
+    err = _wait(p, timeout)
     assert p.returncode == 0, f"wblc-hil up failed ({p.returncode}):\n{err[-4000:]}"
     return err
+
+
+def _child(p: subprocess.Popen, service: str, timeout: float = 120) -> psutil.Process:
+    """The launcher's child process running `service`."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for c in psutil.Process(p.pid).children(recursive=True):
+            with contextlib.suppress(psutil.Error):
+                cmd = c.cmdline()
+                if "run" in cmd and service in cmd:
+                    return c
+        time.sleep(0.2)
+    raise AssertionError(f"the {service} process never started")
 
 
 @pytest.fixture(scope="module")
@@ -84,25 +114,26 @@ def test_mcap_decodes_everything_it_should_hold(runs) -> None:
 
 
 def test_killed_wblc_is_reported_and_watchdog_engages(tmp_path) -> None:
-    p = _up(tmp_path, "kill", "--duration", "6")
-    deadline = time.monotonic() + 120
-    pid = None
-    while time.monotonic() < deadline and pid is None:
-        out = subprocess.run(
-            ["pgrep", "-f", "services.cli run wblc"], capture_output=True, text=True
-        ).stdout.split()
-        pid = int(out[0]) if out else None
-        time.sleep(0.2)
-    assert pid is not None, "the wblc process never started"
-    time.sleep(8.0)  # let it command for a while (start-up and bring-up)
-    os.kill(pid, signal.SIGKILL)
-    _, err = p.communicate(timeout=300)
+    p = _up(tmp_path, "kill", duration=6.0)
+    try:
+        wblc = _child(p, "wblc")
+        time.sleep(8.0)  # let it command for a while (start-up and bring-up)
+        wblc.kill()
+        err = _wait(p, 600)
+    finally:
+        if p.poll() is None:
+            p.kill()
     assert p.returncode != 0
-    assert "wblc" in err and "died" in err, err[-3000:]
+    assert "'wblc' died" in err, err[-3000:]
     s = json.loads((tmp_path / "kill.json").read_text())
     assert any(d["service"] == "wblc" for d in s["deaths"])
-    faults = [
-        rec.message.fault for rec in read_messages(tmp_path / "kill.mcap")
+    # the MCAP is readable to its end; after the kill no board answers (nobody commands it),
+    # so the bridge reports every joint stale, never an old value as new
+    states = [
+        rec.message for rec in read_messages(tmp_path / "kill.mcap")
         if rec.schema == "wblc_hil.JointState"
     ]  # fmt: skip
-    assert faults and any(any(f) for f in faults[-100:]), "no watchdog fault after the kill"
+    assert len(states) > 1000 and not any(any(m.fresh) for m in states[-1000:])
+    # every board's watchdog tripped (the boards report it in the plant's log)
+    log = (tmp_path / "kill.mcap.d" / "plant.log").read_text()
+    assert "watchdog trips [1, 1, 1, 1, 1, 1]" in log, log[-2000:]
