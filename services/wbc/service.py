@@ -67,7 +67,9 @@ class WblcService(Service):
         self._planner_ticks: dict[int, int] = {}
         self._hold_q: np.ndarray | None = None
         self.holds: Counter[str] = Counter()
+        self.sent: Counter[int] = Counter()  # commands by CommandMode
         self.last_tick = -1
+        self.last_mode = msgs.CommandMode.COMMAND_SAFE_HOLD
 
     def setup(self) -> None:
         self.states = self.queue(K.JOINT_STATE)
@@ -184,7 +186,8 @@ class WblcService(Service):
         m.kd.extend(self.kd)
         m.tau_ff.extend(tau_ff)
         self.pub_cmd.publish(m, js.header.stamp_ns)
-        self.last_tick = k
+        self.last_tick, self.last_mode = k, mode
+        self.sent[mode] += 1
 
     def _publish_timing(self, k: int, timing: dict[str, float], total_us: float) -> None:
         m = msgs.WblcTiming(
