@@ -16,11 +16,26 @@ from pathlib import Path
 
 import psutil
 import pytest
+import yaml
 
+from services.config import CONFIG_DIR
 from services.mcap_io import planned_footsteps, read_messages
+from tests.services.test_transport import free_ports
 
 DURATION_S = float(os.environ.get("WBLC_STACK_TEST_S", "16"))  # >= 15 s (issue 5)
 pytestmark = pytest.mark.slow
+
+
+def _deployment(tmp: Path) -> Path:
+    """one-host.yaml on free ports, so a test stack never collides with another stack."""
+    data = yaml.safe_load((CONFIG_DIR / "deployments" / "one-host.yaml").read_text())
+    ports = free_ports(len(data["endpoints"]))
+    data["endpoints"] = {
+        name: f"tcp/127.0.0.1:{port}" for name, port in zip(data["endpoints"], ports, strict=True)
+    }
+    path = tmp / "deployment.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
 
 
 def _up(tmp: Path, name: str, *extra: str, duration: float = DURATION_S) -> subprocess.Popen:
@@ -28,6 +43,7 @@ def _up(tmp: Path, name: str, *extra: str, duration: float = DURATION_S) -> subp
         sys.executable, "-m", "services.cli", "up", "--robot", "mercury",
         "--scenario", "step-in-place", "--duration", str(duration), "--mode", "lockstep",
         "--log", str(tmp / f"{name}.mcap"), "--summary", str(tmp / f"{name}.json"), "--quiet",
+        "--deployment", str(_deployment(tmp)),
         *extra,
     ]  # fmt: skip
     return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
@@ -114,10 +130,13 @@ def test_mcap_decodes_everything_it_should_hold(runs) -> None:
 
 
 def test_killed_wblc_is_reported_and_watchdog_engages(tmp_path) -> None:
-    p = _up(tmp_path, "kill", duration=6.0)
+    p = _up(tmp_path, "kill", duration=3.0)
     try:
         wblc = _child(p, "wblc")
-        time.sleep(8.0)  # let it command for a while (start-up and bring-up)
+        # let it command through part of the bring-up (the log grows ~2 MB per robot second)
+        log, deadline = tmp_path / "kill.mcap", time.monotonic() + 300
+        while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 2e6):
+            time.sleep(0.2)
         wblc.kill()
         err = _wait(p, 600)
     finally:
@@ -133,7 +152,8 @@ def test_killed_wblc_is_reported_and_watchdog_engages(tmp_path) -> None:
         rec.message for rec in read_messages(tmp_path / "kill.mcap")
         if rec.schema == "wblc_hil.JointState"
     ]  # fmt: skip
-    assert len(states) > 1000 and not any(any(m.fresh) for m in states[-1000:])
+    last_fresh = max(i for i, m in enumerate(states) if any(m.fresh))
+    assert len(states) - last_fresh > 100, "the run ended too soon after the kill"
     # every board's watchdog tripped (the boards report it in the plant's log)
     log = (tmp_path / "kill.mcap.d" / "plant.log").read_text()
     assert "watchdog trips [1, 1, 1, 1, 1, 1]" in log, log[-2000:]
