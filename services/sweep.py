@@ -26,13 +26,14 @@ BALL_MASS_KG = 0.32  # paper Fig. 10
 BALL_SPEED_MS = 9.0
 
 
-def trial_scenario(base, t_hit: float, side: float, recover_s: float, point_z: float):
-    """step-in-place with one lateral ball impact at t_hit from the +y (side=+1) or -y side."""
+def trial_scenario(base, t_hit: float, side: float, recover_s: float, point: tuple[float, float]):
+    """step-in-place with one lateral ball impact at t_hit from the +y (side=+1) or -y side;
+    `point`: (half width, height) of the body box, where the ball hits its side."""
     hit = Impulse(
         kind="impulse",
         t=t_hit,
         body="body",
-        point=(0.0, 0.13 * side, point_z),
+        point=(0.0, point[0] * side, point[1]),
         mass=BALL_MASS_KG,
         speed=BALL_SPEED_MS,
         direction=(0.0, -side, 0.0),
@@ -59,13 +60,15 @@ def run(args: argparse.Namespace) -> int:
     ph = cfg.planner.phases
     cycle = 2.0 * (ph.double_stance_s + 2.0 * ph.transition_s + ph.swing_s)
     t0 = first_decision_time(cfg) + args.settle_s
-    z = float(cfg.body.base.boxes[0].pos[2]) if cfg.body.base.boxes else 0.0
+    box = cfg.body.base.boxes[0]  # the ball hits the side of the body box (robot config)
+    hit_point = (float(box.half_size[1]), float(box.pos[2]))
     jobs = []
     for i in range(args.trials):
         rng = np.random.default_rng([args.seed, i])  # trial i is the same however it is run
         t_hit = float(t0 + rng.uniform(0.0, cycle))
         side = float(rng.choice([-1.0, 1.0]))
-        jobs.append((args.robot, t_hit, side, args.recover_s, z, args.state, (t_hit - t0) / cycle))
+        phase = (t_hit - t0) / cycle
+        jobs.append((args.robot, t_hit, side, args.recover_s, hit_point, args.state, phase))
     trials: list[dict] = []
     w0 = time.perf_counter()
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
@@ -86,10 +89,10 @@ def run(args: argparse.Namespace) -> int:
 def _trial(job: tuple) -> dict:
     from services.closed_loop import run as closed_loop
 
-    robot, t_hit, side, recover_s, z, state, phase = job
+    robot, t_hit, side, recover_s, hit_point, state, phase = job
     base = load_scenario("step-in-place")
     cfg = load_robot(robot, base.robot_overrides())
-    sc = trial_scenario(base, t_hit, side, recover_s, z)
+    sc = trial_scenario(base, t_hit, side, recover_s, hit_point)
     res = closed_loop(cfg, sc.duration_s, sc, state)
     return {
         "t_hit": t_hit,
