@@ -19,7 +19,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("services.launcher", "run one service in this process"),
     "up": ("services.launcher_up", "start the whole stack, one process per service"),
     "review": ("services.review", "figures and numbers from a recorded run (MCAP)"),
-    "sweep": ("services.sweep", "seeded trial sweeps: ball impacts at random gait phases"),
+    "sweep": ("services.sweep", "seeded sweeps: ball impacts, pushes at random gait phases"),
+    "experiment": (
+        "services.experiments",
+        "paper measurements: contact-smoothness, spring-compensation",
+    ),
 }
 
 

@@ -14,6 +14,10 @@ same default the distributed stack's plant uses). Contacts come from the feet's 
 switches (the plant's touch sensors through firmware_sim.sensors.ContactSwitches, as on the
 robot).
 
+Variants (services.experiments): `contact_model` "hard" runs DynWBC with xdd_c = 0 for the
+feet in contact instead of the paper's soft contacts; `spring_compensation=False` sends the
+link-side q_des itself as the motor position command instead of eq. (20)'s q_des + tau/k_s.
+
 Measured: per touchdown the commanded TVR landing point vs the actual touchdown point
 (horizontal), base drift, falls (base height or tilt out of bounds), controller time.
 
@@ -51,6 +55,7 @@ from services.planner.service import walking_target
 from services.planner.state_machine import PlannerInput, WalkingStateMachine
 from services.robot.model import RobotModel
 from services.walking import WalkingController
+from services.wbc.dynwbc import ContactModel
 
 StateSource = Literal["truth", "com"]
 BRING_UP = (Phase.LIFT, Phase.HOLD)
@@ -127,7 +132,12 @@ class ClosedLoop:
         state: StateSource = "truth",
         *,
         model_error: bool = True,
+        contact_model: ContactModel | None = None,
+        spring_compensation: bool = True,
     ):
+        """`contact_model`: DynWBC's contacts, default cfg.wbc.contact_model ("soft", the
+        paper); `spring_compensation`: apply eq. (20) to the motor command (the paper) or send
+        q_des as the motor position (the uncompensated baseline of Fig. 9d)."""
         if state not in ("truth", "com"):
             raise ValueError(f"state must be 'truth' or 'com', got {state!r}")
         self.cfg = cfg
@@ -142,7 +152,9 @@ class ClosedLoop:
         self.plant = Plant(cfg, seed=seed)
         self.robot = RobotModel(cfg, model_error=model_error)
         self.planner = WalkingStateMachine(cfg)
-        self.controller = WalkingController(cfg, self.robot)
+        self.controller = WalkingController(cfg, self.robot, contact_model=contact_model)
+        self.spring_compensation = spring_compensation
+        self.motor_cmd: np.ndarray | None = None  # last motor position command (joint-referred)
         self.period = 1.0 / cfg.wbc.rate_hz
         self.substeps = max(1, round(self.period / self.plant.dt))
         names = cfg.joint_names
@@ -242,7 +254,13 @@ class ClosedLoop:
         self.controller_us.append((time.perf_counter() - c0) * 1e6)
         if not cmd.ok:
             self.qp_failures += 1
-        q_m = motor_setpoint(cmd.q_des, cmd.tau_ff, self.k_s)
+        # eq. (20): the spring deflects by tau_ff / k_s, so the motor leads the link by that
+        q_m = (
+            motor_setpoint(cmd.q_des, cmd.tau_ff, self.k_s)
+            if self.spring_compensation
+            else cmd.q_des
+        )
+        self.motor_cmd = q_m
         p.set_motor_command(q_m, cmd.qd_des, self.kp, self.kd, cmd.tau_ff)
         if prev is not None and prev.phase == Phase.SWING and plan.phase == Phase.TOUCHDOWN:
             self._record_touchdown(plan, g)
@@ -258,13 +276,13 @@ class ClosedLoop:
             self.heading_drift_max = max(self.heading_drift_max, float(turn))
         self._plan = plan
         if self.trace is not None:
-            self._record_trace(g, plan, contact, com, com_vel, cmd)
+            self._record_trace(g, plan, contact, com, com_vel, cmd, q_m)
         p.step(self.substeps)
         self.tick += 1
         if not p.support_enabled:
             self._check_fall(p.ground_truth())
 
-    def _record_trace(self, g, plan, contact, com, com_vel, cmd) -> None:
+    def _record_trace(self, g, plan, contact, com, com_vel, cmd, q_m) -> None:
         row = {
             "t": g.t,
             "phase": plan.phase.value,
@@ -281,6 +299,10 @@ class ClosedLoop:
             "q": g.q_joint.tolist(),
             "q_des": cmd.q_des.tolist(),
             "tau_ff": cmd.tau_ff.tolist(),
+            "q_motor": g.q_motor.tolist(),  # plant motor-side positions (joint-referred)
+            "q_motor_cmd": q_m.tolist(),  # the motor position command sent to eq. (19)
+            "ok": bool(cmd.ok),
+            "supported": bool(self.plant.support_enabled),
             "swing_des": None if plan.swing is None else plan.swing.sample(g.t)[0].tolist(),
         }
         for k, val in row.items():
@@ -335,9 +357,20 @@ def run(
     progress: Callable[[ClosedLoop], None] | None = None,
     stop_on_fall: bool = True,
     trace: bool = False,
+    contact_model: ContactModel | None = None,
+    spring_compensation: bool = True,
 ) -> Result:
-    """Walk the plant for duration_s of sim time; returns the metrics (deterministic)."""
-    loop = ClosedLoop(cfg, scenario, state, model_error=model_error)
+    """Walk the plant for duration_s of sim time; returns the metrics (deterministic).
+
+    `contact_model`, `spring_compensation`: see ClosedLoop."""
+    loop = ClosedLoop(
+        cfg,
+        scenario,
+        state,
+        model_error=model_error,
+        contact_model=contact_model,
+        spring_compensation=spring_compensation,
+    )
     if trace:
         loop.trace = {}
     n = round(duration_s / loop.period)
@@ -375,6 +408,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--state", choices=("truth", "com"), default="truth")
     ap.add_argument("--model-error", type=float, default=1.0, help="0: exact model")
     ap.add_argument("--touchdowns", action="store_true", help="list every touchdown")
+    ap.add_argument("--contact-model", choices=("soft", "hard"), help="DynWBC contacts")
+    ap.add_argument(
+        "--no-spring-compensation", action="store_true", help="motor command = q_des (no eq. 20)"
+    )
     args = ap.parse_args(argv)
     scenario = load_scenario(args.scenario, args.duration) if args.scenario else None
     overrides = scenario.robot_overrides() if scenario else None
@@ -386,6 +423,8 @@ def main(argv: list[str] | None = None) -> int:
         args.state,
         model_error=args.model_error != 0,
         progress=_progress,
+        contact_model=args.contact_model,
+        spring_compensation=not args.no_spring_compensation,
     )
     out = res.summary()
     if args.touchdowns:

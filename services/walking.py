@@ -19,7 +19,7 @@ import numpy as np
 from services.config import RobotConfig
 from services.planner.plan import Phase, Plan
 from services.robot.model import RobotModel
-from services.wbc.dynwbc import FootWeights, Formulation
+from services.wbc.dynwbc import ContactModel, FootWeights, Formulation
 from services.wbc.wblc import WBLC, BodyTarget, SwingTarget, WblcInput, WblcOutput
 
 SWING_PHASES = (Phase.SWING,)
@@ -54,9 +54,14 @@ class WalkingController:
         *,
         formulation: Formulation | None = None,
         solver: str | None = None,
+        contact_model: ContactModel | None = None,
     ):
+        """`contact_model`: DynWBC's "soft" contacts (the paper, section 4.1.2) or the "hard"
+        xdd_c = 0 variant it is compared against; default cfg.wbc.contact_model."""
         self.cfg = cfg
-        self.wblc = WBLC(cfg, robot, formulation=formulation, solver=solver)
+        self.wblc = WBLC(
+            cfg, robot, formulation=formulation, solver=solver, contact_model=contact_model
+        )
         self.robot = self.wblc.robot
         n = self.robot.n_joints
         self._side_joints = {
