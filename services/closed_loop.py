@@ -414,6 +414,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     scenario = load_scenario(args.scenario, args.duration) if args.scenario else None
+    if scenario is not None:
+        scenario.check_robot(args.robot)
     overrides = scenario.robot_overrides() if scenario else None
     cfg = load_robot(args.robot, overrides)
     res = run(

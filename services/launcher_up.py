@@ -178,6 +178,10 @@ def run(args: argparse.Namespace) -> int:
         resolve(n)  # fail fast on an unknown or broken service
     deployment = load_deployment(args.deployment)
     robot_name = resolve_robot_path(args.robot).stem
+    if args.scenario:  # fail fast, before any process starts
+        from services.config.scenario import load_scenario
+
+        load_scenario(args.scenario, args.duration).check_robot(robot_name)
     stop = StopFlag().install()
     if args.single_process:
         result = _run_single(names, args, deployment, robot_name, stop)

@@ -72,6 +72,8 @@ class ServiceContext:
             from services.config.scenario import load_scenario
 
             self._scenario = load_scenario(self.options["scenario"], self.options.get("duration"))
+            if not self.options.get("robot_path"):
+                self._scenario.check_robot(self.robot_name)
         return self._scenario
 
     @property

@@ -60,8 +60,16 @@ class WalkingController:
         xdd_c = 0 variant it is compared against; default cfg.wbc.contact_model."""
         self.cfg = cfg
         self.wblc = WBLC(
-            cfg, robot, formulation=formulation, solver=solver, contact_model=contact_model
+            cfg,
+            robot,
+            formulation=formulation,
+            solver=solver,
+            contact_model=contact_model,
+            joint_tasks=list(cfg.wbc.held_joints) or None,
         )
+        self._held = dict(cfg.wbc.held_joints)
+        # the body task's rows: (z, R_x, R_y[, R_z]); the plan moves the height only
+        self._body_rows = 4 if cfg.wbc.body_yaw else 3
         self.robot = self.wblc.robot
         n = self.robot.n_joints
         self._side_joints = {
@@ -87,15 +95,17 @@ class WalkingController:
             height=float(np.mean(feet_z)) + h,
             roll=0.0,
             pitch=self.cfg.wbc.body_pitch,
-            velocity=np.array([hd, 0.0, 0.0]),
-            acceleration=np.array([hdd, 0.0, 0.0]),
+            velocity=np.r_[hd, np.zeros(self._body_rows - 1)],
+            acceleration=np.r_[hdd, np.zeros(self._body_rows - 1)],
         )
         swing = None
         if plan.phase in SWING_PHASES and plan.swing is not None:
             p, pd, pdd = plan.swing.sample(t)
             swing = SwingTarget(plan.swing_side, p, pd, pdd)
         feet = tuple(FootWeights(w.w_r, w.w_c, w.fz_max) for w in plan.schedule.at(t))
-        out = self.wblc.step(q, v, WblcInput(body=body, feet=feet, contact=support, swing=swing))
+        out = self.wblc.step(
+            q, v, WblcInput(body=body, feet=feet, contact=support, swing=swing, joints=self._held)
+        )
         q_des = out.q_des.copy()
         blend = plan.touchdown_blend
         if blend is not None and plan.phase == Phase.TOUCHDOWN:

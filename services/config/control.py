@@ -53,6 +53,11 @@ class Wbc(Strict):
         default="soft", description="soft: paper (weights); hard: xdd_c = 0 for stance feet"
     )
     body_yaw: bool = Field(default=False, description="add R_z to the body task (DRACO)")
+    held_joints: dict[str, float] = Field(
+        default_factory=dict,
+        description="joint -> position (rad) held by a lowest-priority joint task (paper 7.3: "
+        "DRACO's hip yaw)",
+    )
     contact_null_space: bool = Field(
         default=True, description="KinWBC starts in the stance contact's null space (N_0)"
     )
@@ -102,6 +107,20 @@ class Swing(Strict):
     descend_speed: float = Field(gt=0, description="after the planned time, m/s")
     min_fraction_before_contact: float = Field(
         ge=0, le=1, description="contact ends the swing only after this fraction of it"
+    )
+
+
+class Redecide(Strict):
+    """Late TVR re-decisions (not in the paper, which decides once at mid-swing): between the
+    mid-swing decision and `until_fraction` of the swing, eq. (26) is evaluated again every
+    tick and the swing re-planned when its footstep moves more than `threshold_m` from the
+    committed one, e.g. after a ball hits the body just past mid-swing."""
+
+    until_fraction: float = Field(
+        gt=0.5, lt=1, description="last re-decision, as a fraction of the swing time"
+    )
+    threshold_m: float = Field(
+        gt=0, description="re-plan when the footstep moved this far (x-y), m"
     )
 
 
@@ -165,6 +184,9 @@ class Planner(Strict):
         description="Fz_max ramp in a transition: linear (paper) or (1-cos)/2 (authors' code)",
     )
     uncertainty: Uncertainty = Field(default_factory=Uncertainty)
+    redecide: Redecide | None = Field(
+        default=None, description="late TVR re-decisions; None: one decision (the paper)"
+    )
 
     @property
     def step_time_s(self) -> float:

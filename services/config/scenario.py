@@ -17,6 +17,7 @@ config. Times are robot (sim) seconds from the start of the run.
     terrain: {kind: flat, friction: 0.8}      # optional: deep-merged over plant.terrain
     sensors: {mocap: {occlusion_rate: 0.2}}   # optional: deep-merged over the robot's sensors
     robot: {planner: {kappa: [0.25, 0.16]}}   # optional: deep-merged over the robot config
+    robot_name: draco           # optional: the robot the scenario is for (others are refused)
     fall: {min_base_height_m: 0.5, max_tilt_rad: 0.6}   # the summary's `fell` criterion
     support_release_s: 2.0      # optional: when the bring-up support lets go (default: at the
                                 # first mid-swing TVR decision, `first_decision_time`)
@@ -124,6 +125,9 @@ class FallCriterion(Strict):
 class Scenario(Strict):
     name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
     description: str = ""
+    robot_name: str | None = Field(
+        default=None, description="the robot this scenario is written for; None: any"
+    )
     duration_s: float = Field(gt=0)
     seed: int = Field(default=0, ge=0)
     targets: list[Target] = Field(default_factory=list)
@@ -138,6 +142,16 @@ class Scenario(Strict):
         description="the bring-up base support (plant.support) lets go at this robot time; "
         "default: at the planner's first mid-swing TVR decision (first_decision_time)",
     )
+
+    def check_robot(self, robot: str) -> None:
+        """ConfigError if the scenario is written for another robot than `robot`."""
+        if self.robot_name is not None and self.robot_name != robot:
+            from services.config import ConfigError
+
+            raise ConfigError(
+                f"scenario {self.name} is for robot {self.robot_name}, not {robot} "
+                f"(use --robot {self.robot_name})"
+            )
 
     def support_release_time(self, cfg) -> float:
         """When the plant releases the base (cfg: the RobotConfig of the run)."""

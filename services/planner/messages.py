@@ -13,6 +13,7 @@ from services import msgs
 from services.planner.plan import BodyHeightProfile, Phase, Plan, TouchdownBlend
 from services.planner.schedule import ContactSchedule, FootRamp, FootWeights
 from services.planner.swing import SwingParams, SwingTrajectory
+from services.planner.tvr import WalkingTarget
 
 SIDES = ("right", "left")
 _SIDE_TO_MSG = {
@@ -94,6 +95,7 @@ def plan_to_msg(plan: Plan, out: msgs.Plan | None = None) -> msgs.Plan:
         if p.replan_time is not None:
             s.replan_time_s = p.replan_time
         s.replan_offset.extend(p.replan_offset)
+        s.replans.extend(v for r in p.replans for v in r)
         _swing_display(plan.swing, s)
         m.replanned = s.replanned
     m.has_footstep = plan.footstep is not None
@@ -103,7 +105,23 @@ def plan_to_msg(plan: Plan, out: msgs.Plan | None = None) -> msgs.Plan:
         tb = plan.touchdown_blend
         m.touchdown_blend.side = _SIDE_TO_MSG[tb.side]
         m.touchdown_blend.t0_s, m.touchdown_blend.duration_s = tb.t0, tb.duration
+    m.has_reference = plan.reference is not None
+    if plan.reference is not None:
+        r = plan.reference
+        _set_vec(m.reference_position, (*r.position, 0.0))
+        _set_vec(m.com_target_velocity, (*r.velocity, 0.0))
+        m.reference_t0_s = r.t0
     return m
+
+
+def reference_from_msg(m: msgs.Plan) -> WalkingTarget | None:
+    """x_des(t) of eq. (26) carried by a Plan message (None if it carries none)."""
+    if not m.has_reference:
+        return None
+    p, v = m.reference_position, m.com_target_velocity
+    if not np.all(np.isfinite([p.x, p.y, v.x, v.y, m.reference_t0_s])):
+        raise PlanDecodeError("plan reference is not finite")
+    return WalkingTarget((p.x, p.y), (v.x, v.y), t0=m.reference_t0_s)
 
 
 def _side(v: int, what: str, allow_none: bool = False) -> str | None:
@@ -135,6 +153,12 @@ def plan_from_msg(m: msgs.Plan) -> Plan:
             s = m.swing
             if len(s.replan_offset) != 2:
                 raise PlanDecodeError("plan swing replan_offset needs 2 values")
+            if len(s.replans) % 3:
+                raise PlanDecodeError("plan swing replans needs (time, dx, dy) triples")
+            flat = list(s.replans)
+            replans = tuple(tuple(flat[i : i + 3]) for i in range(0, len(flat), 3))
+            if not replans and s.replanned:  # a log from before field 14: one re-plan
+                replans = ((s.replan_time_s, *s.replan_offset),)
             swing = SwingTrajectory(
                 SwingParams(
                     start=_vec(s.start),
@@ -145,8 +169,7 @@ def plan_from_msg(m: msgs.Plan) -> Plan:
                     end_velocity_z=s.end_velocity_z,
                     end_acceleration_z=s.end_acceleration_z,
                     descend_speed=s.descend_speed,
-                    replan_time=s.replan_time_s if s.replanned else None,
-                    replan_offset=tuple(s.replan_offset),
+                    replans=replans,
                 )
             )
         blend = None
@@ -164,6 +187,7 @@ def plan_from_msg(m: msgs.Plan) -> Plan:
             swing=swing,
             footstep=_vec(m.footstep_target) if m.has_footstep else None,
             touchdown_blend=blend,
+            reference=reference_from_msg(m),
         )
     except PlanDecodeError:
         raise

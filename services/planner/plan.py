@@ -15,6 +15,7 @@ import numpy as np
 
 from services.planner.schedule import ContactSchedule
 from services.planner.swing import SwingTrajectory, min_jerk, touchdown_blend_weight
+from services.planner.tvr import WalkingTarget
 
 
 class Phase(str, Enum):
@@ -89,6 +90,9 @@ class Plan:
     swing: SwingTrajectory | None = None
     footstep: tuple[float, float, float] | None = None  # TVR landing point (after mid-swing)
     touchdown_blend: TouchdownBlend | None = None
+    # x_des(t) of eq. (26) in force when the plan was published (the planner service fills it,
+    # so a log shows the path against its reference, Fig. 9b); None: not published
+    reference: WalkingTarget | None = None
 
     @property
     def stance_side(self) -> str | None:
@@ -111,6 +115,7 @@ class Plan:
             "touchdown_blend": None
             if self.touchdown_blend is None
             else self.touchdown_blend.to_dict(),
+            "reference": None if self.reference is None else reference_to_dict(self.reference),
         }
 
     @classmethod
@@ -137,4 +142,20 @@ class Plan:
             touchdown_blend=None
             if d.get("touchdown_blend") is None
             else TouchdownBlend.from_dict(d["touchdown_blend"]),
+            reference=None if d.get("reference") is None else reference_from_dict(d["reference"]),
         )
+
+
+def reference_to_dict(r: WalkingTarget) -> dict[str, Any]:
+    """A walking reference x_des(t) = position + velocity (t - t0) as plain numbers."""
+    return {"position": list(r.position), "velocity": list(r.velocity), "t0": r.t0}
+
+
+def reference_from_dict(d: dict[str, Any]) -> WalkingTarget:
+    """Inverse of reference_to_dict; refuses anything but 2 + 2 + 1 finite numbers."""
+    pos = tuple(float(v) for v in d["position"])
+    vel = tuple(float(v) for v in d["velocity"])
+    t0 = float(d["t0"])
+    if len(pos) != 2 or len(vel) != 2 or not np.all(np.isfinite([*pos, *vel, t0])):
+        raise ValueError(f"plan reference needs 2 + 2 + 1 finite numbers, got {d}")
+    return WalkingTarget(pos, vel, t0)

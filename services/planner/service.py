@@ -10,6 +10,7 @@ come from the scenario (robot-time schedule) and from UserCommand messages.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -103,7 +104,9 @@ class PlannerService(Service):
         )
         plan = self.sm.update(inp)
         if self.sm.changed:
-            self.pub_plan.publish(plan_to_msg(plan), stamp)
+            # the x_des(t) in force travels with the plan: the log then holds the reference
+            # the path is judged against (Fig. 9b, `wblc-hil review`); the wblc ignores it
+            self.pub_plan.publish(plan_to_msg(replace(plan, reference=self.sm.target)), stamp)
             self.plans_published += 1
         self.pub_tick.publish(
             msgs.TickClock(

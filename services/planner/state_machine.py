@@ -86,6 +86,7 @@ class WalkingStateMachine:
             raise ValueError(f"planner expects sides {SIDES}, config has {cfg.sides}")
         self.pc = cfg.planner
         self.tvr = TVRPlanner.from_config(cfg.planner)
+        self._redecide = cfg.planner.redecide
         self.standing_height = float(cfg.wbc.body_height)
         # The body task controls the base height; the input is the base point (paper 6.3),
         # a fixed torso point this far above the base origin (upright body).
@@ -155,17 +156,23 @@ class WalkingStateMachine:
             )
         raise AssertionError(f"no successor for {cur.phase}")
 
-    def _replan_swing(self, inp: PlannerInput) -> Plan:
-        """Mid-swing TVR footstep (eq. 26) and min-jerk re-plan of the swing trajectory."""
+    def _footstep(self, inp: PlannerInput) -> Footstep:
+        """TVR footstep (eq. 26) from this tick's CoM state, predicted to the landing."""
         cur = self.plan
         stance = inp.foot_pos[SIDES.index(cur.stance_side)]
         horizon = (cur.end_time - inp.time) + self.pc.prediction_transition_fraction * (
             self.pc.phases.transition_s
         )
-        step = self.tvr.plan(
+        return self.tvr.plan(
             inp.time, inp.com_pos, inp.com_vel, stance, cur.swing_side, max(horizon, 0.0),
             self.target, inp.heading,
         )  # fmt: skip
+
+    def _replan_swing(self, inp: PlannerInput, step: Footstep | None = None) -> Plan:
+        """TVR footstep and min-jerk re-plan of the swing trajectory (mid-swing, or a late
+        re-decision with its `step`)."""
+        cur = self.plan
+        step = self._footstep(inp) if step is None else step
         self.footsteps.append(step)
         swing = cur.swing.replanned(inp.time, step.position)
         self._seq += 1
@@ -196,6 +203,12 @@ class WalkingStateMachine:
                 sw = self.pc.phases.swing_s
                 if cur.footstep is None and t >= cur.start_time + 0.5 * sw:
                     self.plan = cur = self._replan_swing(inp)
+                elif self._redecide is not None and cur.footstep is not None:
+                    if t < cur.start_time + self._redecide.until_fraction * sw:
+                        step = self._footstep(inp)
+                        moved = np.hypot(*(step.position - np.asarray(cur.footstep[:2])))
+                        if moved > self._redecide.threshold_m:
+                            self.plan = cur = self._replan_swing(inp, step)
                 i = SIDES.index(cur.swing_side)
                 frac = self.pc.swing.min_fraction_before_contact
                 if inp.contact[i] and t >= cur.start_time + frac * sw:

@@ -64,24 +64,37 @@ class SwingParams:
     end_velocity_z: float
     end_acceleration_z: float
     descend_speed: float
-    replan_time: float | None = None
-    replan_offset: tuple[float, float] = (0.0, 0.0)  # x-y landing - target
+    # TVR re-plans (time, dx, dy): each adds a min-jerk x-y offset from its time to the end
+    replans: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.duration <= 0:
             raise ValueError(f"swing duration must be > 0, got {self.duration}")
         if self.descend_speed <= 0:
             raise ValueError(f"descend speed must be > 0, got {self.descend_speed}")
-        vals = (*self.start, *self.target, self.apex_z, *self.replan_offset)
+        vals = (*self.start, *self.target, self.apex_z, *(v for r in self.replans for v in r))
         if not np.all(np.isfinite(vals)):
             raise ValueError(f"swing trajectory data is not finite: {self}")
-        if self.replan_time is not None and not (
-            self.t0 <= self.replan_time < self.t0 + self.duration
-        ):
-            raise ValueError(
-                f"re-plan time {self.replan_time} outside the swing "
-                f"[{self.t0}, {self.t0 + self.duration})"
-            )
+        last = self.t0
+        for r in self.replans:
+            if len(r) != 3:
+                raise ValueError(f"a swing re-plan is (time, dx, dy), got {r}")
+            if not (last <= r[0] < self.t0 + self.duration):
+                raise ValueError(
+                    f"re-plan time {r[0]} outside [{last}, {self.t0 + self.duration}) "
+                    "(the swing, after the previous re-plan)"
+                )
+            last = r[0]
+
+    @property
+    def replan_time(self) -> float | None:
+        """The first (mid-swing) re-plan time, None before it."""
+        return self.replans[0][0] if self.replans else None
+
+    @property
+    def replan_offset(self) -> tuple[float, float]:
+        """Landing point - default target, x-y: the sum of the re-plan offsets."""
+        return (sum(r[1] for r in self.replans), sum(r[2] for r in self.replans))
 
 
 class SwingTrajectory:
@@ -140,14 +153,13 @@ class SwingTrajectory:
         )
 
     def replanned(self, time: float, landing_xy: ArrayLike) -> SwingTrajectory:
-        """The mid-swing re-plan: a min-jerk x-y offset from `time` to land at landing_xy."""
-        if self.params.replan_time is not None:
-            raise ValueError("this swing was already re-planned")
+        """A re-plan: a min-jerk x-y offset from `time` to the end moves the landing point to
+        landing_xy. Offsets add, and each is zero with zero velocity and acceleration at its
+        start, so any number of re-plans keeps the trajectory C2."""
         xy = np.asarray(landing_xy, dtype=float)[:2]
-        off = xy - np.asarray(self.params.target[:2])
-        return SwingTrajectory(
-            replace(self.params, replan_time=float(time), replan_offset=(*map(float, off),))
-        )
+        off = xy - self._end[:2]
+        replans = (*self.params.replans, (float(time), float(off[0]), float(off[1])))
+        return SwingTrajectory(replace(self.params, replans=replans))
 
     @property
     def end_time(self) -> float:
@@ -172,10 +184,12 @@ class SwingTrajectory:
             )
         tau = t - p.t0
         pos, vel, acc = (self._spline(tau, nu) for nu in (0, 1, 2))
-        if p.replan_time is not None and t > p.replan_time:
-            span = self.end_time - p.replan_time
-            s0, s1, s2 = min_jerk((t - p.replan_time) / span)
-            off = np.array([*p.replan_offset, 0.0])
+        for t_r, dx, dy in p.replans:
+            if t <= t_r:
+                break
+            span = self.end_time - t_r
+            s0, s1, s2 = min_jerk((t - t_r) / span)
+            off = np.array([dx, dy, 0.0])
             pos, vel, acc = pos + s0 * off, vel + s1 / span * off, acc + s2 / span**2 * off
         return pos, vel, acc
 
@@ -190,8 +204,7 @@ class SwingTrajectory:
             "end_velocity_z": p.end_velocity_z,
             "end_acceleration_z": p.end_acceleration_z,
             "descend_speed": p.descend_speed,
-            "replan_time": p.replan_time,
-            "replan_offset": list(p.replan_offset),
+            "replans": [list(r) for r in p.replans],
         }
 
     @classmethod
@@ -202,7 +215,11 @@ class SwingTrajectory:
                 raise ValueError(f"swing '{key}' needs {n} values, got {d[key]}")
             return v
 
-        rt = d.get("replan_time")
+        replans = []
+        for r in d.get("replans", ()):
+            if len(r) != 3:
+                raise ValueError(f"swing 'replans' entries need (time, dx, dy), got {r}")
+            replans.append(tuple(float(x) for x in r))
         return cls(
             SwingParams(
                 start=vec("start", 3),
@@ -213,7 +230,6 @@ class SwingTrajectory:
                 end_velocity_z=float(d["end_velocity_z"]),
                 end_acceleration_z=float(d["end_acceleration_z"]),
                 descend_speed=float(d["descend_speed"]),
-                replan_time=None if rt is None else float(rt),
-                replan_offset=vec("replan_offset", 2),
+                replans=tuple(replans),
             )
         )

@@ -72,3 +72,55 @@ def test_bad_plan_messages_are_refused(mercury, corrupt, match) -> None:
     corrupt(m)
     with pytest.raises(PlanDecodeError, match=match):
         plan_from_msg(m)
+
+
+def test_reference_round_trip_is_exact(mercury) -> None:
+    """The walking reference x_des(t) (eq. 26) travels with the plan: exact float64, and
+    com_target_velocity carries its velocity (the log's reviewer rebuilds Fig. 9b from it)."""
+    from dataclasses import replace
+
+    from services.planner.tvr import WalkingTarget
+
+    ref = WalkingTarget((0.0123456789, -0.987654321), (0.1, -1.0 / 3.0), t0=2.7000000000000006)
+    for p in _plans(mercury):
+        p = replace(p, reference=ref)
+        m = msgs.Plan.FromString(plan_to_msg(p).SerializeToString())
+        assert m.has_reference
+        assert (m.com_target_velocity.x, m.com_target_velocity.y) == ref.velocity
+        back = plan_from_msg(m)
+        assert back.reference == ref
+        assert back.to_dict() == p.to_dict()
+        for t in (2.7, 3.1, 10.0):
+            np.testing.assert_array_equal(back.reference.at(t), ref.at(t))
+    # no reference: none comes back, and the flag says so
+    m = plan_to_msg(_plans(mercury, 0.1)[0])
+    assert not m.has_reference and plan_from_msg(m).reference is None
+
+
+def test_every_swing_replan_round_trips(mercury) -> None:
+    """A swing re-planned twice (TVR re-decision) samples the same curve after the trip."""
+    from dataclasses import replace
+
+    plan = next(p for p in _plans(mercury) if p.swing is not None)
+    sp = plan.swing.params
+    t1 = sp.t0 + 0.5 * sp.duration
+    swing = plan.swing.replanned(t1, (0.02, -0.2)).replanned(t1 + 0.05, (0.031, -0.187))
+    twice = replace(plan, swing=swing, footstep=(0.031, -0.187, 0.0))
+    assert len(twice.swing.params.replans) == 2
+    back = plan_from_msg(msgs.Plan.FromString(plan_to_msg(twice).SerializeToString()))
+    assert back.to_dict() == twice.to_dict()
+    for t in np.linspace(sp.t0, sp.t0 + sp.duration, 9):
+        for a, b in zip(twice.swing.sample(t), back.swing.sample(t), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_plan_from_an_older_log_keeps_its_single_replan(mercury) -> None:
+    """Before field 14 the one mid-swing re-plan was replan_time_s + replan_offset only."""
+    from dataclasses import replace
+
+    plan = next(p for p in _plans(mercury) if p.swing is not None)
+    t1 = plan.swing.params.t0 + 0.5 * plan.swing.params.duration
+    plan = replace(plan, swing=plan.swing.replanned(t1, (0.02, -0.2)))
+    m = plan_to_msg(plan)
+    m.swing.ClearField("replans")
+    assert plan_from_msg(m).swing.params.replans == plan.swing.params.replans

@@ -266,3 +266,48 @@ def test_walking_in_place_on_the_lip_stays_bounded():
     for f in late:
         assert np.linalg.norm(f.predicted_com - target) < 0.15
     assert max(speeds) < 0.7 and max(speeds[-4:]) <= max(speeds[:4]) + 0.02
+
+
+def _kicked_run(redecide, kick_fraction=0.7, kick=(0.0, 0.25)):
+    """Step in place; a lateral CoM velocity kick at kick_fraction of the second swing."""
+    cfg = load_robot("mercury", {"planner": {"redecide": redecide}})
+    sm = WalkingStateMachine(cfg)
+    world = World()
+    swings = 0
+    kicked = None
+    t0_swing = None
+    for n in range(round((PH.lift_s + PH.initial_hold_s + 1.6) / DT)):
+        t = n * DT
+        plan = sm.plan
+        c = ground_contact(plan, t, world) if plan else (True, True)
+        plan = sm.update(world.inp(t, c))
+        if plan.phase == Phase.SWING and t0_swing != plan.start_time:
+            t0_swing, swings = plan.start_time, swings + 1
+        if swings == 2 and kicked is None and t >= plan.start_time + kick_fraction * PH.swing_s:
+            world.vel[:2] += kick
+            kicked = (t, plan.swing_side, len(sm.footsteps))
+        world.advance(plan, t)
+    return sm, kicked
+
+
+def test_redecide_replans_after_a_late_disturbance_only():
+    """planner.redecide: eq. (26) again after mid-swing; a kick re-plans, the gait does not."""
+    rd = {"until_fraction": 0.85, "threshold_m": 0.05}
+    calm, _ = _kicked_run(rd, kick=(0.0, 0.0))
+    plain, _ = _kicked_run(None, kick=(0.0, 0.0))
+    assert [f.landing_time for f in calm.footsteps] == [f.landing_time for f in plain.footsteps]
+    sm, (_, _, n_before) = _kicked_run(rd)
+    late = [
+        f
+        for f in sm.footsteps[n_before:]
+        if f.landing_time == sm.footsteps[n_before - 1].landing_time
+    ]
+    assert late, "the kick after mid-swing re-planned the swing"
+    first = sm.footsteps[n_before - 1]
+    assert np.hypot(*(late[0].position - first.position)) > rd["threshold_m"]
+    one, (_, _, n1) = _kicked_run(None)
+    assert all(f.landing_time != one.footsteps[n1 - 1].landing_time for f in one.footsteps[n1:])
+    # too late in the swing: no re-decision
+    sm, (_, _, n_before) = _kicked_run(rd, kick_fraction=0.9)
+    t_land = sm.footsteps[n_before - 1].landing_time
+    assert [f.landing_time for f in sm.footsteps].count(t_land) == 1

@@ -60,8 +60,31 @@ def test_replan_continuous_and_lands_on_target():
     np.testing.assert_allclose(v, [0, 0, SW.end_velocity_z], atol=1e-6)
     np.testing.assert_allclose(rp.landing_point[:2], landing)
     _fd_check(rp, np.linspace(1.0 + 0.01, 1.0 + DUR - 0.01, 23))
-    with pytest.raises(ValueError, match="already"):
-        rp.replanned(t_r + 0.01, landing)
+    with pytest.raises(ValueError, match="re-plan time"):
+        rp.replanned(t_r - 0.01, landing)  # before the previous re-plan
+
+
+def test_late_replans_add_up_continuously():
+    """A second re-plan (planner.redecide) moves the landing point again, still C2."""
+    tr, _, _ = make()
+    first, second = np.array([0.15, -0.25]), np.array([0.05, -0.40])
+    t1, t2 = 1.0 + 0.5 * DUR, 1.0 + 0.75 * DUR
+    rp = tr.replanned(t1, first).replanned(t2, second)
+    assert rp.params.replan_time == t1 and len(rp.params.replans) == 2
+    for x, y in zip(tr.replanned(t1, first).sample(t2), rp.sample(t2), strict=True):
+        np.testing.assert_allclose(x, y, atol=1e-12)  # nothing changes before the re-plan
+    for k in range(3):
+        jumps = [np.abs(rp.sample(t2 + e)[k] - rp.sample(t2 - e)[k]).max() for e in (1e-5, 1e-7)]
+        assert jumps[1] < 0.02 * jumps[0] + 1e-12
+    p, v, _ = rp.sample(1.0 + DUR - 1e-12)
+    np.testing.assert_allclose(p[:2], second, atol=1e-9)
+    np.testing.assert_allclose(v, [0, 0, SW.end_velocity_z], atol=1e-6)
+    np.testing.assert_allclose(rp.landing_point[:2], second)
+    _fd_check(rp, np.linspace(t2 - 0.05, 1.0 + DUR - 0.01, 17))
+    back = SwingTrajectory.from_dict(json.loads(json.dumps(rp.to_dict())))
+    for t in np.linspace(0.9, 1.5, 37):
+        for x, y in zip(rp.sample(t), back.sample(t), strict=True):
+            np.testing.assert_array_equal(x, y)
 
 
 def test_descends_after_planned_time_and_roundtrip():
