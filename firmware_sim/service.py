@@ -56,24 +56,20 @@ DEAD_PEER_WAIT_S = 0.002
 SETTLE_S = 5e-4  # multi-process: the rest of a tick's command burst is this close behind
 
 
-def vec3(v) -> msgs.Vec3:
-    return msgs.Vec3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
-
-
 def ground_truth_msg(g) -> msgs.GroundTruth:
     """firmware_sim.plant.GroundTruth -> message (angular velocity to the world frame)."""
     R = quat_xyzw_to_matrix(g.base_quat)
     q = g.base_quat
     m = msgs.GroundTruth(
-        base_position=vec3(g.base_pos),
+        base_position=msgs.vec3(g.base_pos),
         base_orientation=msgs.Quat(x=q[0], y=q[1], z=q[2], w=q[3]),
-        base_linear_velocity=vec3(g.base_lin_vel),
-        base_angular_velocity=vec3(R @ g.base_ang_vel),
-        com_position=vec3(g.com),
-        com_velocity=vec3(g.com_vel),
+        base_linear_velocity=msgs.vec3(g.base_lin_vel),
+        base_angular_velocity=msgs.vec3(R @ g.base_ang_vel),
+        com_position=msgs.vec3(g.com),
+        com_velocity=msgs.vec3(g.com_vel),
     )
-    m.foot_positions.extend(vec3(p) for p in g.contact_points)
-    m.contact_forces.extend(vec3(f) for f in g.contact_forces)
+    m.foot_positions.extend(msgs.vec3(p) for p in g.contact_points)
+    m.contact_forces.extend(msgs.vec3(f) for f in g.contact_forces)
     m.q.extend(g.q_joint.tolist())
     m.qd.extend(g.qd_joint.tolist())
     return m
@@ -85,10 +81,10 @@ def sensor_msgs(
     """IMU, MoCap (the latest frame, number `frame` taken at `capture_ns`; re-sent every tick)
     and contact switches of one sample. An occluded LED is flagged with a zero position (a
     message carries no NaN)."""
-    imu = msgs.Imu(gyro=vec3(f.imu.gyro), accel=vec3(f.imu.accel))
+    imu = msgs.Imu(gyro=msgs.vec3(f.imu.gyro), accel=msgs.vec3(f.imu.accel))
     mocap = msgs.Mocap(frame=frame, capture_stamp_ns=capture_ns)
     for p, occ in zip(f.mocap.positions, f.mocap.occluded, strict=True):
-        mocap.leds.add(position=vec3((0.0, 0.0, 0.0) if occ else p), occluded=bool(occ))
+        mocap.leds.add(position=msgs.vec3((0.0, 0.0, 0.0) if occ else p), occluded=bool(occ))
     contacts = msgs.ContactSwitches(closed=[bool(c) for c in f.contacts])
     return imu, mocap, contacts
 
@@ -308,20 +304,22 @@ class PlantService(Service):
             d = self._pending.pop(0)
             self._n_dist += 1
             m = msgs.Disturbance(
-                id=self._n_dist, body=d.body, point=vec3(d.point), start_ns=msgs.to_ns(d.t)
+                id=self._n_dist, body=d.body, point=msgs.vec3(d.point), start_ns=msgs.to_ns(d.t)
             )
             if d.kind == "impulse":
                 u = np.asarray(d.direction, float) / np.linalg.norm(d.direction)
                 imp = ball_impulse(d.mass, d.speed, u, IMPULSE_RESTITUTION)
                 self.plant.apply_impulse(d.body, imp, np.asarray(d.point, float))
                 m.kind = msgs.DisturbanceKind.DISTURBANCE_IMPULSE
-                m.mass, m.velocity = d.mass, vec3(d.speed * u)
+                m.mass = d.mass
+                msgs.set_vec3(m.velocity, d.speed * u)
             else:
                 w = ForceWindow(d.body, np.asarray(d.force, float), d.t, d.duration_s)
                 w.point = np.asarray(d.point, float)
                 self.plant.add_force(w)
                 m.kind = msgs.DisturbanceKind.DISTURBANCE_FORCE_WINDOW
-                m.force, m.duration_ns = vec3(d.force), msgs.to_ns(d.duration_s)
+                msgs.set_vec3(m.force, d.force)
+                m.duration_ns = msgs.to_ns(d.duration_s)
             self.dist_pub.publish(m, stamp_ns)
 
     def health(self) -> msgs.Health:

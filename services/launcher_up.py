@@ -325,11 +325,11 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
     }
 
 
-def _robot_or_none(robot: str):
+def _robot_or_none(robot: str, overrides: dict | None = None):
     with contextlib.suppress(Exception):
         from services.config import load_robot
 
-        return load_robot(robot)
+        return load_robot(robot, overrides)
     return None
 
 
@@ -405,6 +405,15 @@ def summarize_mcap(path: Path, fall, touchdown_force_n: float, sides=("right", "
     return out
 
 
+def scenario_checks(log: Path, sc, cfg) -> dict:
+    """The scenario's `expect:` bars scored from the log (services.scenario_checks)."""
+    from services.review import load
+    from services.scenario_checks import as_json, evaluate
+
+    d = load(log, cfg.body.leg.foot.switch_threshold_n, n_sides=len(cfg.sides))
+    return as_json(evaluate(sc, d, sc.support_release_time(cfg)))
+
+
 def loop_of(plant: msgs.Health | None) -> dict:
     """The summary's `loop` from the plant's LoopStats (Health.loop): what the boards saw."""
     if plant is None:
@@ -437,12 +446,17 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
         from services.config.scenario import load_scenario
 
         sc = load_scenario(args.scenario, args.duration)
-        cfg = _robot_or_none(args.robot)
+        cfg = _robot_or_none(args.robot, sc.robot_overrides())
         thr = cfg.body.leg.foot.switch_threshold_n if cfg else 0.0
         summary.update(
             summarize_mcap(log, sc.fall, thr, tuple(cfg.sides) if cfg else ("right", "left"))
         )
         summary["loop"].update(loop_of(result["health"].get("plant")))
+        if sc.expect is not None and cfg is not None:
+            summary["checks"] = scenario_checks(log, sc, cfg)
+            summary["checks_ok"] = not summary["fell"] and all(
+                c["ok"] for c in summary["checks"].values()
+            )
         summary["realtime_factor"] = (
             summary["sim_time_s"] / result["wall_s"] if result["wall_s"] > 0 else None
         )

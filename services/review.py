@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from services import msgs
 from services.mcap_io import McapScan, NotMcapError, ScanStatus
 from services.planner.lip import lip_matrices, lip_omega, lip_state
 from services.planner.tvr import WalkingTarget, step_width_offset, tvr_gain
@@ -191,10 +192,6 @@ class RunData:
         return self.by_truth if self.has_truth else self.by_estimate
 
 
-def _xyz(v) -> tuple[float, float, float]:
-    return (v.x, v.y, v.z)
-
-
 def _reference_of(m) -> WalkingTarget | None:
     """The x_des(t) a Plan carries (wblc.proto Plan.reference_*; absent in older logs)."""
     if not getattr(m, "has_reference", False):
@@ -211,25 +208,28 @@ def load(path: str | Path, threshold_n: float = 0.0, progress=None, n_sides: int
         s, m = rec.schema, rec.message
         t = m.header.stamp_ns / 1e9  # as services.msgs.seconds: the planner's times exactly
         if s == "wblc_hil.GroundTruth":
-            feet = [_xyz(p) for p in m.foot_positions]
+            feet = [msgs.xyz(p) for p in m.foot_positions]
             fz = [f.z for f in m.contact_forces]
             q = m.base_orientation
             d.truth.add(
                 t,
-                base=_xyz(m.base_position),
+                base=msgs.xyz(m.base_position),
                 quat=(q.x, q.y, q.z, q.w),
-                vel=_xyz(m.base_linear_velocity),
-                omega=_xyz(m.base_angular_velocity),
-                com=_xyz(m.com_position),
-                com_vel=_xyz(m.com_velocity),
+                vel=msgs.xyz(m.base_linear_velocity),
+                omega=msgs.xyz(m.base_angular_velocity),
+                com=msgs.xyz(m.com_position),
+                com_vel=msgs.xyz(m.com_velocity),
                 feet=[c for p in feet for c in p],
                 fz=fz,
             )
             d.by_truth.contacts(t, [f > threshold_n for f in fz], [p[:2] for p in feet])
         elif s == "wblc_hil.BaseEstimate":
-            feet = [_xyz(p) for p in m.foot_positions]
+            feet = [msgs.xyz(p) for p in m.foot_positions]
             d.estimate.add(
-                t, pos=_xyz(m.position), vel=_xyz(m.velocity), feet=[c for p in feet for c in p]
+                t,
+                pos=msgs.xyz(m.position),
+                vel=msgs.xyz(m.velocity),
+                feet=[c for p in feet for c in p],
             )
             d.by_estimate.contacts(t, list(m.contacts), [p[:2] for p in feet])
         elif s == "wblc_hil.JointCommand":

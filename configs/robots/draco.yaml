@@ -3,6 +3,11 @@
 # angles rad, torques N m. The leg is given for the LEFT side and mirrored for the right.
 # Inertia tensors are not published: they are estimated from the link masses and lengths
 # (rods and boxes) and marked as such.
+# Status (scenario draco-balance, truth state, python -m services.closed_loop): no fall in
+# 20 s, 52 steps; landing error p50 6 cm over the first 10 s, 17 cm over 20 s (max 0.52 m:
+# the swing leg lags its trajectory, feet land ~5 cm ahead and ~2.5 cm inward of the TVR
+# point, and after one wide step at 10.3 s the robot walks ~1.5 m backward and back);
+# heading drift 0.45 rad, 19 of 52 steps clipped. Balancing, not yet accurate stepping.
 name: draco
 seed: 0
 
@@ -13,7 +18,10 @@ body:
     inertial: {mass: 9.67, com: [0.0, 0.0, 0.15], inertia: [0.145, 0.105, 0.105]}
     boxes:
       - {half_size: [0.1, 0.15, 0.15], pos: [0.0, 0.0, 0.17]}
-    base_point: [0.024, 0.0, -0.225]  # the standing CoM (paper 6.3)
+    # Paper 6.3: the torso point used as CoM stand-in, at the CoM of the standing pose
+    # (plant.initial_joints, feet under the CoM): the control model puts it at
+    # [0.0233, 0, -0.2309] from the torso origin (was [0.024, 0, -0.225]).
+    base_point: [0.023, 0.0, -0.231]
     imu_pos: [0.0, 0.0, 0.1]
     mocap_leds: [[0.08, 0.1, 0.3], [0.08, -0.1, 0.3], [-0.08, 0.0, 0.32]]
   leg:
@@ -40,32 +48,52 @@ body:
         inertial: {mass: 0.7, com: [0.0, 0.0, -0.03], inertia: [0.002, 0.002, 0.002]}
     foot:
       # Two lateral capsules per foot at x = +0.07 and -0.06 m; the controller's point
-      # contact is the ankle pin.
+      # contact is the ankle pin, 0.055 m above the capsules' bottom.
       contact_point: [0.0, 0.0, 0.0]
       contact_height: 0.055
-      contact_switch: [0.07, 0.0, -0.04]
+      # The switch (touch sensor on a 1.5 cm sphere, services/robot/description.py) at the
+      # front capsule's bottom. MuJoCo's touch sensor counts a contact only if the ray from
+      # the contact point along the normal, pointing away from the foot, meets the sphere:
+      # at the capsule's axis (z = -0.04, as before) it never fired, so no swing ever ended
+      # on contact and the bring-up never saw the feet loaded.
+      contact_switch: [0.07, 0.0, -0.055]
       switch_threshold_n: 5.0
+      # A capsule on a plane touches at its two segment ends. The capsules' lateral extent
+      # is not published; at +/-0.03 m (as before) the ends lie outside the switch sphere,
+      # so it is +/-0.01 m here (the foot 5 cm wide at the capsule surfaces): both ends of
+      # the front capsule are in the switch, and the foot is closer to the point foot the
+      # controller assumes (no ankle roll joint).
       capsules:
-        - {radius: 0.015, start: [0.07, -0.03, -0.04], end: [0.07, 0.03, -0.04]}
-        - {radius: 0.015, start: [-0.06, -0.03, -0.04], end: [-0.06, 0.03, -0.04]}
+        - {radius: 0.015, start: [0.07, -0.01, -0.04], end: [0.07, 0.01, -0.04]}
+        - {radius: 0.015, start: [-0.06, -0.01, -0.04], end: [-0.06, 0.01, -0.04]}
       friction: 1.0
   # Viscoelastic actuators (elastomer springs, so damped): stiffness, damping and rotor
   # inertia are not published; plausible values.
   # Hardware low-level joint gains were kp [30, 70, 70, 70, 9], kd [2, 4, 4, 4, 0.4] on a
   # different (joint-side, normalized) scale; these are motor-position gains in N m/rad.
+  # Paper 7.3: DRACO's joint position gains differ from Mercury's. The legs are 74 % of
+  # the mass (13.6 kg each, torso 9.7 kg): with Mercury-like board gains (kp 2000, kd 40)
+  # the board PD, not WBLC, moved the swing leg (0.1 rad tracking error -> 80-90 N m at
+  # the swing hip that tau_ff did not carry), the unmodelled reaction pitched the torso
+  # 0.05-0.14 rad each swing, the base point (0.23 m below the torso) then read +/-0.5 m/s
+  # of spurious velocity and TVR threw the feet 0.4 m sideways: fell at 3.6-4.2 s. Softer
+  # board gains leave the leg to WBLC's tau_ff (with wbc kp_joint 400 below). 10 s of
+  # draco-balance: kp 2000 fell (4.2 s), kp 1000 / kd 25 fell (7.2 s; 4.5 s with wbc
+  # kp_joint 200), kp 600 / kd 20 walks (landing p50 5.9 cm), kp 300 / kd 12 (wbc kp_joint
+  # 600) no fall but landing p50 16 cm, heading drift 2.2 rad.
   actuators:
     hip_yaw:   {spring_stiffness: 5000.0, spring_damping: 2.0, rotor_inertia: 0.1, gear_ratio: 50.0,
                 viscous_friction: 1.0, coulomb_friction: 1.0, torque_limit: [-100.0, 100.0],
-                kp: 800.0, kd: 18.0}
+                kp: 400.0, kd: 12.0}
     hip_roll:  {spring_stiffness: 6000.0, spring_damping: 2.0, rotor_inertia: 0.2, gear_ratio: 50.0,
                 viscous_friction: 1.0, coulomb_friction: 1.5, torque_limit: [-200.0, 200.0],
-                kp: 2000.0, kd: 40.0}
+                kp: 600.0, kd: 20.0}
     hip_pitch: {spring_stiffness: 6000.0, spring_damping: 2.0, rotor_inertia: 0.2, gear_ratio: 50.0,
                 viscous_friction: 1.0, coulomb_friction: 1.5, torque_limit: [-200.0, 200.0],
-                kp: 2000.0, kd: 40.0}
+                kp: 600.0, kd: 20.0}
     knee:      {spring_stiffness: 6000.0, spring_damping: 2.0, rotor_inertia: 0.2, gear_ratio: 50.0,
                 viscous_friction: 1.0, coulomb_friction: 1.5, torque_limit: [-250.0, 250.0],
-                kp: 2000.0, kd: 40.0}
+                kp: 600.0, kd: 20.0}
     ankle:     {spring_stiffness: 1000.0, spring_damping: 0.5, rotor_inertia: 0.02, gear_ratio: 50.0,
                 viscous_friction: 0.1, coulomb_friction: 0.1, torque_limit: [-5.0, 5.0],
                 kp: 9.0, kd: 0.4}
@@ -77,8 +105,12 @@ plant:
   integrator: implicitfast
   solref: [0.002, 1.0]
   initial_clearance: 0.001
-  initial_joints: {right_hip_pitch: -0.35, right_knee: 0.7, right_ankle: -0.35,
-                   left_hip_pitch: -0.35, left_knee: 0.7, left_ankle: -0.35}
+  # The standing pose at wbc.body_height (1.0 m above the ankle pins) with the ankle pins
+  # 4.5 cm ahead of the hips, i.e. under the CoM (x offset 0.5 mm), feet level. The old pose
+  # (-0.35, 0.7, -0.35) was lifted to a symmetric one with the feet under the hips, 3.5 cm
+  # behind the CoM: released, the robot fell forward onto its first step.
+  initial_joints: {right_hip_pitch: -0.2944, right_knee: 0.4921, right_ankle: -0.1977,
+                   left_hip_pitch: -0.2944, left_knee: 0.4921, left_ankle: -0.1977}
   model_error:
     base_com_offset: [0.005, 0.0, 0.0]
     mass_scale: 1.02
@@ -104,9 +136,13 @@ wbc:
   body_height: 1.0
   body_pitch: 0.0
   kp_body: 200.0
-  kd_body: 10.0
-  kp_joint: 200.0
-  kd_joint: 10.0
+  # kd_body 28: critically damped, 2 sqrt(kp), as Mercury's (at 10 the torso pitch rang).
+  kd_body: 28.0
+  # kp_joint, kd_joint: stiffer joint-space feedback in eq. (17) than Mercury's, so that
+  # the swing leg's tracking torque is in WBLC's tau_ff (and the stance leg compensates its
+  # reaction) rather than in the softened board PD (see actuators).
+  kp_joint: 400.0
+  kd_joint: 40.0
   w_qdd: 100.0
   stance: {w_r: [1.0, 1.0, 0.01], w_c: 1000.0, fz_max: 500.0}
   swing:  {w_r: [5.0, 5.0, 0.5], w_c: 0.001, fz_max: 0.0}
@@ -116,12 +152,26 @@ wbc:
   body_yaw: true  # DRACO's body task also holds yaw (paper section 7, simulation)
 
 planner:
-  height: 1.0
+  # LIP height: the CoM (base point) above the controller's contact point, the ankle pin
+  # (0.769 m in the standing pose). 1.0 m is the body (torso origin) height, 0.23 m above
+  # the CoM: with it omega was 3.13 instead of 3.57 1/s.
+  height: 0.77
+  # Paper 7.3: t' = [0.21, 0.2], kappa = [0.08, 0.13].
   t_prime: [0.21, 0.2]
   kappa: [0.08, 0.13]
+  # Nominal foot distance stepping in place (services/planner/tvr.py, as Mercury's), about
+  # the hip spacing (0.174 m).
+  step_width: 0.2
   step_limits: {x: [-0.5, 0.5], y: [0.11, 0.75]}
-  phases: {double_stance_s: 0.01, transition_s: 0.03, swing_s: 0.33, lift_s: 2.0, initial_hold_s: 0.5}
-  swing: {height: 0.12, default_lateral: 0.1, landing_depth: 0.002, end_velocity_z: -0.5,
+  # DRACO's phase times are not published ("similar planner parameters to Mercury"):
+  # Table 2's 0.33 s swing makes a step T = 0.40 s = 2 t'_y, where the lateral period-2
+  # mode of eq. (27) is neutral (|eig| = 1.00, as on Mercury) and the step-width offset is
+  # singular (I + A + BK). A 0.29 s swing (T = 0.36 s) keeps the paper's t' and kappa:
+  # |eig| x 0.91 / 0.67, y 0.86 / 0.76 (h = 0.77 m). Departs from Table 2.
+  phases: {double_stance_s: 0.01, transition_s: 0.03, swing_s: 0.29, lift_s: 2.0, initial_hold_s: 0.5}
+  # Swing height 0.08 m (Table 2 has none; Mercury's 0.12): lifting the heavy leg less
+  # disturbs the torso less; at 0.12 m the same stack fell at 5.6 s.
+  swing: {height: 0.08, default_lateral: 0.1, landing_depth: 0.002, end_velocity_z: -0.5,
           end_acceleration_z: 5.0, descend_speed: 0.1, min_fraction_before_contact: 0.5}
   first_swing: right
   prediction_transition_fraction: 0.5

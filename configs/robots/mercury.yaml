@@ -150,6 +150,13 @@ planner:
           end_acceleration_z: 5.0, descend_speed: 0.1, min_fraction_before_contact: 0.5}
   first_swing: right
   prediction_transition_fraction: 0.5
+  # Late TVR re-decisions (not in the paper; services/config/control.py Redecide): a ball that
+  # hits just after the swing foot's mid-swing decision used to leave that foot landing where
+  # the undisturbed state sent it, and the next step would have had to cross the stance leg
+  # (clipped at the 0.10 m minimum width): 14 of 100 seeded ball impacts fell, all in those
+  # phases. Until 0.9 of the swing, a landing point that moved more than 5 cm outward re-plans
+  # the swing that much wider (the undisturbed gait's late decisions move it at most 3 cm).
+  redecide: {until_fraction: 0.9, lateral_m: 0.05}
 
 estimator:
   # Paper 6.3: Kalman filter on MoCap LEDs, stance-leg kinematics and the IMU (services/estimator).

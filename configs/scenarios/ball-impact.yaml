@@ -11,3 +11,4 @@ disturbances:
   - {kind: impulse, t: 12.0, body: body, point: [0.0, -0.13, 0.22], mass: 0.32, speed: 9.0,
      direction: [0.0, 1.0, 0.0]}
 fall: {min_base_height_m: 0.5, max_tilt_rad: 0.6}
+expect: {recovery_steps: 4, landing_error_p50_m: 0.02}

@@ -11,3 +11,4 @@ disturbances:
   - {kind: force, t: 10.0, duration_s: 0.5, body: body, point: [0.0, 0.0, 0.22], force: [-15.0, 0.0, 0.0]}
   - {kind: force, t: 12.5, duration_s: 0.5, body: body, point: [0.0, 0.0, 0.22], force: [10.0, -15.0, 0.0]}
 fall: {min_base_height_m: 0.5, max_tilt_rad: 0.6}
+expect: {recovery_steps: 4, landing_error_p50_m: 0.02}

@@ -12,3 +12,4 @@ terrain: {kind: blocks, height_variation: 0.025, block_size: 0.3, friction: 0.5,
           start_clearance: 0.5, seed: 3}
 robot: {planner: {kappa: [0.25, 0.16]}}
 fall: {min_base_height_m: 0.45, max_tilt_rad: 0.6}
+expect: {progress_m: 1.0, landing_error_p50_m: 0.02}

@@ -12,3 +12,4 @@ targets:
   - {t: 25.0, mode: velocity, velocity: [0.0, 0.0]}
 disturbances: []
 fall: {min_base_height_m: 0.5, max_tilt_rad: 0.6}
+expect: {velocity_error_m_s: 0.05, tracking_error_m: 0.3, tail_s: 2.0}

@@ -13,6 +13,13 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=False, frozen=True, validate_default=True)
 
 
+def check_positive(v: tuple[float, ...]) -> tuple[float, ...]:
+    """Validator for a tuple whose every entry must be > 0."""
+    if min(v) <= 0:
+        raise ValueError(f"every value must be > 0, got {v}")
+    return v
+
+
 def check_range(v: tuple[float, float]) -> tuple[float, float]:
     """Validator for a (low, high) pair: low < high."""
     lo, hi = v

@@ -113,15 +113,14 @@ class Swing(Strict):
 class Redecide(Strict):
     """Late TVR re-decisions (not in the paper, which decides once at mid-swing): between the
     mid-swing decision and `until_fraction` of the swing, eq. (26) is evaluated again every
-    tick and the swing re-planned when its footstep moves more than `threshold_m` from the
-    committed one, e.g. after a ball hits the body just past mid-swing."""
+    tick, and when its landing point has moved outward (away from the stance foot, in the
+    heading frame) by more than `lateral_m`, the swing is re-planned to land that much wider,
+    e.g. after a ball hits the body just past mid-swing (services.planner.state_machine)."""
 
     until_fraction: float = Field(
         gt=0.5, lt=1, description="last re-decision, as a fraction of the swing time"
     )
-    threshold_m: float = Field(
-        gt=0, description="re-plan when the footstep moved this far (x-y), m"
-    )
+    lateral_m: float = Field(gt=0, description="outward move that re-plans the swing, m")
 
 
 class Uncertainty(Strict):
@@ -200,4 +199,10 @@ class Planner(Strict):
         for t in self.t_prime:
             if not 0 < t < step:
                 raise ValueError(f"t_prime {t} must lie in (0, step period {step:.3f} s)")
+        if self.step_width > 0:  # the offset must exist (services.planner.tvr)
+            from services.planner.lip import lip_omega
+            from services.planner.tvr import step_width_offset
+
+            omega = lip_omega(self.gravity, self.height)
+            step_width_offset(omega, step, self.t_prime[1], self.kappa[1], self.step_width)
         return self

@@ -11,7 +11,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from services.config.base import Strict, Vec3, check_range
+from services.config.base import Strict, Vec3, check_positive, check_range
 
 Side = Literal["right", "left"]
 
@@ -42,12 +42,7 @@ class Box(Strict):
     half_size: Vec3
     pos: Vec3 = (0.0, 0.0, 0.0)
 
-    @field_validator("half_size")
-    @classmethod
-    def _positive(cls, v: Vec3) -> Vec3:
-        if min(v) <= 0:
-            raise ValueError(f"half sizes must be > 0, got {v}")
-        return v
+    _positive = field_validator("half_size")(check_positive)
 
 
 class Capsule(Strict):

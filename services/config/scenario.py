@@ -19,6 +19,8 @@ config. Times are robot (sim) seconds from the start of the run.
     robot: {planner: {kappa: [0.25, 0.16]}}   # optional: deep-merged over the robot config
     robot_name: draco           # optional: the robot the scenario is for (others are refused)
     fall: {min_base_height_m: 0.5, max_tilt_rad: 0.6}   # the summary's `fell` criterion
+    expect: {landing_error_p50_m: 0.01, recovery_steps: 4}  # optional bars, the summary's
+                                # `checks` (services.scenario_checks)
     support_release_s: 2.0      # optional: when the bring-up support lets go (default: at the
                                 # first mid-swing TVR decision, `first_decision_time`)
 """
@@ -122,6 +124,26 @@ class FallCriterion(Strict):
     max_tilt_rad: float = Field(gt=0, le=math.pi)
 
 
+class Expect(Strict):
+    """What a run must show besides not falling; scored from its log by
+    services.scenario_checks (the `up` summary's `checks`). Every bar is optional."""
+
+    landing_error_p50_m: float | None = Field(default=None, gt=0)
+    base_drift_m: float | None = Field(default=None, gt=0)
+    min_steps: int | None = Field(default=None, ge=1)
+    tracking_error_m: float | None = Field(
+        default=None, gt=0, description="per reference segment, p50 |CoM - x_des| over its tail"
+    )
+    velocity_error_m_s: float | None = Field(
+        default=None, gt=0, description="per segment, |mean CoM velocity over its tail - v_des|"
+    )
+    tail_s: float = Field(default=2.0, gt=0, description="a segment's steady-state tail, s")
+    recovery_steps: int | None = Field(
+        default=None, ge=1, description="per disturbance: back to the undisturbed gait within"
+    )
+    progress_m: float | None = Field(default=None, description="CoM x travel after release")
+
+
 class Scenario(Strict):
     name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
     description: str = ""
@@ -136,6 +158,7 @@ class Scenario(Strict):
     sensors: dict[str, Any] | None = None
     robot: dict[str, Any] | None = None
     fall: FallCriterion
+    expect: Expect | None = None
     support_release_s: float | None = Field(
         default=None,
         ge=0,

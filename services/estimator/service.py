@@ -56,30 +56,22 @@ REQUIRED = frozenset(STREAMS)  # MoCap too: re-published every tick with its fra
 _SIDE = {"right": msgs.Side.SIDE_RIGHT, "left": msgs.Side.SIDE_LEFT}
 
 
-def _vec(v: msgs.Vec3) -> np.ndarray:
-    return np.array((v.x, v.y, v.z))
-
-
-def _set(v: msgs.Vec3, a) -> None:
-    v.x, v.y, v.z = (float(x) for x in a)
-
-
 def base_estimate(b: BaseState, foot_positions: np.ndarray) -> msgs.BaseEstimate:
     """The message of one estimate (header stamped by the publisher); `foot_positions`:
     the contact points from leg kinematics at the estimated base pose, world, per side."""
     m = msgs.BaseEstimate(state_dim=6, mocap_leds_used=b.mocap_leds_used)
-    _set(m.position, b.base_point_position)
-    _set(m.velocity, b.base_point_velocity)
+    msgs.set_vec3(m.position, b.base_point_position)
+    msgs.set_vec3(m.velocity, b.base_point_velocity)
     m.covariance.extend(b.covariance.ravel().tolist())
     m.stance_foot = _SIDE.get(b.stance_foot, msgs.Side.SIDE_NONE)
     m.contacts.extend(b.contacts)
     o = m.orientation
     o.x, o.y, o.z, o.w = (float(x) for x in b.quat_xyzw)
-    _set(m.angular_velocity, b.angular_velocity_world)
-    _set(m.origin_position, b.position)
-    _set(m.origin_velocity, b.velocity)
+    msgs.set_vec3(m.angular_velocity, b.angular_velocity_world)
+    msgs.set_vec3(m.origin_position, b.position)
+    msgs.set_vec3(m.origin_velocity, b.velocity)
     for f in foot_positions:
-        _set(m.foot_positions.add(), f)
+        msgs.set_vec3(m.foot_positions.add(), f)
     return m
 
 
@@ -197,7 +189,7 @@ class EstimatorService(Service):
     # -- one tick -------------------------------------------------------------------------
     def _imu(self, m: msgs.Imu | None, t: float) -> None:
         if m is not None:
-            self._gyro, self._accel = _vec(m.gyro), _vec(m.accel)
+            self._gyro, self._accel = np.array(msgs.xyz(m.gyro)), np.array(msgs.xyz(m.accel))
             self._seen[IMU] = t
 
     def _contacts(self, m: msgs.ContactSwitches | None, t: float) -> None:

@@ -128,6 +128,24 @@ __all__ = [
     "by_full_name",
     "period_ns",
     "seconds",
+    "set_vec3",
     "tick_of",
     "to_ns",
+    "vec3",
+    "xyz",
 ]
+
+
+def set_vec3(dst: Vec3, xyz) -> None:
+    """Fill a Vec3 field in place from any 3-sequence (numpy or not)."""
+    dst.x, dst.y, dst.z = (float(c) for c in xyz)
+
+
+def vec3(xyz) -> Vec3:
+    """A new Vec3 from any 3-sequence."""
+    return Vec3(x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2]))
+
+
+def xyz(v: Vec3) -> tuple[float, float, float]:
+    """A Vec3 as a plain tuple (np.array(xyz(v)) for an array)."""
+    return (v.x, v.y, v.z)

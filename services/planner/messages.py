@@ -38,14 +38,6 @@ class PlanDecodeError(ValueError):
     """A Plan message that does not describe a valid plan (never acted on)."""
 
 
-def _set_vec(dst: msgs.Vec3, v) -> None:
-    dst.x, dst.y, dst.z = (float(x) for x in v)
-
-
-def _vec(v: msgs.Vec3) -> tuple[float, float, float]:
-    return (v.x, v.y, v.z)
-
-
 def _swing_display(sw: SwingTrajectory, out: msgs.SwingTrajectory) -> None:
     """Piecewise-linear samples of x, y, z over the planned swing (phase-relative breaks)."""
     p = sw.params
@@ -86,8 +78,8 @@ def plan_to_msg(plan: Plan, out: msgs.Plan | None = None) -> msgs.Plan:
     m.body_height_profile.t0_s, m.body_height_profile.t1_s = bh.t0, bh.t1
     if plan.swing is not None:
         p, s = plan.swing.params, m.swing
-        _set_vec(s.start, p.start)
-        _set_vec(s.target, p.target)
+        msgs.set_vec3(s.start, p.start)
+        msgs.set_vec3(s.target, p.target)
         s.apex_z, s.t0_s, s.duration_s = p.apex_z, p.t0, p.duration
         s.end_velocity_z, s.end_acceleration_z = p.end_velocity_z, p.end_acceleration_z
         s.descend_speed = p.descend_speed
@@ -100,7 +92,7 @@ def plan_to_msg(plan: Plan, out: msgs.Plan | None = None) -> msgs.Plan:
         m.replanned = s.replanned
     m.has_footstep = plan.footstep is not None
     if plan.footstep is not None:
-        _set_vec(m.footstep_target, plan.footstep)
+        msgs.set_vec3(m.footstep_target, plan.footstep)
     if plan.touchdown_blend is not None:
         tb = plan.touchdown_blend
         m.touchdown_blend.side = _SIDE_TO_MSG[tb.side]
@@ -108,8 +100,8 @@ def plan_to_msg(plan: Plan, out: msgs.Plan | None = None) -> msgs.Plan:
     m.has_reference = plan.reference is not None
     if plan.reference is not None:
         r = plan.reference
-        _set_vec(m.reference_position, (*r.position, 0.0))
-        _set_vec(m.com_target_velocity, (*r.velocity, 0.0))
+        msgs.set_vec3(m.reference_position, (*r.position, 0.0))
+        msgs.set_vec3(m.com_target_velocity, (*r.velocity, 0.0))
         m.reference_t0_s = r.t0
     return m
 
@@ -161,8 +153,8 @@ def plan_from_msg(m: msgs.Plan) -> Plan:
                 replans = ((s.replan_time_s, *s.replan_offset),)
             swing = SwingTrajectory(
                 SwingParams(
-                    start=_vec(s.start),
-                    target=_vec(s.target),
+                    start=msgs.xyz(s.start),
+                    target=msgs.xyz(s.target),
                     apex_z=s.apex_z,
                     t0=s.t0_s,
                     duration=s.duration_s,
@@ -185,7 +177,7 @@ def plan_from_msg(m: msgs.Plan) -> Plan:
             schedule=ContactSchedule(tuple(ramps)),
             body_height=BodyHeightProfile(bh.z0, bh.z1, bh.t0_s, bh.t1_s),
             swing=swing,
-            footstep=_vec(m.footstep_target) if m.has_footstep else None,
+            footstep=msgs.xyz(m.footstep_target) if m.has_footstep else None,
             touchdown_blend=blend,
             reference=reference_from_msg(m),
         )

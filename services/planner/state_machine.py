@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from services.planner.plan import BodyHeightProfile, Phase, Plan, TouchdownBlend
 from services.planner.schedule import ContactSchedule, FootWeights
 from services.planner.swing import SwingTrajectory
-from services.planner.tvr import Footstep, TVRPlanner, WalkingTarget
+from services.planner.tvr import Footstep, TVRPlanner, WalkingTarget, lateral_sign
 
 __all__ = ["ContactSchedule", "Phase", "Plan", "PlannerInput", "WalkingStateMachine"]
 
@@ -168,6 +168,21 @@ class WalkingStateMachine:
             self.target, inp.heading,
         )  # fmt: skip
 
+    def _redecided(self, step: Footstep, cur: Plan, heading: float) -> Footstep | None:
+        """planner.redecide: the committed footstep moved outward (away from the stance foot,
+        in the heading frame) by the lateral part of this late decision, if that part exceeds
+        the threshold; else None. Lateral and outward only: late in the swing the forward
+        prediction swings by +/- 8 cm from tick to tick in the undisturbed gait (the LIP
+        misses the swing leg's momentum), and a push toward the stance foot would ask the swing
+        foot to cross it, which the step limits refuse anyway."""
+        c, s = np.cos(heading), np.sin(heading)
+        lateral = np.array([-s, c])
+        committed = np.asarray(cur.footstep[:2])
+        moved = float(lateral @ (step.position - committed))
+        if lateral_sign(cur.swing_side) * moved <= self._redecide.lateral_m:
+            return None
+        return replace(step, position=committed + moved * lateral)
+
     def _replan_swing(self, inp: PlannerInput, step: Footstep | None = None) -> Plan:
         """TVR footstep and min-jerk re-plan of the swing trajectory (mid-swing, or a late
         re-decision with its `step`)."""
@@ -205,9 +220,8 @@ class WalkingStateMachine:
                     self.plan = cur = self._replan_swing(inp)
                 elif self._redecide is not None and cur.footstep is not None:
                     if t < cur.start_time + self._redecide.until_fraction * sw:
-                        step = self._footstep(inp)
-                        moved = np.hypot(*(step.position - np.asarray(cur.footstep[:2])))
-                        if moved > self._redecide.threshold_m:
+                        step = self._redecided(self._footstep(inp), cur, inp.heading)
+                        if step is not None:
                             self.plan = cur = self._replan_swing(inp, step)
                 i = SIDES.index(cur.swing_side)
                 frac = self.pc.swing.min_fraction_before_contact

@@ -75,6 +75,12 @@ def step_width_offset(
     a, b = lip_matrices(omega, duration)
     k = tvr_gain(omega, t_prime, kappa)
     m = np.eye(2) + a + b @ k
+    if abs(np.linalg.det(m)) < 1e-9:
+        # an eigenvalue of A + B K at -1: the period-2 (sway) mode is neutral, e.g. t' = T / 2
+        raise ValueError(
+            f"no step-width orbit: A + BK has an eigenvalue at -1 for T = {duration:.4f} s, "
+            f"t' = {t_prime} (the sway mode is neutral; move t' away from T / 2)"
+        )
     gain = 1.0 - float((k @ np.linalg.solve(m, b))[0, 0])
     return 0.5 * width / gain
 

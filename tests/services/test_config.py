@@ -121,3 +121,9 @@ def test_unknown_robot_name() -> None:
 def test_missing_file(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="no such file"):
         load_robot(tmp_path / "nope.yaml")
+
+
+def test_step_width_needs_a_sway_orbit():
+    """t'_y = T / 2 makes the sway mode neutral: no step-width offset exists (clear error)."""
+    with pytest.raises(ConfigError, match="no step-width orbit"):
+        load_robot("mercury", {"planner": {"t_prime": [0.3, 0.2]}})  # T = 0.40 s

@@ -292,7 +292,7 @@ def _kicked_run(redecide, kick_fraction=0.7, kick=(0.0, 0.25)):
 
 def test_redecide_replans_after_a_late_disturbance_only():
     """planner.redecide: eq. (26) again after mid-swing; a kick re-plans, the gait does not."""
-    rd = {"until_fraction": 0.85, "threshold_m": 0.05}
+    rd = {"until_fraction": 0.85, "lateral_m": 0.05}
     calm, _ = _kicked_run(rd, kick=(0.0, 0.0))
     plain, _ = _kicked_run(None, kick=(0.0, 0.0))
     assert [f.landing_time for f in calm.footsteps] == [f.landing_time for f in plain.footsteps]
@@ -304,7 +304,9 @@ def test_redecide_replans_after_a_late_disturbance_only():
     ]
     assert late, "the kick after mid-swing re-planned the swing"
     first = sm.footsteps[n_before - 1]
-    assert np.hypot(*(late[0].position - first.position)) > rd["threshold_m"]
+    # the kick is toward +y: a left swing re-plans wider (outward), keeping its x
+    assert late[0].position[1] - first.position[1] > rd["lateral_m"]
+    assert late[0].position[0] == first.position[0]
     one, (_, _, n1) = _kicked_run(None)
     assert all(f.landing_time != one.footsteps[n1 - 1].landing_time for f in one.footsteps[n1:])
     # too late in the swing: no re-decision

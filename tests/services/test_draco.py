@@ -1,0 +1,59 @@
+"""DRACO (configs/robots/draco.yaml) in the plain closed loop (services.closed_loop).
+
+Paper section 7.3, Fig. 13: DRACO steps in place unsupported with Mercury's WBLC and TVR,
+hip yaw held by a WBLC joint task, soft ankles (scenario draco-balance). A short run: the
+robot is released at the first TVR decision (~2.7 s) and must keep stepping.
+"""
+
+import numpy as np
+import pytest
+
+from services import closed_loop
+from services.config import load_robot
+from services.config.scenario import load_scenario
+from services.planner.tvr import closed_loop_eigenvalues
+
+SIM_S = 8.0
+
+
+@pytest.fixture(scope="module")
+def balance():
+    sc = load_scenario("draco-balance", SIM_S)
+    cfg = load_robot("draco", sc.robot_overrides())
+    return closed_loop.run(cfg, SIM_S, sc)
+
+
+def test_draco_balance_scenario_config():
+    sc = load_scenario("draco-balance", SIM_S)
+    cfg = load_robot("draco", sc.robot_overrides())
+    assert cfg.wbc.body_yaw is False
+    assert dict(cfg.wbc.held_joints) == {"right_hip_yaw": 0.0, "left_hip_yaw": 0.0}
+    # the paper's planner values (section 7.3)
+    assert tuple(cfg.planner.t_prime) == (0.21, 0.2)
+    assert tuple(cfg.planner.kappa) == (0.08, 0.13)
+    # ... with a step period at which both axes' TVR modes decay (eq. 27)
+    w = np.sqrt(cfg.planner.gravity / cfg.planner.height)
+    T = cfg.planner.step_time_s
+    for axis in (0, 1):
+        eig = closed_loop_eigenvalues(w, T, cfg.planner.t_prime[axis], cfg.planner.kappa[axis])
+        assert eig.max() < 0.95
+
+
+def test_draco_steps_in_place_without_falling(balance):
+    res = balance
+    assert not res.fell, res.fall_reason
+    assert res.sim_time_s == pytest.approx(SIM_S, abs=2e-3)
+    # released at ~2.7 s, a step every ~0.36 s: ~14 free steps in 8 s
+    assert res.steps >= 12
+    assert res.landing_error_m["p50"] < 0.10
+    assert res.heading_drift_max_rad < 0.3
+    assert res.base_drift_max_m < 0.4
+    assert res.qp_failures <= 3
+
+
+def test_draco_swings_end_on_the_contact_switch(balance):
+    """The switch sphere sits where the front capsule touches the floor (both segment ends);
+    at the capsule axis it never fired and no swing ended on contact."""
+    res = balance
+    early = [td for td in res.touchdowns if td.early]
+    assert early, "no swing ever ended on its contact switch"
