@@ -95,3 +95,16 @@ def test_mercury_deployment_is_accepted(mercury_can, mercury):
     assert [b.load for b in loads] == pytest.approx([0.5475] * 6)
     with pytest.raises(BusLoadError):  # a stricter limit refuses it
         check_bus_load(mercury_can, mercury.wbc.rate_hz, limit=0.5)
+
+
+def test_draco_shares_buses_two_joints_each_at_1khz():
+    """configs/protocol/draco_can.yaml: 10 boards, 2 per bus, 73 % at DRACO's 1 kHz."""
+    from bridge.config import can_config_for
+    from services.config import load_robot
+
+    cfg = load_robot("draco")
+    can = can_config_for(cfg)
+    assert sorted(b.joint for b in can.boards) == sorted(cfg.joint_names)
+    loads = check_bus_load(can, cfg.wbc.rate_hz)
+    assert len(loads) == 5
+    assert all(abs(b.load - 0.73) < 1e-9 for b in loads)
