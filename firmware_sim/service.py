@@ -51,8 +51,6 @@ log = logging.getLogger("wblc.plant")
 # Scenario impulses are a mass hitting the body and staying with it (restitution 0): the body
 # receives mass * speed along `direction` (firmware_sim.plant.ball_impulse).
 IMPULSE_RESTITUTION = 0.0
-DEAD_PEER_MISSES = 20  # consecutive lockstep misses that mean "the controller is gone"
-DEAD_PEER_WAIT_S = 0.002
 SETTLE_S = 5e-4  # multi-process: the rest of a tick's command burst is this close behind
 
 
@@ -216,22 +214,23 @@ class PlantService(Service):
         return False
 
     def _missed(self) -> None:
-        """A lockstep tick without a command. After DEAD_PEER_MISSES in a row the controller
-        is gone, not slow: wait only DEAD_PEER_WAIT_S per tick from then on, so the boards'
-        watchdog acts in sim time within seconds of wall time (the full bounded wait would
-        take hours over a long run); one commanded tick restores the full wait."""
+        """A lockstep tick without a command. After runtime.dead_peer_misses in a row the
+        controller is gone, not slow: wait only runtime.dead_peer_wait_s per tick from then on,
+        so the boards' watchdog acts in sim time within seconds of wall time (the full bounded
+        wait would take hours over a long run); one commanded tick restores the full wait."""
         self.misses += 1
         self.miss_streak += 1
-        if self.miss_streak == DEAD_PEER_MISSES:
+        rt = self.ctx.deployment.runtime
+        if self.miss_streak == rt.dead_peer_misses:
             log.warning(
                 "plant: %d ticks in a row without a command at t=%.4f s: controller presumed "
                 "dead, waiting %.0f ms per tick", self.miss_streak, self.plant.time,
-                1e3 * DEAD_PEER_WAIT_S,
+                1e3 * rt.dead_peer_wait_s,
             )  # fmt: skip
-            self.idle_timeout_s = DEAD_PEER_WAIT_S
+            self.idle_timeout_s = rt.dead_peer_wait_s
 
     def _commanded(self) -> None:
-        if self.miss_streak >= DEAD_PEER_MISSES:
+        if self.miss_streak >= self.ctx.deployment.runtime.dead_peer_misses:
             log.info("plant: commands again at t=%.4f s", self.plant.time)
             self.idle_timeout_s = self.wait_s
         self.miss_streak = 0

@@ -16,10 +16,13 @@ validation:
   # newest robot time the receiver has seen, is stale: 15 ticks at 1.5 kHz.
   max_age_s: 0.01
   check_sequence: true
+  max_joint_age_s: 0.01   # the wblc holds if a joint's last fresh reply is older (15 ticks)
 runtime:
   health_period_s: 0.5
   queue_depth: 64
   lockstep_wait_s: 0.5
+  dead_peer_misses: 20    # misses in a row: the controller is presumed dead ...
+  dead_peer_wait_s: 0.002 # ... and the plant waits only this per tick (watchdog in seconds)
   startup_timeout_s: 30.0
   stop_timeouts_s: [5.0, 3.0]
 recorder:

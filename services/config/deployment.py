@@ -37,6 +37,12 @@ class Validation(Strict):
         description="a periodic message older than this vs the receiver's robot clock is stale",
     )
     check_sequence: bool = True
+    max_joint_age_s: float = Field(
+        default=0.01,
+        gt=0,
+        description="the wblc holds a safe posture when a joint's last fresh board reply is "
+        "older than this (robot time)",
+    )
 
 
 class Runtime(Strict):
@@ -45,6 +51,17 @@ class Runtime(Strict):
     health_period_s: float = Field(gt=0, description="Health message and progress period")
     queue_depth: int = Field(ge=1, description="default bounded queue per subscription")
     lockstep_wait_s: float = Field(gt=0, description="bounded wait for one tick's command")
+    dead_peer_misses: int = Field(
+        default=20,
+        ge=1,
+        description="lockstep: this many misses in a row mean the controller is gone, not slow",
+    )
+    dead_peer_wait_s: float = Field(
+        default=0.002,
+        gt=0,
+        description="lockstep: the bounded wait once the controller is presumed dead (the "
+        "boards' watchdog then acts within seconds of wall time)",
+    )
     startup_timeout_s: float = Field(gt=0, description="launcher: every token must appear by then")
     stop_timeouts_s: tuple[float, float] = Field(
         description="launcher: SIGINT->SIGTERM and SIGTERM->SIGKILL grace periods"

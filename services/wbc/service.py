@@ -26,9 +26,6 @@ from services.planner.plan import Plan
 from services.runtime import Service, ServiceContext
 from services.walking import WalkingController
 
-# Joints whose last fresh reply is older than this are not trusted for control.
-MAX_JOINT_AGE_TICKS = 15
-
 
 def floating_base_state(
     est: msgs.BaseEstimate, js: msgs.JointState
@@ -60,6 +57,7 @@ class WblcService(Service):
         self.kd = np.array([a.kd for a in acts])
         self.lockstep = ctx.mode == "lockstep"
         self.idle_timeout_s = 0.5 * ctx.deployment.runtime.lockstep_wait_s
+        self.max_joint_age_s = ctx.deployment.validation.max_joint_age_s
         self.plan: Plan | None = None
         self._plans: dict[int, Plan] = {}
         self._states: dict[int, msgs.JointState] = {}
@@ -158,7 +156,7 @@ class WblcService(Service):
         timing: dict[str, float] = {}
         if self.plan is None:
             cmd, mode = self._hold(js, "no plan"), msgs.CommandMode.COMMAND_SAFE_HOLD
-        elif max(js.age_s, default=0.0) * self.cfg.wbc.rate_hz > MAX_JOINT_AGE_TICKS:
+        elif max(js.age_s, default=0.0) > self.max_joint_age_s:
             cmd, mode = self._hold(js, "stale joints"), msgs.CommandMode.COMMAND_SAFE_HOLD
         else:
             q, v = floating_base_state(est, js)

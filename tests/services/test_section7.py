@@ -119,7 +119,8 @@ def test_short_form_stands_and_meets_its_bar(name, tmp_path):
 @pytest.mark.xfail(
     strict=True,
     reason="known: on the stack (estimator in the loop) Mercury falls on the blocks at the "
-    "scenario's friction 0.5 (and 0.7) within ~6 s of walking; it walks them at friction 1.0, "
+    "scenario's friction 0.5 (and 0.7) ~3.5 s into walking (an early touchdown on a block, then "
+    "both feet leave the ground at the next liftoff); it walks them at friction 1.0, "
     "and on flat ground at 0.5; the truth-state closed loop walks the blocks at 0.5",
 )
 def test_terrain_short_form_at_the_slippery_friction(tmp_path):
