@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import os
 import signal
 import subprocess
@@ -33,6 +32,8 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from services import keys as K
 from services import msgs
@@ -333,85 +334,30 @@ def _robot_or_none(robot: str, overrides: dict | None = None):
     return None
 
 
-def _quat_tilt(q) -> float:
-    """Angle between the base z axis and world z, from a unit quaternion (x, y, z, w)."""
-    zz = 1.0 - 2.0 * (q.x * q.x + q.y * q.y)
-    return math.acos(max(-1.0, min(1.0, zz)))
+def summarize(d, fall) -> dict:
+    """Score a run from its log (issue 5 item 6), loaded once by services.review.load: `fell`
+    from ground truth (base height or tilt), landings paired as the review pairs them, ticks
+    from the plant's ground truth (one sample per tick, from tick 0)."""
+    from services.review import quat_matrices
+    from services.util.stats import pct
 
-
-def _pcts(xs: list[float]) -> dict:
-    if not xs:
-        return {"p50": None, "p99": None, "max": None}
-    s = sorted(xs)
-
-    def q(p: float) -> float:
-        return s[min(len(s) - 1, round(p * (len(s) - 1)))]
-
-    return {"p50": q(0.5), "p99": q(0.99), "max": s[-1]}
-
-
-def summarize_mcap(path: Path, fall, touchdown_force_n: float, sides=("right", "left")) -> dict:
-    """Score a run from its MCAP (ground truth, plans, timing, tick clock): issue 5 item 6."""
-    from services.mcap_io import read_messages
-
-    first = last = None
-    fell = False
-    ticks = 0
-    landing: list[float] = []
-    pending: dict[int, tuple[float, float]] = {}  # swing side index -> latest footstep target
-    in_contact = [True] * len(sides)
-    for rec in read_messages(path):
-        m = rec.message
-        if rec.schema == "wblc_hil.GroundTruth":
-            first = first or m
-            last = m
-            if (
-                m.base_position.z < fall.min_base_height_m
-                or _quat_tilt(m.base_orientation) > fall.max_tilt_rad
-            ):
-                fell = True
-            for i, f in enumerate(list(m.contact_forces)[: len(sides)]):
-                touching = f.z > touchdown_force_n
-                if touching and not in_contact[i] and i in pending:
-                    tx, ty = pending.pop(i)
-                    p = m.foot_positions[i]
-                    landing.append(math.hypot(p.x - tx, p.y - ty))
-                in_contact[i] = touching
-        elif rec.schema == "wblc_hil.Plan":
-            side = m.swing_side - 1  # SIDE_RIGHT = 1 -> index 0
-            if (
-                m.phase == msgs.Phase.PHASE_SWING
-                and 0 <= side < len(sides)
-                and m.HasField("footstep_target")
-            ):
-                pending[side] = (m.footstep_target.x, m.footstep_target.y)
-        elif rec.schema == "wblc_hil.TickClock":
-            ticks = max(ticks, m.tick)
-    out: dict = {
-        "fell": fell,
-        "sim_time_s": msgs.seconds(last.header.stamp_ns) if last else 0.0,
-        "steps": len(landing),
-        "landing_error_m": {k: v for k, v in _pcts(landing).items() if k != "p99"},
-        "base_drift_m": (
-            math.hypot(
-                last.base_position.x - first.base_position.x,
-                last.base_position.y - first.base_position.y,
-            )
-            if first and last
-            else None
-        ),
-        "loop": {"ticks": ticks, "misses": None, "latency_us": _pcts([])},  # from the plant
+    t = d.truth.times()
+    out: dict = {"fell": False, "sim_time_s": 0.0, "steps": 0, "base_drift_m": None}
+    lands = d.by_truth.landings
+    out["steps"] = len(lands)
+    out["landing_error_m"] = {
+        k: v for k, v in pct([ld.error for ld in lands]).items() if k != "p99"
     }
+    out["loop"] = {"ticks": max(len(t) - 1, 0), "misses": None, "latency_us": pct([])}
+    if len(t):
+        base = d.truth.col("base")
+        tilt = np.arccos(np.clip(quat_matrices(d.truth.col("quat"))[:, 2, 2], -1.0, 1.0))
+        out["fell"] = bool(
+            (base[:, 2] < fall.min_base_height_m).any() or (tilt > fall.max_tilt_rad).any()
+        )
+        out["sim_time_s"] = float(t[-1])
+        out["base_drift_m"] = float(np.hypot(*(base[-1, :2] - base[0, :2])))
     return out
-
-
-def scenario_checks(log: Path, sc, cfg) -> dict:
-    """The scenario's `expect:` bars scored from the log (services.scenario_checks)."""
-    from services.review import load
-    from services.scenario_checks import as_json, evaluate
-
-    d = load(log, cfg.body.leg.foot.switch_threshold_n, n_sides=len(cfg.sides))
-    return as_json(evaluate(sc, d, sc.support_release_time(cfg)))
 
 
 def loop_of(plant: msgs.Health | None) -> dict:
@@ -447,13 +393,15 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
 
         sc = load_scenario(args.scenario, args.duration)
         cfg = _robot_or_none(args.robot, sc.robot_overrides())
+        from services.review import load
+        from services.scenario_checks import as_json, evaluate
+
         thr = cfg.body.leg.foot.switch_threshold_n if cfg else 0.0
-        summary.update(
-            summarize_mcap(log, sc.fall, thr, tuple(cfg.sides) if cfg else ("right", "left"))
-        )
+        d = load(log, thr, n_sides=len(cfg.sides) if cfg else 2)
+        summary.update(summarize(d, sc.fall))
         summary["loop"].update(loop_of(result["health"].get("plant")))
         if sc.expect is not None and cfg is not None:
-            summary["checks"] = scenario_checks(log, sc, cfg)
+            summary["checks"] = as_json(evaluate(sc, d, sc.support_release_time(cfg)))
             summary["checks_ok"] = not summary["fell"] and all(
                 c["ok"] for c in summary["checks"].values()
             )

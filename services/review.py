@@ -43,7 +43,9 @@ from numpy.typing import NDArray
 from services import msgs
 from services.mcap_io import McapScan, NotMcapError, ScanStatus
 from services.planner.lip import lip_matrices, lip_omega, lip_state
+from services.planner.messages import PlanDecodeError, reference_from_msg
 from services.planner.tvr import WalkingTarget, step_width_offset, tvr_gain
+from services.util.stats import pct
 
 SWING = 5  # wblc_hil.Phase.PHASE_SWING
 ZOOM_S = 1.6  # close-up window: four steps
@@ -120,10 +122,9 @@ class Landing:
 
 
 class LandingTracker:
-    """Touchdowns and landing errors, paired exactly as the launcher's run summary does
-    (services.launcher_up.summarize_mcap): a touchdown is a contact rising edge (every foot
-    starts in contact) and is paired with the latest footstep target of a swing plan of its
-    side, which it consumes."""
+    """Touchdowns and landing errors (also the `up` summary's, services.launcher_up.summarize):
+    a touchdown is a contact rising edge (every foot starts in contact) and is paired with the
+    latest footstep target of a swing plan of its side, which it consumes."""
 
     def __init__(self, n_sides: int = 2) -> None:
         self.n = n_sides
@@ -193,11 +194,12 @@ class RunData:
 
 
 def _reference_of(m) -> WalkingTarget | None:
-    """The x_des(t) a Plan carries (wblc.proto Plan.reference_*; absent in older logs)."""
-    if not getattr(m, "has_reference", False):
+    """The x_des(t) a Plan carries; None in logs from before the field, or if not finite (the
+    wblc would have refused that plan)."""
+    try:
+        return reference_from_msg(m)
+    except PlanDecodeError:
         return None
-    p, v = m.reference_position, m.com_target_velocity
-    return WalkingTarget((p.x, p.y), (v.x, v.y), t0=m.reference_t0_s)
 
 
 def load(path: str | Path, threshold_n: float = 0.0, progress=None, n_sides: int = 2) -> RunData:
@@ -271,20 +273,6 @@ def load(path: str | Path, threshold_n: float = 0.0, progress=None, n_sides: int
 
 # ---- math ---------------------------------------------------------------------------------
 ArrayLikeF = Any  # anything np.asarray takes
-
-
-def pct(x: ArrayLikeF) -> dict[str, float | None]:
-    """p50 / p99 / max of a sample (None for an empty one). Nearest-rank percentiles (a value
-    of the sample), as the launcher's run summary computes them, so the two agree."""
-    a = np.asarray(x, dtype=float).ravel()
-    a = a[np.isfinite(a)]
-    if not a.size:
-        return {"p50": None, "p99": None, "max": None}
-    return {
-        "p50": float(np.percentile(a, 50, method="nearest")),
-        "p99": float(np.percentile(a, 99, method="nearest")),
-        "max": float(a.max()),
-    }
 
 
 def _rms(x: NDArray) -> float | None:

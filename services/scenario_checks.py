@@ -29,6 +29,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from services.config.scenario import Impulse
+from services.review import reference_segments, tracking_errors
+from services.util.stats import pct
+
 ENVELOPE_WINDOW_S = 2.0  # the undisturbed gait: steps in this window before a disturbance
 ENVELOPE_MARGIN = 1.25  # a recovered step's peak speed is within this factor of the envelope
 ENVELOPE_SLACK_M_S = 0.03  # plus this, so a very calm gait does not fail on noise
@@ -83,9 +87,6 @@ def recovery_steps(
 
 def evaluate(scenario, d, release_time: float) -> dict[str, Check]:
     """Score `scenario.expect` on a loaded log `d` (services.review.RunData)."""
-    from services.config.scenario import Impulse
-    from services.review import reference_segments, tracking_errors
-
     ex = scenario.expect
     if ex is None:
         return {}
@@ -99,7 +100,7 @@ def evaluate(scenario, d, release_time: float) -> dict[str, Check]:
     lands = [ld for ld in d.by_truth.landings if ld.t >= release_time]
     errs = [ld.error for ld in lands]
     if ex.landing_error_p50_m is not None:
-        v = float(np.percentile(errs, 50, method="nearest")) if errs else None
+        v = pct(errs)["p50"]
         out["landing_error_p50_m"] = Check(
             v, ex.landing_error_p50_m, v is not None and v < ex.landing_error_p50_m
         )

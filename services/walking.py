@@ -68,8 +68,6 @@ class WalkingController:
             joint_tasks=list(cfg.wbc.held_joints) or None,
         )
         self._held = dict(cfg.wbc.held_joints)
-        # the body task's rows: (z, R_x, R_y[, R_z]); the plan moves the height only
-        self._body_rows = 4 if cfg.wbc.body_yaw else 3
         self.robot = self.wblc.robot
         n = self.robot.n_joints
         self._side_joints = {
@@ -79,6 +77,12 @@ class WalkingController:
         self._last_q_des = np.zeros(n)
         self._frozen: tuple[int, np.ndarray] | None = None  # (plan seq, swing leg q_des)
         self.last: WblcOutput | None = None
+
+    def _body_rate(self, dz: float) -> np.ndarray:
+        """A body-task rate with the height row set: the plan moves the height only."""
+        r = np.zeros(self.wblc.body_task.dim)
+        r[0] = dz
+        return r
 
     def step(self, t: float, q: np.ndarray, v: np.ndarray, plan: Plan) -> JointCommand:
         """One tick. `q`, `v` in the control model's convention (services.robot.model)."""
@@ -95,8 +99,8 @@ class WalkingController:
             height=float(np.mean(feet_z)) + h,
             roll=0.0,
             pitch=self.cfg.wbc.body_pitch,
-            velocity=np.r_[hd, np.zeros(self._body_rows - 1)],
-            acceleration=np.r_[hdd, np.zeros(self._body_rows - 1)],
+            velocity=self._body_rate(hd),
+            acceleration=self._body_rate(hdd),
         )
         swing = None
         if plan.phase in SWING_PHASES and plan.swing is not None:

@@ -107,8 +107,9 @@ def plan_to_msg(plan: Plan, out: msgs.Plan | None = None) -> msgs.Plan:
 
 
 def reference_from_msg(m: msgs.Plan) -> WalkingTarget | None:
-    """x_des(t) of eq. (26) carried by a Plan message (None if it carries none)."""
-    if not m.has_reference:
+    """x_des(t) of eq. (26) carried by a Plan message (None if it carries none, also in a log
+    decoded by a schema from before the field)."""
+    if not getattr(m, "has_reference", False):
         return None
     p, v = m.reference_position, m.com_target_velocity
     if not np.all(np.isfinite([p.x, p.y, v.x, v.y, m.reference_t0_s])):

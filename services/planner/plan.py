@@ -115,7 +115,7 @@ class Plan:
             "touchdown_blend": None
             if self.touchdown_blend is None
             else self.touchdown_blend.to_dict(),
-            "reference": None if self.reference is None else reference_to_dict(self.reference),
+            "reference": None if self.reference is None else self.reference.to_dict(),
         }
 
     @classmethod
@@ -142,20 +142,7 @@ class Plan:
             touchdown_blend=None
             if d.get("touchdown_blend") is None
             else TouchdownBlend.from_dict(d["touchdown_blend"]),
-            reference=None if d.get("reference") is None else reference_from_dict(d["reference"]),
+            reference=None
+            if d.get("reference") is None
+            else WalkingTarget.from_dict(d["reference"]),
         )
-
-
-def reference_to_dict(r: WalkingTarget) -> dict[str, Any]:
-    """A walking reference x_des(t) = position + velocity (t - t0) as plain numbers."""
-    return {"position": list(r.position), "velocity": list(r.velocity), "t0": r.t0}
-
-
-def reference_from_dict(d: dict[str, Any]) -> WalkingTarget:
-    """Inverse of reference_to_dict; refuses anything but 2 + 2 + 1 finite numbers."""
-    pos = tuple(float(v) for v in d["position"])
-    vel = tuple(float(v) for v in d["velocity"])
-    t0 = float(d["t0"])
-    if len(pos) != 2 or len(vel) != 2 or not np.all(np.isfinite([*pos, *vel, t0])):
-        raise ValueError(f"plan reference needs 2 + 2 + 1 finite numbers, got {d}")
-    return WalkingTarget(pos, vel, t0)

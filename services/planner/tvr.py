@@ -37,6 +37,7 @@ stance foot, a left swing min..max to the left (+y). The minimum keeps the legs 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -147,6 +148,19 @@ class WalkingTarget:
 
     def at(self, t: float) -> NDArray:
         return np.asarray(self.position, float) + np.asarray(self.velocity, float) * (t - self.t0)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"position": list(self.position), "velocity": list(self.velocity), "t0": self.t0}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> WalkingTarget:
+        """Inverse of to_dict; refuses anything but 2 + 2 + 1 finite numbers."""
+        pos = tuple(float(v) for v in d["position"])
+        vel = tuple(float(v) for v in d["velocity"])
+        t0 = float(d["t0"])
+        if len(pos) != 2 or len(vel) != 2 or not np.all(np.isfinite([*pos, *vel, t0])):
+            raise ValueError(f"a walking target needs 2 + 2 + 1 finite numbers, got {d}")
+        return cls(pos, vel, t0)
 
 
 @dataclass(frozen=True)

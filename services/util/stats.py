@@ -24,6 +24,20 @@ def percentiles_us(samples_s) -> dict[str, float]:
     }
 
 
+def pct(x) -> dict[str, float | None]:
+    """p50 / p99 / max of a sample, None for an empty one. Nearest-rank percentiles (each is a
+    value of the sample), NaN and inf dropped: the run summary and the review use these."""
+    a = np.asarray(x, dtype=float).ravel()
+    a = a[np.isfinite(a)]
+    if not a.size:
+        return {"p50": None, "p99": None, "max": None}
+    return {
+        "p50": float(np.percentile(a, 50, method="nearest")),
+        "p99": float(np.percentile(a, 99, method="nearest")),
+        "max": float(a.max()),
+    }
+
+
 def format_us(name: str, s: dict[str, float]) -> str:
     return f"{name:<40s} p50 {s['p50']:9.1f} us   p99 {s['p99']:9.1f} us   max {s['max']:9.1f} us"
 

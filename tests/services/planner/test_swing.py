@@ -43,22 +43,32 @@ def _fd_check(tr, ts, h=1e-6):
         np.testing.assert_allclose((vp - vm) / (2 * h), a, atol=1e-4)
 
 
+def _assert_replan_c2(before, after, t_r: float) -> None:
+    """`after` equals `before` at the re-plan instant t_r and is C2 there (the left/right
+    jumps of position, velocity and acceleration shrink with eps; only jerk jumps)."""
+    for x, y in zip(before.sample(t_r), after.sample(t_r), strict=True):
+        np.testing.assert_allclose(x, y, atol=1e-12)
+    for k in range(3):
+        jumps = [
+            np.abs(after.sample(t_r + e)[k] - after.sample(t_r - e)[k]).max() for e in (1e-5, 1e-7)
+        ]
+        assert jumps[1] < 0.02 * jumps[0] + 1e-12
+
+
+def _assert_lands_at(traj, landing) -> None:
+    p, v, _ = traj.sample(1.0 + DUR - 1e-12)
+    np.testing.assert_allclose(p[:2], landing, atol=1e-9)
+    np.testing.assert_allclose(v, [0, 0, SW.end_velocity_z], atol=1e-6)
+    np.testing.assert_allclose(traj.landing_point[:2], landing)
+
+
 def test_replan_continuous_and_lands_on_target():
     tr, _, _ = make()
     t_r = 1.0 + 0.5 * DUR + 0.002  # the tick just after mid-swing
     landing = np.array([0.15, -0.25])
     rp = tr.replanned(t_r, landing)
-    before, after = tr.sample(t_r), rp.sample(t_r)
-    for x, y in zip(before, after, strict=True):
-        np.testing.assert_allclose(x, y, atol=1e-12)  # identical at the re-plan instant
-    # left/right limits: the jump in pos, vel, acc shrinks with eps (continuity; jerk jumps)
-    for k in range(3):
-        jumps = [np.abs(rp.sample(t_r + e)[k] - rp.sample(t_r - e)[k]).max() for e in (1e-5, 1e-7)]
-        assert jumps[1] < 0.02 * jumps[0] + 1e-12
-    p, v, _ = rp.sample(1.0 + DUR - 1e-12)
-    np.testing.assert_allclose(p[:2], landing, atol=1e-9)
-    np.testing.assert_allclose(v, [0, 0, SW.end_velocity_z], atol=1e-6)
-    np.testing.assert_allclose(rp.landing_point[:2], landing)
+    _assert_replan_c2(tr, rp, t_r)
+    _assert_lands_at(rp, landing)
     _fd_check(rp, np.linspace(1.0 + 0.01, 1.0 + DUR - 0.01, 23))
     with pytest.raises(ValueError, match="re-plan time"):
         rp.replanned(t_r - 0.01, landing)  # before the previous re-plan
@@ -69,17 +79,11 @@ def test_late_replans_add_up_continuously():
     tr, _, _ = make()
     first, second = np.array([0.15, -0.25]), np.array([0.05, -0.40])
     t1, t2 = 1.0 + 0.5 * DUR, 1.0 + 0.75 * DUR
-    rp = tr.replanned(t1, first).replanned(t2, second)
+    once = tr.replanned(t1, first)
+    rp = once.replanned(t2, second)
     assert rp.params.replan_time == t1 and len(rp.params.replans) == 2
-    for x, y in zip(tr.replanned(t1, first).sample(t2), rp.sample(t2), strict=True):
-        np.testing.assert_allclose(x, y, atol=1e-12)  # nothing changes before the re-plan
-    for k in range(3):
-        jumps = [np.abs(rp.sample(t2 + e)[k] - rp.sample(t2 - e)[k]).max() for e in (1e-5, 1e-7)]
-        assert jumps[1] < 0.02 * jumps[0] + 1e-12
-    p, v, _ = rp.sample(1.0 + DUR - 1e-12)
-    np.testing.assert_allclose(p[:2], second, atol=1e-9)
-    np.testing.assert_allclose(v, [0, 0, SW.end_velocity_z], atol=1e-6)
-    np.testing.assert_allclose(rp.landing_point[:2], second)
+    _assert_replan_c2(once, rp, t2)
+    _assert_lands_at(rp, second)
     _fd_check(rp, np.linspace(t2 - 0.05, 1.0 + DUR - 0.01, 17))
     back = SwingTrajectory.from_dict(json.loads(json.dumps(rp.to_dict())))
     for t in np.linspace(0.9, 1.5, 37):
