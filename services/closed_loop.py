@@ -50,6 +50,7 @@ from services.config.scenario import (
     first_decision_time,
     load_scenario,
 )
+from services.estimator.contact import LegForceEstimator
 from services.planner.plan import Phase
 from services.planner.service import walking_target
 from services.planner.state_machine import PlannerInput, WalkingStateMachine
@@ -174,6 +175,10 @@ class ClosedLoop:
         self.switches = ContactSwitches(
             foot.switch_threshold_n, cfg.sensors.contact_switch.debounce_s
         )
+        # The estimator's force test behind the switches (estimator.contact.force_threshold_n),
+        # here on the true orientation and the plant's spring torques.
+        self.force_threshold = cfg.estimator.contact.force_threshold_n
+        self.leg_forces = LegForceEstimator(self.robot) if self.force_threshold else None
         self._base_point = np.asarray(cfg.body.base.base_point, dtype=float)
         self._pending = [] if scenario is None else sorted(scenario.disturbances, key=lambda d: d.t)
         self._start_plant()
@@ -242,6 +247,11 @@ class ClosedLoop:
         g = p.ground_truth()
         t = g.t
         contact = self.switches.sample(t, p.data.sensordata[self._touch])
+        if self.leg_forces is not None:
+            fz = self.leg_forces.forces(
+                quat_xyzw_to_matrix(g.base_quat), g.q_joint, p.spring_torque()
+            )[:, 2]
+            contact = np.asarray(contact, dtype=bool) | (fz > self.force_threshold)
         com, com_vel = self.planner_state(g)
         self._apply_scenario(t, com)
         c0 = time.perf_counter()

@@ -10,7 +10,9 @@ robot's log of the same stack, is scored the same way:
 - `tracking_error_m`: per walking-reference segment, the p50 distance of the CoM from x_des(t)
   over the segment's last `tail_s` (paper Fig. 9b);
 - `velocity_error_m_s`: per velocity segment, |mean CoM velocity over that tail - v_des|
-  ("the robot follows" the moving reference frame, Fig. 9);
+  ("the robot follows" the moving reference frame, Fig. 9). The mean is over whole strides
+  (`stride_velocity`): the CoM sways +/-7 cm laterally every step, which an end-point
+  difference over an arbitrary window would read as up to 0.07 m/s of velocity;
 - `recovery_steps`: per disturbance, the steps (touchdown to touchdown) after it ends until the
   peak CoM speed of a step is back within the undisturbed gait's envelope (the steps before
   the first disturbance) for two steps in a row (paper Fig. 10-11: "recovers within a few
@@ -85,6 +87,23 @@ def recovery_steps(
     return None
 
 
+def stride_velocity(
+    t: NDArray, xy: NDArray, touchdowns: list[tuple[float, int]], t0: float, t1: float
+) -> float | None:
+    """Mean horizontal CoM velocity over whole strides in [t0, t1]: between the first and the
+    last touchdown of one foot in the window (the same gait phase, so the sway cancels), the
+    foot whose strides span longer; None without two touchdowns of one foot in it."""
+    best = None
+    for side in {s for _, s in touchdowns}:
+        ts = [tt for tt, s in touchdowns if s == side and t0 <= tt <= t1]
+        if len(ts) >= 2 and (best is None or ts[-1] - ts[0] > best[1] - best[0]):
+            best = (ts[0], ts[-1])
+    if best is None:
+        return None
+    a, b = (min(int(np.searchsorted(t, x)), len(t) - 1) for x in best)
+    return (xy[b] - xy[a]) / (t[b] - t[a])
+
+
 def evaluate(scenario, d, release_time: float) -> dict[str, Check]:
     """Score `scenario.expect` on a loaded log `d` (services.review.RunData)."""
     ex = scenario.expect
@@ -115,6 +134,7 @@ def evaluate(scenario, d, release_time: float) -> dict[str, Check]:
         out["progress_m"] = Check(v, ex.progress_m, v >= ex.progress_m)
     if ex.tracking_error_m is not None or ex.velocity_error_m_s is not None:
         segs = reference_segments(d.plans)
+        tds = [(ld.t, ld.side) for ld in d.by_truth.landings]  # one per swing, no bounces
         tr = tracking_errors(t, com[:, :2], segs, float(t[-1]), ex.tail_s)
         worst_pos, worst_vel, rows = None, None, []
         for s, row in zip(segs, tr["segments"], strict=True):
@@ -122,8 +142,9 @@ def evaluate(scenario, d, release_time: float) -> dict[str, Check]:
             e = row["tail_error_m"]["p50"]
             v_err = None
             if tail.sum() > 1 and row["tail_s"] > 0:
-                v_mean = (com[tail][-1, :2] - com[tail][0, :2]) / (t[tail][-1] - t[tail][0])
-                v_err = float(np.hypot(*(v_mean - np.asarray(s.velocity))))
+                v_mean = stride_velocity(t, com[:, :2], tds, row["t1"] - row["tail_s"], row["t1"])
+                if v_mean is not None:
+                    v_err = float(np.hypot(*(v_mean - np.asarray(s.velocity))))
             rows.append({"t0": s.t0, "t1": row["t1"], "velocity": list(s.velocity),
                          "tail_error_p50_m": e, "velocity_error_m_s": v_err})  # fmt: skip
             if row["t1"] <= release_time:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from services.config.base import Strict
 
@@ -67,6 +67,21 @@ class ContactDetection(Strict):
         default=0.05, ge=0, description="ignore ankle rate this long after a swing starts"
     )
     ankle_debounce_s: float = Field(default=0.0, ge=0)
+    force_threshold_n: float | None = Field(
+        default=None,
+        gt=0,
+        description="method 'switch': a foot whose leg torques imply a normal force above this "
+        "is in contact too, switch open or not (services.estimator.contact); None: switches only",
+    )
+
+    @model_validator(mode="after")
+    def _force_with_switches(self) -> ContactDetection:
+        if self.force_threshold_n is not None and self.method != "switch":
+            raise ValueError(
+                "force_threshold_n backs up the contact switches: it needs method 'switch', "
+                f"got {self.method!r}"
+            )
+        return self
 
 
 class StreamBounds(Strict):

@@ -1,15 +1,22 @@
 """Contact detection (paper 6.1: Mercury's limit switches on the passive ankles end a swing
 early; DRACO on hardware detects touchdown from the ankle joint velocity).
 
+Mercury's switch sits at the front of its line foot, so a foot that lands heel-first on the edge
+of a step carries the robot's weight with the switch open. `LegForceEstimator` gives the normal
+force the leg's series-elastic torques imply, and a force above a threshold also counts as
+contact (estimator.contact.force_threshold_n).
+
 Contacts are reported per side in `cfg.sides` order.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 
 from services.config import RobotConfig
 from services.config.estimator import Estimator
+from services.robot.model import RobotModel
 
 
 class ContactDetector:
@@ -31,8 +38,10 @@ class ContactDetector:
             len(cfg.sides), cfg.sensors.contact_switch.debounce_s, params.contact.release_debounce_s
         )
 
-    def update(self, t: float, closed) -> np.ndarray:
-        """Feed the raw switch readings at time t; returns the debounced contact states."""
+    def update(self, t: float, closed, loaded: np.ndarray | None = None) -> np.ndarray:
+        """Feed the raw switch readings at time t (and, optionally, per side whether the leg
+        carries load, LegForceEstimator: closed or loaded counts as closed); returns the
+        debounced contact states."""
         raw = np.asarray(closed)
         if raw.shape != (self.n,):
             raise ValueError(f"switches: expected shape ({self.n},), got {raw.shape}")
@@ -41,6 +50,8 @@ class ContactDetector:
                 self.rejected += 1  # not a switch reading: keep the last states
                 return self.state.copy()
             raw = raw.astype(bool)
+        if loaded is not None:
+            raw = raw | np.asarray(loaded, dtype=bool)
         for i in range(self.n):
             if raw[i] == self.state[i]:
                 self._since[i] = np.nan
@@ -101,3 +112,56 @@ class AnkleVelocityContactDetector:
             if t - self._above[i] >= self.debounce_s:
                 self.state[i] = True
         return self.state.copy()
+
+
+class LegForceEstimator:
+    """Contact force at each foot from the leg's measured joint torques, quasi-static.
+
+    The leg's rows of M v' + h = S^T tau + J_c^T F (tau: the SEA spring torques, link side)
+    without the inertial terms give J_leg^T F = g_leg - tau_leg, with g the generalized gravity
+    at the estimated base orientation. Solved in the least-squares sense per leg (Mercury's
+    3-joint legs: exactly). The swing leg's own dynamics leave tens of N of error (Mercury:
+    p99 ~35 N in swing against hundreds of N of stance load), so this is a contact test, not a
+    force sensor.
+    """
+
+    def __init__(self, robot: RobotModel):
+        self.model = robot.model
+        self.data = self.model.createData()  # own data: never clobbers the controller's
+        self.frames = list(robot.contact_frames)
+        self._q = pin.neutral(self.model)
+        self._qi = robot.q_index
+        names = robot.joint_names
+        self.legs = [
+            np.array([i for i, n in enumerate(names) if n.startswith(f"{s}_")])
+            for s in robot.cfg.sides
+        ]
+        self._vi = [robot.v_index[leg] for leg in self.legs]
+
+    def forces(
+        self, rotation: np.ndarray, joint_position: np.ndarray, joint_torque: np.ndarray
+    ) -> np.ndarray:
+        """(n_sides, 3) force of the ground on each foot, world-aligned; a leg with a
+        non-finite joint reading gets NaN."""
+        qj = np.asarray(joint_position, dtype=float)
+        tau = np.asarray(joint_torque, dtype=float)
+        n = len(self._qi)
+        if qj.shape != (n,) or tau.shape != (n,):
+            raise ValueError(
+                f"expected {n} joint positions and torques, got {qj.shape}, {tau.shape}"
+            )
+        out = np.full((len(self.frames), 3), np.nan)
+        if not np.all(np.isfinite(rotation)):
+            return out
+        self._q[3:7] = pin.Quaternion(np.asarray(rotation, dtype=float)).coeffs()
+        self._q[self._qi] = np.where(np.isfinite(qj), qj, 0.0)
+        m, d = self.model, self.data
+        g = pin.computeGeneralizedGravity(m, d, self._q)
+        pin.computeJointJacobians(m, d, self._q)
+        pin.updateFramePlacements(m, d)
+        for s, (leg, vi) in enumerate(zip(self.legs, self._vi, strict=True)):
+            if not (np.all(np.isfinite(qj[leg])) and np.all(np.isfinite(tau[leg]))):
+                continue
+            J = pin.getFrameJacobian(m, d, self.frames[s], pin.LOCAL_WORLD_ALIGNED)[:3, vi]
+            out[s] = np.linalg.lstsq(J.T, g[vi] - tau[leg], rcond=None)[0]
+        return out

@@ -17,7 +17,11 @@ import numpy as np
 from services.config import RobotConfig
 from services.config.estimator import Estimator
 from services.estimator.base import BaseEstimator, BaseState, MocapFrame
-from services.estimator.contact import AnkleVelocityContactDetector, ContactDetector
+from services.estimator.contact import (
+    AnkleVelocityContactDetector,
+    ContactDetector,
+    LegForceEstimator,
+)
 from services.estimator.joints import (
     LegKinematics,
     build_configuration,
@@ -62,6 +66,9 @@ class StateEstimator:
             )
         else:
             self.contact = AnkleVelocityContactDetector.from_config(cfg, params)
+        self.force_threshold = params.contact.force_threshold_n
+        self.leg_forces = LegForceEstimator(self.robot) if self.force_threshold else None
+        self._rotation = np.eye(3)  # for the leg forces: the last estimate's (upright at start)
         n = len(cfg.joint_names)
         # side_of[s, j]: joint j belongs to the leg of side s (joint names are "<side>_...")
         self.side_of = np.array(
@@ -102,6 +109,19 @@ class StateEstimator:
         self._vj[ok_v] = vj[ok_v]
         return usable
 
+    def _loaded(self, joint_torque, usable: np.ndarray) -> np.ndarray:
+        """Per side: the leg's torques imply a normal force above the threshold. A leg with a
+        stale or non-finite joint reading says nothing (counted `joint_torque_nan`)."""
+        tau = np.asarray(joint_torque, dtype=float)
+        if tau.shape != self._qj.shape:
+            raise ValueError(f"joint_torque: expected shape {self._qj.shape}, got {tau.shape}")
+        ok = usable & np.isfinite(tau)
+        if not ok.all():
+            self._rejected["joint_torque_nan"] += int((~np.isfinite(tau)).sum())
+        tau = np.where(ok, tau, np.nan)
+        fz = self.leg_forces.forces(self._rotation, self._qj, tau)[:, 2]
+        return np.nan_to_num(fz, nan=-np.inf) > self.force_threshold
+
     def step(
         self,
         t: float,
@@ -112,18 +132,26 @@ class StateEstimator:
         contact_input: np.ndarray,
         mocap: MocapFrame | None = None,
         joint_fresh: np.ndarray | None = None,
+        joint_torque: np.ndarray | None = None,
     ) -> Estimate | None:
         """`contact_input`: switch readings (method 'switch') or ankle rates ('ankle_velocity');
-        `joint_fresh`: per joint, read this tick (None: all fresh). Returns None until the base
-        filter has started (first MoCap frame with 3 LEDs) and every joint has read once."""
+        `joint_fresh`: per joint, read this tick (None: all fresh); `joint_torque`: the SEA
+        spring torques, for the force test that backs up the switches (None: switches only).
+        Returns None until the base filter has started (first MoCap frame with 3 LEDs) and
+        every joint has read once."""
         usable = self._joints(joint_position, motor_velocity, joint_fresh)
-        contacts = self.contact.update(t, contact_input)
+        if self.leg_forces is not None and joint_torque is not None:
+            loaded = self._loaded(joint_torque, usable)
+            contacts = self.contact.update(t, contact_input, loaded=loaded)
+        else:
+            contacts = self.contact.update(t, contact_input)
         feet = self.kinematics.foot_in_base(self._qj)  # NaN while a joint never read
         kin_feet = feet.copy()  # last usable joints: the planner's foot positions
         feet[(self.side_of & ~usable).any(axis=1)] = np.nan  # no new measurement from that leg
         base = self.base.update(t, gyro, accel, contacts, feet, mocap)
         if base is None or not np.isfinite(self._qj).all():
             return None
+        self._rotation = base.rotation
         q, v = build_configuration(base, self._qj.copy(), self._vj.copy())
         feet_world = base.position + kin_feet @ base.rotation.T
         return Estimate(

@@ -102,6 +102,7 @@ class EstimatorService(Service):
         self._closed = np.zeros(n_sides, dtype=bool)  # no switch reading yet: no contact
         self._q = np.full(n, np.nan)
         self._motor_qd = np.zeros(n)
+        self._tau = np.full(n, np.nan)  # SEA spring torques: the force test behind the switches
         self._seen = {IMU: -np.inf, CONTACTS: -np.inf}
         self._joint_seen = np.full(n, -np.inf)
         self._last_frame = 0  # number of the last MoCap frame used
@@ -213,6 +214,8 @@ class EstimatorService(Service):
         if not fresh.all():
             self._reject(JOINTS, "stale", f"{int(n - fresh.sum())} joints not fresh")
         self._q, self._motor_qd = np.array(m.q), np.array(m.motor_qd)
+        # A JointState without torques (a bridge without SEA frames) leaves the switches alone.
+        self._tau = np.array(m.tau) if len(m.tau) == n else np.full(n, np.nan)
         self._joint_seen[fresh] = t
         return fresh
 
@@ -239,8 +242,9 @@ class EstimatorService(Service):
         fresh = self._joints(got.get(JOINTS), t)
         frame = self._mocap(got.get(MOCAP))
         est = self.math.step(
-            t, self._q, self._motor_qd, self._gyro, self._accel, self._closed, frame, fresh
-        )
+            t, self._q, self._motor_qd, self._gyro, self._accel, self._closed, frame, fresh,
+            joint_torque=self._tau,
+        )  # fmt: skip
         why = self._unsafe(t, est.base if est is not None else None)
         if list(why) != list(self.withholding):  # log changes of cause, not every tick
             if why:

@@ -10,6 +10,7 @@ from services.scenario_checks import (
     gait_envelope,
     recovery_steps,
     step_peaks,
+    stride_velocity,
 )
 
 STEP = 0.4
@@ -62,3 +63,18 @@ def test_expect_block_is_validated():
     for bad in ({"recovery_steps": 0}, {"landing_error_p50_m": -0.01}, {"typo_bar": 1.0}):
         with pytest.raises(ValueError):
             Scenario.model_validate(base | {"expect": bad})
+
+
+def test_stride_velocity_cancels_the_sway():
+    """Walking at (0.1, 0.05) m/s with a +/-7 cm lateral sway at the stride frequency: over whole
+    strides the mean is exact; the end points of an arbitrary window are off by ~0.07 m/s."""
+    t = np.arange(0.0, 6.0, 1e-3)
+    v = np.array([0.1, 0.05])
+    xy = t[:, None] * v + np.c_[np.zeros_like(t), 0.07 * np.sin(2 * np.pi * t / (2 * STEP))]
+    tds = [(0.13 + k * STEP, k % 2) for k in range(14)]  # alternating feet
+    got = stride_velocity(t, xy, tds, 2.0, 4.0)
+    np.testing.assert_allclose(got, v, atol=1e-3)
+    a, b = np.searchsorted(t, [2.2, 4.2])  # a 2 s tail from sway trough to crest
+    naive = (xy[b] - xy[a]) / (t[b] - t[a])
+    assert np.hypot(*(naive - v)) > 0.05  # what the stride mean is for
+    assert stride_velocity(t, xy, tds, 2.0, 2.5) is None  # no foot lands twice in 0.5 s

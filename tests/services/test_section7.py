@@ -50,9 +50,6 @@ SHORT: dict[str, tuple[str, dict]] = {
                 {"t": 3.0, "mode": VEL, VEL: [0.1, 0.0]},
             ],
             "terrain_start_clearance": 0.3,  # onto the blocks within the short run
-            # the blocks at full friction here; the shipped (slippery) friction is the known
-            # failure below
-            "terrain_friction": 1.0,
             "expect": {"progress_m": 0.4},
         },
     ),
@@ -78,8 +75,6 @@ def short_form(name: str) -> tuple[str, dict]:
         sc["disturbances"] = [dict(d, t=t) for d, t in zip(kept, times, strict=True)]
     if "terrain_start_clearance" in change:
         sc["terrain"] = dict(sc["terrain"], start_clearance=change.pop("terrain_start_clearance"))
-    if "terrain_friction" in change:
-        sc["terrain"] = dict(sc["terrain"], friction=change.pop("terrain_friction"))
     if "expect" in change:
         sc["expect"] = dict(sc["expect"], **change.pop("expect"))
     assert not change, f"unused short-form keys {change}"
@@ -87,10 +82,8 @@ def short_form(name: str) -> tuple[str, dict]:
     return robot, sc
 
 
-def run_short(name: str, tmp: Path, **terrain) -> dict:
+def run_short(name: str, tmp: Path) -> dict:
     robot, sc = short_form(name)
-    if terrain:
-        sc["terrain"] = dict(sc["terrain"], **terrain)
     path = tmp / f"{name}.yaml"
     path.write_text(yaml.safe_dump(sc, sort_keys=False))
     log, summary = tmp / "run.mcap", tmp / "run.json"
@@ -113,17 +106,3 @@ def test_short_form_stands_and_meets_its_bar(name, tmp_path):
     assert not failed, json.dumps(failed, indent=1)
     assert s["checks_ok"]
     assert s["loop"]["misses"] == 0
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="known: on the stack (estimator in the loop) Mercury falls on the blocks at the "
-    "scenario's friction 0.5 (and 0.7) ~3.5 s into walking (an early touchdown on a block, then "
-    "both feet leave the ground at the next liftoff); it walks them at friction 1.0, "
-    "and on flat ground at 0.5; the truth-state closed loop walks the blocks at 0.5",
-)
-def test_terrain_short_form_at_the_slippery_friction(tmp_path):
-    shipped = yaml.safe_load((SCENARIOS_DIR / "terrain.yaml").read_text())["terrain"]["friction"]
-    s = run_short("terrain", tmp_path, friction=shipped)
-    assert not s["fell"] and s["checks_ok"], s.get("checks")
