@@ -50,7 +50,7 @@ from services.config.scenario import (
     first_decision_time,
     load_scenario,
 )
-from services.estimator.contact import LegForceEstimator
+from services.estimator.contact import LegForceEstimator, LoadDetector
 from services.planner.plan import Phase
 from services.planner.service import walking_target
 from services.planner.state_machine import PlannerInput, WalkingStateMachine
@@ -177,8 +177,13 @@ class ClosedLoop:
         )
         # The estimator's force test behind the switches (estimator.contact.force_threshold_n),
         # here on the true orientation and the plant's spring torques.
-        self.force_threshold = cfg.estimator.contact.force_threshold_n
-        self.leg_forces = LegForceEstimator(self.robot) if self.force_threshold else None
+        c = cfg.estimator.contact
+        self.leg_forces = LegForceEstimator(self.robot) if c.force_threshold_n else None
+        self.load = (
+            LoadDetector(len(cfg.sides), c.force_threshold_n, c.force_hold_s)
+            if c.force_threshold_n
+            else None
+        )
         self._base_point = np.asarray(cfg.body.base.base_point, dtype=float)
         self._pending = [] if scenario is None else sorted(scenario.disturbances, key=lambda d: d.t)
         self._start_plant()
@@ -251,7 +256,7 @@ class ClosedLoop:
             fz = self.leg_forces.forces(
                 quat_xyzw_to_matrix(g.base_quat), g.q_joint, p.spring_torque()
             )[:, 2]
-            contact = np.asarray(contact, dtype=bool) | (fz > self.force_threshold)
+            contact = np.asarray(contact, dtype=bool) | self.load.update(t, fz)
         com, com_vel = self.planner_state(g)
         self._apply_scenario(t, com)
         c0 = time.perf_counter()

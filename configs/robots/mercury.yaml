@@ -167,9 +167,10 @@ estimator:
   # The switch is at the front of the line foot (Fig. 2e): a heel-first landing on the edge of a
   # foam block carried up to 870 N with it open for 90 ms, the swing kept descending and pushed
   # the robot off the ground (terrain at friction 0.7). A leg whose SEA torques imply more than
-  # 80 N of normal force is in contact too; in swing that estimate stays under ~40 N (p99 35 N;
-  # services/estimator/contact.py LegForceEstimator).
-  contact: {method: switch, force_threshold_n: 80.0}
+  # 80 N of normal force for 20 ms is in contact too (services/estimator/contact.py). In swing
+  # that estimate is p99 35 N, but the leg's oscillation reads as up to 130 N for up to 9 ms:
+  # without the hold a swing ended mid-air and the truth-state loop fell at 3.6 s.
+  contact: {method: switch, force_threshold_n: 80.0, force_hold_s: 0.02}
   # The service rides through a missing stream this long, then withholds estimates (safe hold).
   streams: {max_imu_gap_s: 0.01, max_contacts_gap_s: 0.01, max_joint_gap_s: 0.01,
             max_mocap_gap_s: 1.0, max_position_std: 0.02, max_velocity_std: 0.1}

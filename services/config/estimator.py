@@ -73,6 +73,12 @@ class ContactDetection(Strict):
         description="method 'switch': a foot whose leg torques imply a normal force above this "
         "is in contact too, switch open or not (services.estimator.contact); None: switches only",
     )
+    force_hold_s: float = Field(
+        default=0.02,
+        ge=0,
+        description="...for this long without a break (a swing leg's own oscillation reads as "
+        "load for a few ms)",
+    )
 
     @model_validator(mode="after")
     def _force_with_switches(self) -> ContactDetection:

@@ -165,3 +165,24 @@ class LegForceEstimator:
             J = pin.getFrameJacobian(m, d, self.frames[s], pin.LOCAL_WORLD_ALIGNED)[:3, vi]
             out[s] = np.linalg.lstsq(J.T, g[vi] - tau[leg], rcond=None)[0]
         return out
+
+
+class LoadDetector:
+    """Per side: the leg has carried more than `threshold_n` of normal force (LegForceEstimator)
+    for `hold_s` without a break. The hold is what keeps a swing leg out: its own oscillation
+    through the series-elastic joints reads as up to ~130 N for up to ~9 ms (Mercury stepping
+    in place), while a landed foot carries its load for the whole stance."""
+
+    def __init__(self, n: int, threshold_n: float, hold_s: float):
+        if threshold_n <= 0 or hold_s < 0:
+            raise ValueError(f"need threshold > 0 and hold >= 0, got {threshold_n}, {hold_s}")
+        self.threshold, self.hold = float(threshold_n), float(hold_s)
+        self._since = np.full(n, np.nan)  # start of the current run above the threshold
+
+    def update(self, t: float, normal_force: np.ndarray) -> np.ndarray:
+        """Feed the per-side normal forces at time t (NaN: no reading, breaks a run)."""
+        above = np.nan_to_num(np.asarray(normal_force, dtype=float), nan=-np.inf) > self.threshold
+        self._since[~above] = np.nan
+        start = above & np.isnan(self._since)
+        self._since[start] = t
+        return above & (t - np.nan_to_num(self._since, nan=np.inf) >= self.hold - 1e-12)

@@ -21,6 +21,7 @@ from services.estimator.contact import (
     AnkleVelocityContactDetector,
     ContactDetector,
     LegForceEstimator,
+    LoadDetector,
 )
 from services.estimator.joints import (
     LegKinematics,
@@ -66,8 +67,13 @@ class StateEstimator:
             )
         else:
             self.contact = AnkleVelocityContactDetector.from_config(cfg, params)
-        self.force_threshold = params.contact.force_threshold_n
-        self.leg_forces = LegForceEstimator(self.robot) if self.force_threshold else None
+        c = params.contact
+        self.leg_forces = LegForceEstimator(self.robot) if c.force_threshold_n else None
+        self.load = (
+            LoadDetector(len(cfg.sides), c.force_threshold_n, c.force_hold_s)
+            if c.force_threshold_n
+            else None
+        )
         self._rotation = np.eye(3)  # for the leg forces: the last estimate's (upright at start)
         n = len(cfg.joint_names)
         # side_of[s, j]: joint j belongs to the leg of side s (joint names are "<side>_...")
@@ -109,9 +115,10 @@ class StateEstimator:
         self._vj[ok_v] = vj[ok_v]
         return usable
 
-    def _loaded(self, joint_torque, usable: np.ndarray) -> np.ndarray:
-        """Per side: the leg's torques imply a normal force above the threshold. A leg with a
-        stale or non-finite joint reading says nothing (counted `joint_torque_nan`)."""
+    def _loaded(self, t: float, joint_torque, usable: np.ndarray) -> np.ndarray:
+        """Per side: the leg's torques have implied a normal force above the threshold for the
+        hold time (LoadDetector). A leg with a stale or non-finite joint reading says nothing
+        that tick (counted `joint_torque_nan`)."""
         tau = np.asarray(joint_torque, dtype=float)
         if tau.shape != self._qj.shape:
             raise ValueError(f"joint_torque: expected shape {self._qj.shape}, got {tau.shape}")
@@ -119,8 +126,7 @@ class StateEstimator:
         if not ok.all():
             self._rejected["joint_torque_nan"] += int((~np.isfinite(tau)).sum())
         tau = np.where(ok, tau, np.nan)
-        fz = self.leg_forces.forces(self._rotation, self._qj, tau)[:, 2]
-        return np.nan_to_num(fz, nan=-np.inf) > self.force_threshold
+        return self.load.update(t, self.leg_forces.forces(self._rotation, self._qj, tau)[:, 2])
 
     def step(
         self,
@@ -141,7 +147,7 @@ class StateEstimator:
         every joint has read once."""
         usable = self._joints(joint_position, motor_velocity, joint_fresh)
         if self.leg_forces is not None and joint_torque is not None:
-            loaded = self._loaded(joint_torque, usable)
+            loaded = self._loaded(t, joint_torque, usable)
             contacts = self.contact.update(t, contact_input, loaded=loaded)
         else:
             contacts = self.contact.update(t, contact_input)

@@ -11,7 +11,7 @@ from pydantic import ValidationError
 from firmware_sim.plant import ForceWindow, Plant, quat_xyzw_to_matrix
 from services.config import load_robot
 from services.config.estimator import ContactDetection
-from services.estimator.contact import ContactDetector, LegForceEstimator
+from services.estimator.contact import ContactDetector, LegForceEstimator, LoadDetector
 from services.estimator.pipeline import StateEstimator
 from services.robot.model import RobotModel
 
@@ -113,7 +113,9 @@ def _estimator_inputs(cfg, p: Plant):
 
 def test_estimator_reports_a_loaded_foot_with_its_switch_open(mercury):
     """The pipeline: switches open on both feet, the legs' torques say they carry ~100 N each."""
-    cfg = load_robot("mercury", {"estimator": {"contact": {"force_threshold_n": 60.0}}})
+    cfg = load_robot(
+        "mercury", {"estimator": {"contact": {"force_threshold_n": 60.0, "force_hold_s": 0.0}}}
+    )
     p = _held_plant(cfg)
     est = StateEstimator(cfg)
     inp = _estimator_inputs(cfg, p)
@@ -127,10 +129,31 @@ def test_estimator_reports_a_loaded_foot_with_its_switch_open(mercury):
     assert est.contact.state.tolist() == [True, False]
     assert est.rejected["joint_torque_nan"] == 1
     # a threshold above the load: switches only
-    high = load_robot("mercury", {"estimator": {"contact": {"force_threshold_n": 500.0}}})
+    high = load_robot(
+        "mercury", {"estimator": {"contact": {"force_threshold_n": 500.0, "force_hold_s": 0.0}}}
+    )
     est = StateEstimator(high)
     est.step(0.0, **inp, contact_input=np.array([False, False]), joint_torque=p.spring_torque())
     assert est.contact.state.tolist() == [False, False]
+
+
+def test_load_must_hold_without_a_break():
+    """A swing leg's oscillation reads as load for a few ms: only a run of hold_s counts."""
+    det = LoadDetector(2, threshold_n=80.0, hold_s=0.02)
+    dt = 1.0 / 1500
+    ticks = np.arange(0, 0.05, dt)
+    # right: 9 ms above, a break, 9 ms above again (swing); left: loaded throughout (stance)
+    right = np.where((ticks % 0.012) < 0.009, 120.0, 10.0)
+    got = np.array([det.update(t, [fr, 300.0]) for t, fr in zip(ticks, right, strict=True)])
+    assert not got[:, 0].any()
+    first = int(np.argmax(got[:, 1]))
+    assert ticks[first] == pytest.approx(0.02, abs=dt)
+    assert got[first:, 1].all()
+    # a NaN reading breaks the run
+    assert det.update(0.05, [np.nan, np.nan]).tolist() == [False, False]
+    assert det.update(0.05 + dt, [300.0, 300.0]).tolist() == [False, False]
+    with pytest.raises(ValueError):
+        LoadDetector(2, threshold_n=0.0, hold_s=0.02)
 
 
 def test_force_threshold_needs_the_switch_method():
