@@ -4,10 +4,14 @@
 # Inertia tensors are not published: they are estimated from the link masses and lengths
 # (rods and boxes) and marked as such.
 # Status (scenario draco-balance, truth state, python -m services.closed_loop): no fall in
-# 20 s, 52 steps; landing error p50 6 cm over the first 10 s, 17 cm over 20 s (max 0.52 m:
-# the swing leg lags its trajectory, feet land ~5 cm ahead and ~2.5 cm inward of the TVR
-# point, and after one wide step at 10.3 s the robot walks ~1.5 m backward and back);
-# heading drift 0.45 rad, 19 of 52 steps clipped. Balancing, not yet accurate stepping.
+# 20 s, 50 steps, landing error p50 1.8 cm / max 5.4 cm, base drift <= 0.15 m, heading drift
+# 0.04 rad (8 s: p50 1.7 cm / max 3.7 cm, tests/services/test_draco.py); on the single-process
+# stack with the estimator: 8 s p50 2.3 cm / max 6.1 cm, drift 0.12 m; 20 s p50 2.5 cm, drift
+# 0.17 m, no fall. Before the swing changes below
+# (planner.swing default_target, height, end_velocity_z; wbc.swing_tilt_velocity) it
+# balanced but landed p50 6 cm (8 s) / 17 cm (20 s) from its TVR points with 1.5 m of
+# wander, and 34 cm / 1.1 m on the stack: the heavy swing leg trailed its late mid-swing
+# re-plan and pitched the light torso back (see planner.swing).
 name: draco
 seed: 0
 
@@ -150,6 +154,22 @@ wbc:
   qp_torque_limit: 200.0
   solver: piqp
   body_yaw: true  # DRACO's body task also holds yaw (paper section 7, simulation)
+  # The swing foot task's Jacobian has its floating-base columns zeroed (paper 6.2), so
+  # KinWBC's joint velocity for the swing leg (eq. 9) is the one that would move the foot along
+  # its world trajectory if the body stood still, and eq. (17)'s kd_joint term damps the swing
+  # leg toward it. DRACO's light torso pitches and rolls at ~0.5 rad/s while the heavy leg
+  # swings; the joint motion that keeps the foot on its trajectory then differs from that
+  # velocity by w x r (r: base to foot, ~0.9 m), the damping resists it, and the foot trails by
+  # kd_joint / kp_joint x 0.5 m/s ~ 5 cm (with default_target tvr below, ~2 cm). On: the
+  # desired foot velocity less 0.25 w_xy x r. Roll and pitch only: with yaw too the swing hip
+  # yaw chased the free torso yaw (hip yaw is held, body yaw is not controlled in
+  # draco-balance) and it fell at 6.6 s (20 s truth state: p50 0.96 cm until then); with the
+  # base's linear velocity as well it fell at 14.8 s. A quarter of it: the full term (20 s
+  # truth state p50 1.1 cm, drift 0.22 m) made the 8 s stack run (estimated state, a tick or
+  # two of latency) fall, 0.5 (truth 1.6 cm) the 20 s stack run at ~15 s. 20 s, landing p50
+  # truth / stack: 0 (the paper) 1.8 / 2.9 cm, 0.25 1.8 / 2.5 cm (stack drift 0.12 -> 0.17 m);
+  # 8 s: 0 1.8 / 2.8 cm, 0.25 1.7 / 2.3 cm.
+  swing_tilt_velocity: 0.25
 
 planner:
   # LIP height: the CoM (base point) above the controller's contact point, the ankle pin
@@ -169,10 +189,30 @@ planner:
   # singular (I + A + BK). A 0.29 s swing (T = 0.36 s) keeps the paper's t' and kappa:
   # |eig| x 0.91 / 0.67, y 0.86 / 0.76 (h = 0.77 m). Departs from Table 2.
   phases: {double_stance_s: 0.01, transition_s: 0.03, swing_s: 0.29, lift_s: 2.0, initial_hold_s: 0.5}
-  # Swing height 0.08 m (Table 2 has none; Mercury's 0.12): lifting the heavy leg less
-  # disturbs the torso less; at 0.12 m the same stack fell at 5.6 s.
-  swing: {height: 0.08, default_lateral: 0.1, landing_depth: 0.002, end_velocity_z: -0.5,
-          end_acceleration_z: 5.0, descend_speed: 0.1, min_fraction_before_contact: 0.5}
+  # Swing (Table 2 has none). DRACO's legs are 74 % of its mass (13.6 kg each, torso 9.7 kg):
+  # whatever the swing leg does to the torso shows up at touchdown, the foot landing off by
+  # the torso's tilt times the 0.9 m leg, so the swing is shaped to disturb the torso little.
+  # - default_target tvr: the first half of the swing aims at the TVR footstep computed at
+  #   lift-off instead of the paper's default location below the base. With the default
+  #   location the mid-swing decision re-planned every swing by 5-10 cm in its last 0.145 s
+  #   (the TVR steps ~5 cm behind the base point, whose velocity at mid-swing reads 0.1 m/s
+  #   slower than the true CoM's: the swing leg carries the CoM forward). DynWBC could not
+  #   give the heavy leg that late acceleration without pitching the torso back (it relaxed
+  #   the swing hip's commanded acceleration by up to 37 rad/s^2): the foot trailed its
+  #   trajectory, the torso was 0.03-0.10 rad back and 0.03 rad rolled toward the swing side
+  #   at touchdown, and the feet landed 5 cm ahead of and 2.5 cm inside the TVR point (truth
+  #   state, landing error p50 6 cm over 8 s, 17 cm over 20 s with 1.5 m of wander). Aimed
+  #   at the lift-off TVR point the mid-swing re-plan is what the CoM did in the first half
+  #   (the decision, and so the landing point, is still the paper's mid-swing one).
+  # - height 0.04 m (was 0.08; Mercury's 0.12) and end_velocity_z -0.15 m/s (was -0.5): the
+  #   standing knee is nearly straight (0.49 rad), so an 8 cm lift folds the knee by 0.47 rad
+  #   in 0.145 s (~100 rad/s^2 on the heavy shank), which pitches the torso too. 20 s truth
+  #   state with default_target tvr: height 0.08 p50 4.8 cm, 0.06 2.9 cm, 0.05 2.8 cm, 0.04
+  #   2.5 cm; a slower landing took it to 2.2 cm (-0.25 m/s) and 1.8 cm (-0.15 m/s); with the
+  #   full swing_tilt_velocity (wbc above) 1.1 cm at -0.15 m/s, 1.5 cm at -0.5.
+  swing: {height: 0.04, default_lateral: 0.1, landing_depth: 0.002, end_velocity_z: -0.15,
+          end_acceleration_z: 5.0, descend_speed: 0.1, min_fraction_before_contact: 0.5,
+          default_target: tvr}
   first_swing: right
   prediction_transition_fraction: 0.5
 

@@ -4,8 +4,13 @@
 # task is (R_x, R_y, z) as on Mercury. t' = [0.21, 0.2], kappa = [0.08, 0.13] (the robot
 # config's values, as in the paper), kept: they work once the step period is T = 0.36 s
 # (draco.yaml planner.phases: at Table 2's T = 0.40 s = 2 t'_y the lateral mode is neutral).
-# Run with `--robot draco`. Truth state, 20 s: no fall, 52 steps, but landing error p50
-# 17 cm (6 cm over the first 10 s) and up to 1.5 m base drift (see draco.yaml).
+# Run with `--robot draco`. Truth state (python -m services.closed_loop), 20 s: no fall, 50
+# steps, landing error p50 1.8 cm / max 5.4 cm, base drift <= 0.15 m; single-process stack
+# with the estimator: 8 s p50 2.3 cm / max 6.1 cm, drift 0.12 m, 16 steps; 20 s p50 2.5 cm /
+# max 6.1 cm, drift 0.17 m, 50 steps, no fall. That is with draco.yaml's
+# swing for heavy legs (planner.swing default_target tvr, 4 cm high, slow landing;
+# wbc.swing_tilt_velocity): with the paper's default swing target the feet trailed the late
+# mid-swing re-plan and the torso pitched back, landing p50 17 cm over 20 s with 1.5 m of wander.
 name: draco-balance
 description: DRACO steps in place, hip yaw held, soft ankles
 robot_name: draco
@@ -17,6 +22,6 @@ disturbances: []
 robot:
   wbc: {body_yaw: false, held_joints: {right_hip_yaw: 0.0, left_hip_yaw: 0.0}}
 fall: {min_base_height_m: 0.6, max_tilt_rad: 0.6}
-# Bars from what this plant does now (tests/services/test_draco.py, README): it balances, but lands
-# ~6 cm from the TVR point, not the paper's sub-centimetre.
-expect: {landing_error_p50_m: 0.10, base_drift_m: 0.4, min_steps: 12}
+# Bars from what this plant does now (tests/services/test_draco.py, README): the stack lands
+# p50 2.3 cm (8 s) / 2.5 cm (20 s) from its TVR points and drifts 0.12 / 0.17 m.
+expect: {landing_error_p50_m: 0.03, base_drift_m: 0.3, min_steps: 12}

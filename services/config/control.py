@@ -61,6 +61,13 @@ class Wbc(Strict):
     contact_null_space: bool = Field(
         default=True, description="KinWBC starts in the stance contact's null space (N_0)"
     )
+    swing_tilt_velocity: float = Field(
+        default=0.0,
+        ge=0,
+        le=1,
+        description="swing foot task: desired velocity less this fraction of what the body's "
+        "roll and pitch rates move the foot by (services.wbc.tasks.SwingFootTask); 0: the paper",
+    )
 
     @model_validator(mode="after")
     def _weights_order(self) -> Wbc:
@@ -107,6 +114,13 @@ class Swing(Strict):
     descend_speed: float = Field(gt=0, description="after the planned time, m/s")
     min_fraction_before_contact: float = Field(
         ge=0, le=1, description="contact ends the swing only after this fraction of it"
+    )
+    default_target: Literal["base", "tvr"] = Field(
+        default="base",
+        description="what the first half of a swing aims at: 'base', the paper's predefined "
+        "default location (below the base, +/- default_lateral); 'tvr', the TVR footstep "
+        "(eq. 26) evaluated at lift-off, so that the mid-swing decision re-plans the swing only "
+        "by what the CoM state did in the first half (services.planner.state_machine)",
     )
 
 

@@ -142,6 +142,8 @@ class WalkingStateMachine:
                 inp.foot_pos[i], inp.foot_pos[j], inp.com_pos, side, t0, ph.swing_s,
                 pc.swing, inp.heading,
             )  # fmt: skip
+            if pc.swing.default_target == "tvr":
+                swing = swing.aimed(self._liftoff_footstep(inp, side, t0).position)
             return self._new(Phase.SWING, t0, t0 + ph.swing_s, swing_side=side, swing=swing)
         if cur.phase == Phase.SWING:
             side = cur.swing_side
@@ -167,6 +169,17 @@ class WalkingStateMachine:
             inp.time, inp.com_pos, inp.com_vel, stance, cur.swing_side, max(horizon, 0.0),
             self.target, inp.heading,
         )  # fmt: skip
+
+    def _liftoff_footstep(self, inp: PlannerInput, side: str, t0: float) -> Footstep:
+        """TVR footstep (eq. 26) from the CoM state at lift-off, predicted over the whole swing
+        (cfg.planner.swing.default_target 'tvr'): only the first half of the swing aims at it;
+        the mid-swing decision still sets the landing point."""
+        stance = inp.foot_pos[1 - SIDES.index(side)]
+        ph = self.pc.phases
+        horizon = ph.swing_s + self.pc.prediction_transition_fraction * ph.transition_s
+        return self.tvr.plan(
+            t0, inp.com_pos, inp.com_vel, stance, side, horizon, self.target, inp.heading
+        )
 
     def _redecided(self, step: Footstep, cur: Plan, heading: float) -> Footstep | None:
         """planner.redecide: the committed footstep moved outward (away from the stance foot,

@@ -152,6 +152,15 @@ class SwingTrajectory:
             )
         )
 
+    def aimed(self, target_xy: ArrayLike) -> SwingTrajectory:
+        """The same lift-off trajectory with its default x-y target moved to target_xy (before
+        any re-plan; cfg.planner.swing.default_target 'tvr')."""
+        if self.params.replans:
+            raise ValueError("aim a swing before its re-plans")
+        xy = np.asarray(target_xy, dtype=float)[:2]
+        target = (float(xy[0]), float(xy[1]), self.params.target[2])
+        return SwingTrajectory(replace(self.params, target=target))
+
     def replanned(self, time: float, landing_xy: ArrayLike) -> SwingTrajectory:
         """A re-plan: a min-jerk x-y offset from `time` to the end moves the landing point to
         landing_xy. Offsets add, and each is zero with zero velocity and acceleration at its

@@ -131,13 +131,26 @@ class SwingFootTask(Task):
 
     name = "swing_foot"
 
-    def __init__(self, robot: RobotModel, side: str):
+    def __init__(self, robot: RobotModel, side: str, *, tilt_velocity: float = 0.0):
+        """`tilt_velocity` (cfg.wbc.swing_tilt_velocity): subtract this fraction of the foot
+        velocity that the base's roll and pitch rates produce, w_xy x (p_foot - p_base), from
+        the desired velocity, so that eq. (9)'s joint velocity (and eq. (17)'s damping toward
+        it) is the one that keeps the foot on its world trajectory while the body tilts; at 0
+        the joints are damped toward a velocity computed as if the body did not move (the
+        paper)."""
         super().__init__(robot.nv, 3)
         if side not in robot.cfg.sides:
             raise ValueError(f"unknown side '{side}', expected one of {robot.cfg.sides}")
         self.side = side
         self.frame = robot.contact_frames[robot.cfg.sides.index(side)]
         self._base_frame = robot.base_frame
+        self.tilt_velocity = float(tilt_velocity)
+        self._velocity_target = np.zeros(3)  # the set velocity, before the tilt term
+
+    def set_target(self, position, velocity=None, acceleration=None) -> None:
+        super().set_target(position, velocity, acceleration)
+        if self.tilt_velocity:
+            self._velocity_target[:] = self.desired_velocity
 
     def position(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
         return robot.data.oMf[self.frame].translation.copy()
@@ -151,6 +164,11 @@ class SwingFootTask(Task):
         p_dot = pin.getFrameVelocity(model, data, self.frame, WORLD_ALIGNED).linear
         w = pin.getFrameVelocity(model, data, self._base_frame, WORLD_ALIGNED).angular
         np.subtract(acc, cross3(w, p_dot), out=self.jdot_qdot)
+        if self.tilt_velocity:
+            r = data.oMf[self.frame].translation - data.oMf[self._base_frame].translation
+            tilt = cross3(np.array([w[0], w[1], 0.0]), r)
+            tilt *= self.tilt_velocity
+            np.subtract(self._velocity_target, tilt, out=self.desired_velocity)
         self._finish()
 
 

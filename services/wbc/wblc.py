@@ -104,7 +104,9 @@ class WBLC:
             contact_model=contact_model or w.contact_model,
         )
         self.body_task = BodyPostureTask(r, yaw=w.body_yaw)
-        self.swing_tasks = {s: SwingFootTask(r, s) for s in cfg.sides}
+        self.swing_tasks = {
+            s: SwingFootTask(r, s, tilt_velocity=w.swing_tilt_velocity) for s in cfg.sides
+        }
         self.joint_task = JointTask(r, joint_tasks) if joint_tasks else None
         self.kp = np.r_[np.full(6, w.kp_body), np.full(r.n_joints, w.kp_joint)]
         self.kd = np.r_[np.full(6, w.kd_body), np.full(r.n_joints, w.kd_joint)]

@@ -39,16 +39,32 @@ def test_draco_balance_scenario_config():
         assert eig.max() < 0.95
 
 
+def test_draco_swing_config():
+    """The swing shaped for DRACO's heavy legs (configs/robots/draco.yaml planner.swing, wbc):
+    aimed at the lift-off TVR point, low and slow, tilt-compensated foot velocity."""
+    sc = load_scenario("draco-balance", SIM_S)
+    cfg = load_robot("draco", sc.robot_overrides())
+    assert cfg.planner.swing.default_target == "tvr"
+    assert cfg.wbc.swing_tilt_velocity == 0.25
+    # Mercury keeps the paper's swing
+    merc = load_robot("mercury")
+    assert merc.planner.swing.default_target == "base"
+    assert merc.wbc.swing_tilt_velocity == 0.0
+
+
 def test_draco_steps_in_place_without_falling(balance):
     res = balance
     assert not res.fell, res.fall_reason
     assert res.sim_time_s == pytest.approx(SIM_S, abs=2e-3)
-    # released at ~2.7 s, a step every ~0.36 s: ~14 free steps in 8 s
-    assert res.steps >= 12
-    assert res.landing_error_m["p50"] < 0.10
-    assert res.heading_drift_max_rad < 0.3
-    assert res.base_drift_max_m < 0.4
-    assert res.qp_failures <= 3
+    # released at ~2.7 s, a step every ~0.36 s: ~15 free steps in 8 s
+    assert res.steps >= 14
+    # lands where TVR asked (8 s, seed 0: p50 1.7 cm, max 3.7 cm; before the swing changes of
+    # draco.yaml p50 5.9 cm, max 12.8 cm)
+    assert res.landing_error_m["p50"] < 0.02
+    assert res.landing_error_m["max"] < 0.06
+    assert res.heading_drift_max_rad < 0.1  # 0.02 rad
+    assert res.base_drift_max_m < 0.15  # 0.10 m
+    assert res.qp_failures == 0
 
 
 def test_draco_swings_end_on_the_contact_switch(balance):

@@ -53,10 +53,9 @@ SHORT: dict[str, tuple[str, dict]] = {
             "expect": {"progress_m": 0.4},
         },
     ),
+    # DRACO (paper Fig. 13), 8 s: ~14 steps after release, the shipped bars
+    "draco-balance": ("draco", {"duration_s": 8.0}),
 }
-# draco-balance is not here: on the stack (estimator in the loop) DRACO stays up for 8 s but
-# lands ~34 cm from its TVR points; its short form runs on truth state in tests/services/
-# test_draco.py until the estimator/controller tuning for DRACO is done.
 
 
 def short_form(name: str) -> tuple[str, dict]:

@@ -313,3 +313,34 @@ def test_redecide_replans_after_a_late_disturbance_only():
     sm, (_, _, n_before) = _kicked_run(rd, kick_fraction=0.9)
     t_land = sm.footsteps[n_before - 1].landing_time
     assert [f.landing_time for f in sm.footsteps].count(t_land) == 1
+
+
+def test_default_target_tvr_aims_the_first_half_at_the_liftoff_footstep():
+    """planner.swing.default_target 'tvr' (DRACO): each swing starts toward the TVR footstep
+    of its lift-off state; the mid-swing decision still sets the landing point."""
+    swing = CFG.planner.swing.model_copy(update={"default_target": "tvr"})
+    cfg = CFG.model_copy(update={"planner": CFG.planner.model_copy(update={"swing": swing})})
+    sm = WalkingStateMachine(cfg)
+    world = World()
+    world.vel[:] = (0.05, 0.02, 0.0)  # a CoM state whose TVR step is not the default location
+    aimed, checked = {}, 0
+    for n in range(round((PH.lift_s + PH.initial_hold_s + 1.2) / DT)):
+        t = n * DT
+        prev = sm.plan
+        plan = sm.update(world.inp(t, ground_contact(prev, t, world) if prev else (True, True)))
+        if plan.phase == Phase.SWING and plan.seq not in aimed and plan.footstep is None:
+            side = plan.swing_side
+            stance = world.feet[1 - ("right", "left").index(side)]
+            horizon = PH.swing_s + PC.prediction_transition_fraction * PH.transition_s
+            step = sm.tvr.plan(
+                plan.start_time, world.com, world.vel, stance, side, horizon, sm.target
+            )
+            np.testing.assert_allclose(plan.swing.params.target[:2], step.position, atol=1e-12)
+            aimed[plan.seq] = True
+            checked += 1
+        if plan.footstep is not None and plan.phase == Phase.SWING:
+            np.testing.assert_allclose(plan.swing.landing_point[:2], plan.footstep[:2])
+        world.advance(plan, t)
+    assert checked >= 2
+    # the paper's default (Mercury): below the base, +/- default_lateral
+    assert CFG.planner.swing.default_target == "base"

@@ -116,3 +116,17 @@ def test_touchdown_blend_weight():
     assert touchdown_blend_weight(2.015, 2.0, 0.03) == pytest.approx(0.5)
     assert touchdown_blend_weight(2.05, 2.0, 0.03) == 0.0
     assert touchdown_blend_weight(1.9, 2.0, 0.03) == 1.0
+
+
+def test_aimed_moves_the_default_target_only():
+    tr, start, _ = make()
+    aimed = tr.aimed([0.12, -0.2, 99.0])
+    p, v, _ = aimed.sample(1.0 + DUR - 1e-12)
+    np.testing.assert_allclose(p, [0.12, -0.2, -SW.landing_depth])
+    np.testing.assert_allclose(v, [0, 0, SW.end_velocity_z], atol=1e-8)
+    np.testing.assert_allclose(aimed.sample(1.0 + 1e-12)[0], start, atol=1e-9)
+    assert aimed.sample(1.0 + DUR / 2)[0][2] == pytest.approx(SW.height)
+    rp = aimed.replanned(1.0 + 0.5 * DUR, [0.1, -0.25])
+    _assert_lands_at(rp, np.array([0.1, -0.25]))
+    with pytest.raises(ValueError, match="before its re-plans"):
+        rp.aimed([0.0, 0.0])

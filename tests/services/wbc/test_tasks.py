@@ -126,3 +126,25 @@ def test_bad_targets_rejected(robot: RobotModel) -> None:
         SwingFootTask(robot, "middle")
     with pytest.raises(ValueError, match="unknown"):
         JointTask(robot, ["tail"])
+
+
+def test_swing_tilt_velocity(robot: RobotModel) -> None:
+    """cfg.wbc.swing_tilt_velocity: the desired foot velocity less f w_xy x (foot - base)."""
+    q, v = random_state(robot, np.random.default_rng(7))
+    vel = np.array([0.1, -0.2, 0.3])
+    plain = SwingFootTask(robot, "left")
+    plain.set_target(np.zeros(3), vel)
+    _at(robot, plain, q, v)
+    np.testing.assert_array_equal(plain.desired_velocity, vel)  # 0: the paper
+    tilt = SwingFootTask(robot, "left", tilt_velocity=0.5)
+    tilt.set_target(np.zeros(3), vel)
+    _at(robot, tilt, q, v)
+    d = robot.data
+    w = pin.getFrameVelocity(robot.model, d, robot.base_frame, pin.LOCAL_WORLD_ALIGNED).angular
+    r = d.oMf[tilt.frame].translation - d.oMf[robot.base_frame].translation
+    expected = vel - 0.5 * np.cross([w[0], w[1], 0.0], r)
+    np.testing.assert_allclose(tilt.desired_velocity, expected, atol=1e-12)
+    _at(robot, tilt, q, v)  # computing again does not subtract twice
+    np.testing.assert_allclose(tilt.desired_velocity, expected, atol=1e-12)
+    np.testing.assert_array_equal(tilt.jacobian, plain.jacobian)
+    np.testing.assert_array_equal(tilt.jdot_qdot, plain.jdot_qdot)
