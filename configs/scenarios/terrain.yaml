@@ -1,5 +1,5 @@
 # Paper Fig. 12: walking forward over foam mats (2.5 cm height variations, low friction),
-# with kappa_x raised to 0.25 as in the paper.
+# kappa_x at least the paper's raised 0.25 (Mercury already walks at 0.30; see below).
 name: terrain
 description: walk forward at 0.1 m/s over 2.5 cm blocks with friction 0.5
 duration_s: 20.0
