@@ -50,7 +50,7 @@ from services.config.scenario import (
     first_decision_time,
     load_scenario,
 )
-from services.estimator.contact import LegForceEstimator, LoadDetector
+from services.estimator.contact import LegLoadContact
 from services.planner.plan import Phase
 from services.planner.service import walking_target
 from services.planner.state_machine import PlannerInput, WalkingStateMachine
@@ -177,13 +177,7 @@ class ClosedLoop:
         )
         # The estimator's force test behind the switches (estimator.contact.force_threshold_n),
         # here on the true orientation and the plant's spring torques.
-        c = cfg.estimator.contact
-        self.leg_forces = LegForceEstimator(self.robot) if c.force_threshold_n else None
-        self.load = (
-            LoadDetector(len(cfg.sides), c.force_threshold_n, c.force_hold_s)
-            if c.force_threshold_n
-            else None
-        )
+        self.leg_load = LegLoadContact.from_config(cfg, self.robot)
         self._base_point = np.asarray(cfg.body.base.base_point, dtype=float)
         self._pending = [] if scenario is None else sorted(scenario.disturbances, key=lambda d: d.t)
         self._start_plant()
@@ -252,11 +246,10 @@ class ClosedLoop:
         g = p.ground_truth()
         t = g.t
         contact = self.switches.sample(t, p.data.sensordata[self._touch])
-        if self.leg_forces is not None:
-            fz = self.leg_forces.forces(
-                quat_xyzw_to_matrix(g.base_quat), g.q_joint, p.spring_torque()
-            )[:, 2]
-            contact = np.asarray(contact, dtype=bool) | self.load.update(t, fz)
+        if self.leg_load is not None:  # the estimator's backup of the switches, on truth
+            R = quat_xyzw_to_matrix(g.base_quat)
+            loaded = self.leg_load.update(t, R, g.q_joint, p.spring_torque())
+            contact = np.asarray(contact, dtype=bool) | loaded
         com, com_vel = self.planner_state(g)
         self._apply_scenario(t, com)
         c0 = time.perf_counter()

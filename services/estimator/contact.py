@@ -151,20 +151,54 @@ class LegForceEstimator:
                 f"expected {n} joint positions and torques, got {qj.shape}, {tau.shape}"
             )
         out = np.full((len(self.frames), 3), np.nan)
-        if not np.all(np.isfinite(rotation)):
+        finite = np.isfinite(qj) & np.isfinite(tau)
+        if not np.isfinite(rotation).all():
             return out
         self._q[3:7] = pin.Quaternion(np.asarray(rotation, dtype=float)).coeffs()
-        self._q[self._qi] = np.where(np.isfinite(qj), qj, 0.0)
+        self._q[self._qi] = np.where(finite, qj, 0.0)
         m, d = self.model, self.data
         g = pin.computeGeneralizedGravity(m, d, self._q)
         pin.computeJointJacobians(m, d, self._q)
         pin.updateFramePlacements(m, d)
         for s, (leg, vi) in enumerate(zip(self.legs, self._vi, strict=True)):
-            if not (np.all(np.isfinite(qj[leg])) and np.all(np.isfinite(tau[leg]))):
+            if not finite[leg].all():
                 continue
-            J = pin.getFrameJacobian(m, d, self.frames[s], pin.LOCAL_WORLD_ALIGNED)[:3, vi]
-            out[s] = np.linalg.lstsq(J.T, g[vi] - tau[leg], rcond=None)[0]
+            Jt = pin.getFrameJacobian(m, d, self.frames[s], pin.LOCAL_WORLD_ALIGNED)[:3, vi].T
+            rhs = g[vi] - tau[leg]
+            # a 3-joint leg (Mercury) is square: solve; longer legs (DRACO): least squares
+            out[s] = (
+                np.linalg.solve(Jt, rhs)
+                if Jt.shape == (3, 3)
+                else np.linalg.lstsq(Jt, rhs, rcond=None)[0]
+            )
         return out
+
+
+class LegLoadContact:
+    """estimator.contact.force_threshold_n: per side, the leg's SEA torques have implied a
+    normal force above the threshold for the hold time (LegForceEstimator + LoadDetector).
+    One object for the estimator pipeline and the truth-state closed loop."""
+
+    def __init__(self, robot: RobotModel, threshold_n: float, hold_s: float):
+        self.estimator = LegForceEstimator(robot)
+        self.detector = LoadDetector(len(robot.cfg.sides), threshold_n, hold_s)
+
+    @classmethod
+    def from_config(
+        cls, cfg: RobotConfig, robot: RobotModel, params: Estimator | None = None
+    ) -> LegLoadContact | None:
+        """None when the config asks for switches only."""
+        c = (params or cfg.estimator).contact
+        return (
+            None if c.force_threshold_n is None else cls(robot, c.force_threshold_n, c.force_hold_s)
+        )
+
+    def update(
+        self, t: float, rotation: np.ndarray, joint_position: np.ndarray, joint_torque: np.ndarray
+    ) -> np.ndarray:
+        """Loaded flags at time t (NaN torques or joints: not loaded, and the hold restarts)."""
+        fz = self.estimator.forces(rotation, joint_position, joint_torque)[:, 2]
+        return self.detector.update(t, fz)
 
 
 class LoadDetector:

@@ -20,8 +20,7 @@ from services.estimator.base import BaseEstimator, BaseState, MocapFrame
 from services.estimator.contact import (
     AnkleVelocityContactDetector,
     ContactDetector,
-    LegForceEstimator,
-    LoadDetector,
+    LegLoadContact,
 )
 from services.estimator.joints import (
     LegKinematics,
@@ -67,13 +66,7 @@ class StateEstimator:
             )
         else:
             self.contact = AnkleVelocityContactDetector.from_config(cfg, params)
-        c = params.contact
-        self.leg_forces = LegForceEstimator(self.robot) if c.force_threshold_n else None
-        self.load = (
-            LoadDetector(len(cfg.sides), c.force_threshold_n, c.force_hold_s)
-            if c.force_threshold_n
-            else None
-        )
+        self.leg_load = LegLoadContact.from_config(cfg, self.robot, params)
         self._rotation = np.eye(3)  # for the leg forces: the last estimate's (upright at start)
         n = len(cfg.joint_names)
         # side_of[s, j]: joint j belongs to the leg of side s (joint names are "<side>_...")
@@ -116,9 +109,8 @@ class StateEstimator:
         return usable
 
     def _loaded(self, t: float, joint_torque, usable: np.ndarray) -> np.ndarray:
-        """Per side: the leg's torques have implied a normal force above the threshold for the
-        hold time (LoadDetector). A leg with a stale or non-finite joint reading says nothing
-        that tick (counted `joint_torque_nan`)."""
+        """Per side: the leg carries load (LegLoadContact). A leg with a stale or non-finite
+        joint reading says nothing that tick (counted `joint_torque_nan`)."""
         tau = np.asarray(joint_torque, dtype=float)
         if tau.shape != self._qj.shape:
             raise ValueError(f"joint_torque: expected shape {self._qj.shape}, got {tau.shape}")
@@ -126,7 +118,7 @@ class StateEstimator:
         if not ok.all():
             self._rejected["joint_torque_nan"] += int((~np.isfinite(tau)).sum())
         tau = np.where(ok, tau, np.nan)
-        return self.load.update(t, self.leg_forces.forces(self._rotation, self._qj, tau)[:, 2])
+        return self.leg_load.update(t, self._rotation, self._qj, tau)
 
     def step(
         self,
@@ -146,7 +138,7 @@ class StateEstimator:
         Returns None until the base filter has started (first MoCap frame with 3 LEDs) and
         every joint has read once."""
         usable = self._joints(joint_position, motor_velocity, joint_fresh)
-        if self.leg_forces is not None and joint_torque is not None:
+        if self.leg_load is not None and joint_torque is not None:
             loaded = self._loaded(t, joint_torque, usable)
             contacts = self.contact.update(t, contact_input, loaded=loaded)
         else:

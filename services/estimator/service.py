@@ -207,15 +207,22 @@ class EstimatorService(Service):
         n = self.n_joints
         if m is None:
             return np.zeros(n, dtype=bool)
-        if len(m.q) != n or len(m.motor_qd) != n or len(m.fresh) not in (0, n):
-            self._reject(JOINTS, "schema", f"{len(m.q)} positions for {n} joints")
+        if (
+            len(m.q) != n
+            or len(m.motor_qd) != n
+            or len(m.fresh) not in (0, n)
+            or len(m.tau) not in (0, n)
+        ):
+            self._reject(
+                JOINTS, "schema", f"{len(m.q)} positions, {len(m.tau)} torques for {n} joints"
+            )
             return np.zeros(n, dtype=bool)
         fresh = np.array(m.fresh, dtype=bool) if len(m.fresh) else np.ones(n, dtype=bool)
         if not fresh.all():
             self._reject(JOINTS, "stale", f"{int(n - fresh.sum())} joints not fresh")
         self._q, self._motor_qd = np.array(m.q), np.array(m.motor_qd)
         # A JointState without torques (a bridge without SEA frames) leaves the switches alone.
-        self._tau = np.array(m.tau) if len(m.tau) == n else np.full(n, np.nan)
+        self._tau = np.array(m.tau) if len(m.tau) else np.full(n, np.nan)
         self._joint_seen[fresh] = t
         return fresh
 

@@ -158,28 +158,30 @@ class WalkingStateMachine:
             )
         raise AssertionError(f"no successor for {cur.phase}")
 
-    def _footstep(self, inp: PlannerInput) -> Footstep:
-        """TVR footstep (eq. 26) from this tick's CoM state, predicted to the landing."""
-        cur = self.plan
-        stance = inp.foot_pos[SIDES.index(cur.stance_side)]
-        horizon = (cur.end_time - inp.time) + self.pc.prediction_transition_fraction * (
+    def _tvr_footstep(
+        self, inp: PlannerInput, t: float, swing_side: str, to_swing_end: float
+    ) -> Footstep:
+        """TVR footstep (eq. 26) from this tick's CoM state, predicted to the landing: the rest
+        of the swing and a fraction of the touchdown transition."""
+        stance = inp.foot_pos[1 - SIDES.index(swing_side)]
+        horizon = to_swing_end + self.pc.prediction_transition_fraction * (
             self.pc.phases.transition_s
         )
         return self.tvr.plan(
-            inp.time, inp.com_pos, inp.com_vel, stance, cur.swing_side, max(horizon, 0.0),
+            t, inp.com_pos, inp.com_vel, stance, swing_side, max(horizon, 0.0),
             self.target, inp.heading,
         )  # fmt: skip
 
+    def _footstep(self, inp: PlannerInput) -> Footstep:
+        """The current swing's footstep at this tick (mid-swing decision, late re-decisions)."""
+        cur = self.plan
+        return self._tvr_footstep(inp, inp.time, cur.swing_side, cur.end_time - inp.time)
+
     def _liftoff_footstep(self, inp: PlannerInput, side: str, t0: float) -> Footstep:
-        """TVR footstep (eq. 26) from the CoM state at lift-off, predicted over the whole swing
+        """The footstep from the CoM state at lift-off, over the whole swing
         (cfg.planner.swing.default_target 'tvr'): only the first half of the swing aims at it;
         the mid-swing decision still sets the landing point."""
-        stance = inp.foot_pos[1 - SIDES.index(side)]
-        ph = self.pc.phases
-        horizon = ph.swing_s + self.pc.prediction_transition_fraction * ph.transition_s
-        return self.tvr.plan(
-            t0, inp.com_pos, inp.com_vel, stance, side, horizon, self.target, inp.heading
-        )
+        return self._tvr_footstep(inp, t0, side, self.pc.phases.swing_s)
 
     def _redecided(self, step: Footstep, cur: Plan, heading: float) -> Footstep | None:
         """planner.redecide: the committed footstep moved outward (away from the stance foot,

@@ -19,18 +19,19 @@ import yaml
 
 from services.config.scenario import SCENARIOS_DIR
 
-VEL = "velocity"
+
+def velocity_targets(*segments: tuple[float, tuple[float, float]]) -> list[dict]:
+    """Scenario `targets:` walking at each (start time, x-y velocity)."""
+    return [{"t": t, "mode": "velocity", "velocity": list(v)} for t, v in segments]
+
+
 # name -> (robot, what the short form replaces in the shipped scenario)
 SHORT: dict[str, tuple[str, dict]] = {
     "walk-directions": (
         "mercury",
         {
             "duration_s": 11.5,
-            "targets": [
-                {"t": 0.0, "mode": VEL, VEL: [0.0, 0.0]},
-                {"t": 3.0, "mode": VEL, VEL: [0.1, 0.0]},
-                {"t": 6.5, "mode": VEL, VEL: [0.0, 0.1]},
-            ],
+            "targets": velocity_targets((0.0, (0.0, 0.0)), (3.0, (0.1, 0.0)), (6.5, (0.0, 0.1))),
         },
     ),
     "ball-impact": (
@@ -45,10 +46,7 @@ SHORT: dict[str, tuple[str, dict]] = {
         "mercury",
         {
             "duration_s": 12.0,
-            "targets": [
-                {"t": 0.0, "mode": VEL, VEL: [0.0, 0.0]},
-                {"t": 3.0, "mode": VEL, VEL: [0.1, 0.0]},
-            ],
+            "targets": velocity_targets((0.0, (0.0, 0.0)), (3.0, (0.1, 0.0))),
             "terrain_start_clearance": 0.3,  # onto the blocks within the short run
             "expect": {"progress_m": 0.4},
         },

@@ -234,20 +234,25 @@ def test_bad_input_rejected_counted_never_propagated():
             j.fresh[3:] = [False] * 3  # left leg boards did not answer: stale
         if k == 400:
             out["imu"].accel.z = float("inf")
+        if k == 450:
+            del j.tau[:]
+            j.tau.extend([1.0] * 5)  # a torque missing: the whole message is refused
         return out
 
     est, fake = run(500, mutate=mutate)
     assert sorted(fake.estimates) == list(range(500))  # short faults are ridden through
     reasons = est.bus.rejects.by_reason()
     assert reasons["nonfinite"] == 2 and reasons["stale"] == 10, reasons
-    assert est.math.rejected["joint_stale"] == 30 + 6  # + the rejected message's 6 joints
+    assert reasons["schema"] == 1, reasons
+    # + the 6 joints of each of the two refused messages
+    assert est.math.rejected["joint_stale"] == 30 + 6 + 6
     assert est.counts["incomplete_joints"] == 1 and est.counts["incomplete_imu"] == 1
     for m in fake.estimates.values():
         assert msgs.BaseEstimate.FromString(m.SerializeToString()) == m
     tr = truth_of(CFG, recording()[499][1])
     assert np.linalg.norm(_vec(fake.estimates[499].position) - tr.base_point) < 0.005
     h = est.health()
-    assert any(r.reason == "joint_stale" and r.count == 36 for r in h.rejects)
+    assert any(r.reason == "joint_stale" and r.count == 42 for r in h.rejects)
 
 
 @pytest.mark.parametrize("stream", ["imu", "mocap", "contacts", "joints"])
