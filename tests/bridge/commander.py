@@ -5,7 +5,8 @@ then sends JOINT_COMMAND(k): the initial posture plus a small sine, the actuator
 feedforward that depends on the measured spring torque (so the trajectory runs through the
 whole CAN loop). It records every JointState and GroundTruth; option `record` saves them
 (npz) at teardown. Option `silent_from` / `silent_until`: ticks without any command (a dead
-controller, then a standby taking over). It finishes on TICK(done).
+controller, then a standby taking over). It finishes once the done tick's JointState and
+GroundTruth are both in, or after idle_timeout_s.
 """
 
 from __future__ import annotations
@@ -69,9 +70,16 @@ class Commander(Service):
         if k > self.sent and k in self.states and not done and not self._silent(k):
             self._command(k, self.states[k], self.ticks_seen[k])
             worked = True
-        if done and self.done_tick in self.states:  # the last joint state is in: the end
+        if done and self._last_in():
             self.finish()
         return worked
+
+    def _last_in(self) -> bool:
+        """The done tick's joint state and ground truth are both in. Across processes they come
+        from different publishers (bridge, plant), so either may arrive last."""
+        if self.done_tick not in self.states:
+            return False
+        return not hasattr(self, "truth_q") or self.ticks_seen[self.done_tick] in self.truth
 
     def on_idle(self) -> None:
         if self.done_tick is not None:
