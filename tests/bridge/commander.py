@@ -5,11 +5,15 @@ then sends JOINT_COMMAND(k): the initial posture plus a small sine, the actuator
 feedforward that depends on the measured spring torque (so the trajectory runs through the
 whole CAN loop). It records every JointState and GroundTruth; option `record` saves them
 (npz) at teardown. Option `silent_from` / `silent_until`: ticks without any command (a dead
-controller, then a standby taking over). It finishes once the done tick's JointState and
-GroundTruth are both in, or after idle_timeout_s.
+controller, then a standby taking over). Option `die_at`: the process kills itself (SIGKILL, no
+teardown) on TICK(die_at), before commanding it: a controller crash at an exact tick. It
+finishes once the done tick's JointState and GroundTruth are both in, or after idle_timeout_s.
 """
 
 from __future__ import annotations
+
+import os
+import signal
 
 import numpy as np
 
@@ -35,6 +39,7 @@ class Commander(Service):
         self.q0 = np.array([r.plant.initial_joints.get(j, 0.0) for j in self.joints])
         self.phase = np.linspace(0.0, np.pi, len(self.joints))
         self.silent = (ctx.options.get("silent_from"), ctx.options.get("silent_until"))
+        self.die_at = ctx.options.get("die_at")
         self.bad = {int(k): v for k, v in (ctx.options.get("bad") or {}).items()}
         self.ticks_seen: dict[int, int] = {}
         self.states: dict[int, msgs.JointState] = {}
@@ -67,6 +72,8 @@ class Commander(Service):
             self.truth[int(g.header.stamp_ns)] = g
         worked = False
         k = max(self.ticks_seen, default=-1)
+        if self.die_at is not None and k >= self.die_at:
+            os.kill(os.getpid(), signal.SIGKILL)
         if k > self.sent and k in self.states and not done and not self._silent(k):
             self._command(k, self.states[k], self.ticks_seen[k])
             worked = True

@@ -45,9 +45,7 @@ def run_single(duration: float, lockstep_wait_s: float | None = None, **commande
     )
 
 
-def run_multi(
-    tmp_path, mercury, duration, lockstep_wait_s=0.5, commander=None, kill_at=None, mode="lockstep"
-):
+def run_multi(tmp_path, mercury, duration, lockstep_wait_s=0.5, commander=None, mode="lockstep"):
     """Plant, bridge and commander as three processes; this test is the launcher."""
     dep = load_deployment().with_endpoints(
         {n: f"tcp/127.0.0.1:{p}" for n, p in zip(NAMES, free_ports(len(NAMES)), strict=True)}
@@ -100,9 +98,6 @@ def run_multi(
                 next_go = time.monotonic() + 0.5
             ticks.extend(t.tick for t in tick_q.drain())
             states.extend(state_q.drain())
-            if kill_at is not None and ticks and ticks[-1] >= kill_at:
-                procs["commander"].kill()
-                kill_at = None
             time.sleep(0.01)
         wall = time.monotonic() - t0
         assert procs["plant"].poll() == 0, (tmp_path / "plant.log").read_text()[-3000:]
@@ -223,13 +218,13 @@ def test_single_and_multi_process_give_the_same_trajectory(tmp_path, mercury):
 
 
 def test_watchdog_engages_when_the_commander_is_killed(tmp_path, mercury):
-    """The commander process is killed at tick 150: the plant keeps stepping in lockstep
-    after each bounded wait (10 ms here), the boards' watchdog trips, the bridge reports
-    every joint stale from then on."""
+    """The commander process dies (SIGKILL) on tick 150, before commanding it: the plant keeps
+    stepping in lockstep after each bounded wait (10 ms here), the boards' watchdog trips, the
+    bridge reports every joint stale from then on."""
     duration, kill_at = 0.3, 150
     n = round(duration * mercury.wbc.rate_hz)
     _, ticks, states, logs, _ = run_multi(
-        tmp_path, mercury, duration, lockstep_wait_s=0.01, kill_at=kill_at
+        tmp_path, mercury, duration, lockstep_wait_s=0.01, commander={"die_at": kill_at}
     )
     ticks_done, misses, trips = _plant_summary(logs["plant"])
     assert ticks_done == n and trips == [1] * 6
@@ -237,7 +232,8 @@ def test_watchdog_engages_when_the_commander_is_killed(tmp_path, mercury):
     fresh = [all(s.fresh) for s in states]
     assert [s.tick for s in states] == list(range(n + 1))
     last = max(k for k, f in enumerate(fresh) if f)
-    assert kill_at <= last < kill_at + 30 and not any(fresh[last + 1 :])
+    # tick 150's state is the last fresh one unless the commander lagged the 10 ms waits then
+    assert kill_at - 30 < last <= kill_at and not any(fresh[last + 1 :])
     # every tick after the kill is a miss (a plant step without a command) and a stale joint
     # state; before it, a 10 ms wait on a loaded machine may add a few of either, so the
     # exact counts are timing, and only these bounds are behaviour
