@@ -280,6 +280,31 @@ def close_buses(buses: dict[str, can.BusABC]) -> None:
             pass
 
 
+def drain_buses(
+    buses: dict[str, can.BusABC],
+    handle: Callable[[str, can.BusABC, can.Message], object],
+    on_error: Callable[[], object],
+    max_frames: int,
+) -> int:
+    """Receive every frame waiting on `buses` without blocking, `handle(name, bus, msg)` each;
+    at most `max_frames` in all. A receive error is counted (`on_error`) and ends that bus's
+    turn until the next call: a bus that keeps failing (interface down) must not spin the
+    loop, and the frames behind the error are still queued for the next call."""
+    n = 0
+    for name, bus in buses.items():
+        while n < max_frames:
+            try:
+                msg = bus.recv(timeout=0)
+            except can.CanError:
+                on_error()
+                break
+            if msg is None:
+                break
+            n += 1
+            handle(name, bus, msg)
+    return n
+
+
 def wait_readable(buses: Iterable[can.BusABC], timeout: float) -> None:
     """Sleep until one of the buses may have a frame, at most `timeout` s. Buses without a
     file descriptor (virtual) cannot be waited on: then this yields the CPU briefly."""

@@ -27,7 +27,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from bridge.buses import close_buses, open_buses, wait_readable
+from bridge.buses import close_buses, drain_buses, open_buses, wait_readable
 from bridge.busload import check_bus_load
 from bridge.protocol import (
     Command,
@@ -227,19 +227,13 @@ class Bridge:
 
     def poll(self, max_frames: int = 10_000) -> int:
         """Handle every frame waiting on the buses, without blocking."""
-        n = 0
-        for name, bus in self.buses.items():
-            while n < max_frames:
-                try:
-                    msg = bus.recv(timeout=0)
-                except can.CanError:
-                    self.counters._bump(self.counters.rejected_frame, "bus")
-                    continue
-                if msg is None:
-                    break
-                n += 1
-                self.handle(name, msg)
-        return n
+        c = self.counters
+        return drain_buses(
+            self.buses,
+            lambda name, _, msg: self.handle(name, msg),
+            lambda: c._bump(c.rejected_frame, "bus"),
+            max_frames,
+        )
 
     # --- frames ------------------------------------------------------------------------------
     def handle(self, bus: str, msg: can.Message) -> None:

@@ -35,6 +35,7 @@ from typing import Protocol
 import can
 import numpy as np
 
+from bridge.buses import drain_buses
 from bridge.protocol import (
     COMMAND_LEN,
     Command,
@@ -323,19 +324,12 @@ class BoardRack:
 
     def poll(self, max_frames: int = 100_000) -> int:
         """Drain every bus without blocking, answering each frame (or owing the answer)."""
-        n = 0
-        for name, bus in self.buses.items():
-            while n < max_frames:
-                try:
-                    msg = bus.recv(timeout=0)
-                except can.CanError:
-                    self.counters.reject("bus")
-                    continue
-                if msg is None:
-                    break
-                n += 1
-                self._send(bus, self.handle(name, msg))
-        return n
+        return drain_buses(
+            self.buses,
+            lambda name, bus, msg: self._send(bus, self.handle(name, msg)),
+            lambda: self.counters.reject("bus"),
+            max_frames,
+        )
 
     def flush_replies(self) -> int:
         """Send the answers owed to the commands taken since the last flush (latest readings)."""

@@ -184,3 +184,36 @@ def test_raw_can_log(mercury, mercury_can, tmp_path, suffix):
     assert len(frames) == c.sent + c.received == 6 * 11 * 3
     cmds = [f for f in frames if f.arbitration_id == 1 and len(f.data) == 8]
     assert len(cmds) == 11 and bytes(cmds[0].data) == P.mode_frame(P.Mode.ENTER)
+
+
+class _FailingBus(can.BusABC):
+    """A bus whose every receive fails, as a CAN interface that went down does (after 50
+    calls it reports an empty queue instead, so a poll that retried would end, and fail the
+    test, rather than hang it)."""
+
+    def __init__(self):
+        super().__init__(channel="failing")
+        self.calls = 0
+
+    def _recv_internal(self, timeout):
+        self.calls += 1
+        if self.calls > 50:
+            return None, False
+        raise can.CanOperationError("interface down")
+
+    def send(self, msg, timeout=None):
+        raise can.CanOperationError("interface down")
+
+
+def test_a_failing_bus_is_counted_and_cannot_hang_a_poll(rig):
+    """Each poll takes one error per failing bus, counts it, and goes on with the others."""
+    rig.start()
+    name = next(iter(rig.bridge.buses))
+    dead_bridge, dead_rack = _FailingBus(), _FailingBus()
+    rig.bridge.buses[name], rig.rack.buses[name] = dead_bridge, dead_rack
+    for k in range(1, 4):
+        rig.bridge.poll()
+        rig.rack.poll()
+        assert dead_bridge.calls == k and dead_rack.calls == k
+        assert rig.bridge.counters.rejected_frame["bus"] == k
+        assert rig.rack.counters.rejected["bus"] == k
