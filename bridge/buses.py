@@ -243,8 +243,30 @@ def _true() -> bool:
     return True
 
 
+class BusOpenError(RuntimeError):
+    """A configured CAN bus could not be opened; the message names the bus and the cause."""
+
+
 def open_bus(cfg: CanBus) -> can.BusABC:
-    """One python-can bus for a config entry."""
+    """One python-can bus for a config entry. Raises `BusOpenError` (bus, interface, channel
+    and python-can's reason) if the interface cannot be opened: a missing socketcan device
+    otherwise surfaces as a bare "[Errno 97] Address family not supported"."""
+    try:
+        return _open_bus(cfg)
+    except (OSError, can.CanError, ImportError) as e:
+        hint = ""
+        if cfg.interface == "socketcan":
+            hint = (
+                f"; is the device there and up (ip link set {cfg.channel} up type can "
+                f"bitrate {cfg.bitrate})?"
+            )
+        raise BusOpenError(
+            f"CAN bus '{cfg.name}' ({cfg.interface}, channel '{cfg.channel}'): cannot open: "
+            f"{type(e).__name__}: {e}{hint}"
+        ) from e
+
+
+def _open_bus(cfg: CanBus) -> can.BusABC:
     kwargs = dict(cfg.options)
     if cfg.interface == "udp_multicast":
         if cfg.port is None:

@@ -52,6 +52,12 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default=None, help="scenario name or YAML path")
     p.add_argument("--duration", type=float, default=None, help="sim seconds (overrides scenario)")
     p.add_argument("--log", default="run.mcap", help="MCAP output (recorder)")
+    p.add_argument(
+        "--can",
+        default=None,
+        help="CAN section YAML for the bridge and the plant's boards (default: "
+        "configs/protocol/<robot>_can.yaml); e.g. the same file with socketcan interfaces",
+    )
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -67,6 +73,7 @@ def options_of(args: argparse.Namespace) -> dict:
         "scenario": args.scenario,
         "duration": args.duration,
         "mode": args.mode,
+        **({"can": args.can} if args.can else {}),
     }
 
 

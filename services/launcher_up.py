@@ -84,6 +84,8 @@ def child_command(name: str, args: argparse.Namespace) -> list[str]:
         cmd += ["--scenario", str(args.scenario)]
     if args.duration is not None:
         cmd += ["--duration", repr(args.duration)]
+    if args.can:
+        cmd += ["--can", str(args.can)]
     return cmd
 
 

@@ -16,26 +16,12 @@ from pathlib import Path
 
 import psutil
 import pytest
-import yaml
 
-from services.config import CONFIG_DIR
 from services.mcap_io import planned_footsteps, read_messages
-from tests.services.test_transport import free_ports
+from tests.services.test_transport import free_port_deployment
 
 DURATION_S = float(os.environ.get("WBLC_STACK_TEST_S", "16"))  # >= 15 s (issue 5)
 pytestmark = pytest.mark.slow
-
-
-def _deployment(tmp: Path) -> Path:
-    """one-host.yaml on free ports, so a test stack never collides with another stack."""
-    data = yaml.safe_load((CONFIG_DIR / "deployments" / "one-host.yaml").read_text())
-    ports = free_ports(len(data["endpoints"]))
-    data["endpoints"] = {
-        name: f"tcp/127.0.0.1:{port}" for name, port in zip(data["endpoints"], ports, strict=True)
-    }
-    path = tmp / "deployment.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
 
 
 def _up(tmp: Path, name: str, *extra: str, duration: float = DURATION_S) -> subprocess.Popen:
@@ -43,7 +29,7 @@ def _up(tmp: Path, name: str, *extra: str, duration: float = DURATION_S) -> subp
         sys.executable, "-m", "services.cli", "up", "--robot", "mercury",
         "--scenario", "step-in-place", "--duration", str(duration), "--mode", "lockstep",
         "--log", str(tmp / f"{name}.mcap"), "--summary", str(tmp / f"{name}.json"), "--quiet",
-        "--deployment", str(_deployment(tmp)),
+        "--deployment", str(free_port_deployment(tmp)),
         *extra,
     ]  # fmt: skip
     return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)

@@ -7,11 +7,14 @@ from __future__ import annotations
 import math
 import socket
 import time
+from pathlib import Path
 
 import pytest
+import yaml
 
 from services import keys as K
 from services import msgs
+from services.config import CONFIG_DIR
 from services.config.deployment import load_deployment, loopback_endpoints
 from services.keys import Keys
 from services.transport import (
@@ -36,6 +39,19 @@ def free_ports(n: int) -> list[int]:
     for s in socks:
         s.close()
     return ports
+
+
+def free_port_deployment(tmp: Path) -> Path:
+    """one-host.yaml on free ports, as a file: a stack started from it never collides with
+    another stack."""
+    data = yaml.safe_load((CONFIG_DIR / "deployments" / "one-host.yaml").read_text())
+    ports = free_ports(len(data["endpoints"]))
+    data["endpoints"] = {
+        name: f"tcp/127.0.0.1:{port}" for name, port in zip(data["endpoints"], ports, strict=True)
+    }
+    path = tmp / "deployment.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
 
 
 def wait_for(pred, timeout: float = 5.0) -> bool:
