@@ -204,7 +204,10 @@ class JointBoard:
         if not self.motor_mode:
             self.tau = 0.0
             return 0.0
-        if not (math.isfinite(self.q_m_raw) and math.isfinite(self.qd_m)):
+        # an SEA board's joint-side encoder too: its spring torque and joint position come
+        # from it, and a placeholder must not go out as a reading
+        joint_ok = self.cfg.sea_id is None or math.isfinite(self.q_j)
+        if not (math.isfinite(self.q_m_raw) and math.isfinite(self.qd_m) and joint_ok):
             self.faults |= Fault.ENCODER
         if self.faults & Fault.ENCODER:
             self.tau = 0.0

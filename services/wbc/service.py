@@ -6,9 +6,12 @@ the planner's `clock/planner`(k) with the plan it names: then exactly one JointC
 goes out. In real time it runs on each new estimate with the newest joint state and plan.
 
 Safe hold (issue 5 item 7): with no plan yet, no estimate within the bounded wait, joints
-too stale, or a controller failure, the command holds the last measured joint posture with
-the boards' gains and no feedforward (mode SAFE_HOLD), and the reason is counted. A dead
-wblc sends nothing: the boards' watchdog takes over.
+too stale, a joint never measured or reporting an encoder or watchdog fault, or a controller
+failure, the command holds the last measured joint posture with the boards' gains and no
+feedforward (mode SAFE_HOLD), and the reason is counted. A joint without a valid measurement
+(never answered: age_s < 0; ENCODER or WATCHDOG fault) is held with kp = 0, damping only:
+its reported position is a placeholder, and a PD toward it would drive the joint there. A
+dead wblc sends nothing: the boards' watchdog takes over.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from collections import Counter
 import numpy as np
 import pinocchio as pin
 
+from bridge.protocol import Fault
 from services import keys as K
 from services import msgs
 from services.planner.messages import PlanDecodeError, plan_from_msg
@@ -40,6 +44,17 @@ def floating_base_state(
     q = np.concatenate([[p.x, p.y, p.z], quat, js.q])
     v = np.concatenate([R.T @ [vw.x, vw.y, vw.z], R.T @ [w.x, w.y, w.z], js.qd])
     return q, v
+
+
+_UNUSABLE = int(Fault.ENCODER | Fault.WATCHDOG)  # the reported joint values are not valid
+
+
+def unmeasured_joints(js: msgs.JointState) -> np.ndarray:
+    """Joints whose reported position is not a measurement: never answered (age_s < 0) or
+    an ENCODER / WATCHDOG fault bit set."""
+    age = np.asarray(js.age_s, dtype=float)
+    fault = np.asarray(js.fault, dtype=np.int64) if len(js.fault) else np.zeros(len(age), int)
+    return (age < 0) | ((fault & _UNUSABLE) != 0)
 
 
 class WblcService(Service):
@@ -65,6 +80,7 @@ class WblcService(Service):
         self._planner_ticks: dict[int, int] = {}
         self._hold_q: np.ndarray | None = None
         self.holds: Counter[str] = Counter()
+        self.plan_missing = 0  # real time: ticks whose named plan had not arrived
         self.sent: Counter[int] = Counter()  # commands by CommandMode
         self.last_tick = -1
         self.last_mode = msgs.CommandMode.COMMAND_SAFE_HOLD
@@ -87,7 +103,13 @@ class WblcService(Service):
                 continue
             self._plans[p.seq] = p
         for js in self.states.drain():
-            if len(js.q) != self.n or len(js.qd) != self.n or len(js.fresh) != self.n:
+            if (
+                len(js.q) != self.n
+                or len(js.qd) != self.n
+                or len(js.fresh) != self.n
+                or len(js.age_s) != self.n
+                or len(js.fault) not in (0, self.n)
+            ):
                 self.bus.rejects.add(self.keys.key(K.JOINT_STATE), "schema", "joint count")
                 continue
             if js.tick > self.last_tick:
@@ -113,9 +135,13 @@ class WblcService(Service):
         worked = False
         for k in self._ready_ticks():
             plan_id = self._planner_ticks.get(k)
-            if plan_id is not None:
+            if plan_id in self._plans:
                 self.plan = self._plans[plan_id]
             elif self._plans:
+                # real time: the named plan is late or was lost (a plan is sent once, on
+                # change); the newest one received stands in, and the miss is counted
+                if plan_id is not None:
+                    self.plan_missing += 1
                 self.plan = self._plans[max(self._plans)]
             self._command(k, self._states[k], self._estimates[k])
             worked = True
@@ -144,11 +170,13 @@ class WblcService(Service):
 
     # -- one tick -----------------------------------------------------------------------------
     def _hold(self, js: msgs.JointState, reason: str) -> tuple[np.ndarray, ...]:
+        """(q_des, qd_des, tau_ff, kp): the posture at the first hold of a run of holds,
+        kp = 0 on the joints without a valid measurement now."""
         self.holds[reason] += 1
         if self._hold_q is None:
             self._hold_q = np.array(js.q)
         z = np.zeros(self.n)
-        return self._hold_q, z, z
+        return self._hold_q, z, z, np.where(unmeasured_joints(js), 0.0, self.kp)
 
     def _command(self, k: int, js: msgs.JointState, est: msgs.BaseEstimate) -> None:
         t0 = time.perf_counter()
@@ -156,6 +184,8 @@ class WblcService(Service):
         timing: dict[str, float] = {}
         if self.plan is None:
             cmd, mode = self._hold(js, "no plan"), msgs.CommandMode.COMMAND_SAFE_HOLD
+        elif unmeasured_joints(js).any():
+            cmd, mode = self._hold(js, "unmeasured joints"), msgs.CommandMode.COMMAND_SAFE_HOLD
         elif max(js.age_s, default=0.0) > self.max_joint_age_s:
             cmd, mode = self._hold(js, "stale joints"), msgs.CommandMode.COMMAND_SAFE_HOLD
         else:
@@ -167,7 +197,7 @@ class WblcService(Service):
                 self.last_error = f"controller: {e}"
                 ok = False
             if ok:
-                cmd = (out.q_des, out.qd_des, out.tau_ff)
+                cmd = (out.q_des, out.qd_des, out.tau_ff, self.kp)
                 timing = self.ctrl.last.timing_us
                 self._hold_q = None
             else:
@@ -176,11 +206,11 @@ class WblcService(Service):
         self._publish_timing(k, timing, (time.perf_counter() - t0) * 1e6)
 
     def _publish(self, k, js, cmd, mode, sensor_stamp_ns: int) -> None:
-        q_des, qd_des, tau_ff = cmd
+        q_des, qd_des, tau_ff, kp = cmd
         m = msgs.JointCommand(tick=k, mode=mode, sensor_stamp_ns=sensor_stamp_ns)
         m.q_des.extend(q_des)
         m.qd_des.extend(qd_des)
-        m.kp.extend(self.kp)
+        m.kp.extend(kp)
         m.kd.extend(self.kd)
         m.tau_ff.extend(tau_ff)
         self.pub_cmd.publish(m, js.header.stamp_ns)

@@ -91,6 +91,20 @@ def test_motor_mode_zero_and_encoder_fault(mercury, can_cfg):
     assert b.update(0.2, 5.0, 0.0, 0.008) == 0.0 and not b.motor_mode
 
 
+def test_a_failed_joint_encoder_is_an_encoder_fault(mercury, can_cfg):
+    """A NaN joint-side reading on an SEA board latches ENCODER (output zero) and the SEA
+    frame carries it, instead of a fault-free placeholder 0.0 rad."""
+    b = _board(mercury, can_cfg)
+    r = b.ranges
+    _enter(b)
+    b.on_frame(P.encode_command(P.Command(0.0, 0.0, 100.0, 0.0, 5.0), r), 0.0)
+    assert b.update(0.1, 0.0, 0.1, 0.001) != 0.0 and not b.faults & P.Fault.ENCODER
+    assert b.update(0.1, 0.0, math.nan, 0.002) == 0.0
+    assert b.faults & P.Fault.ENCODER
+    assert P.decode_sea(b.replies()[1][1], r).faults & P.Fault.ENCODER
+    assert b.update(0.1, 0.0, 0.1, 0.003) == 0.0  # latched until ENTER
+
+
 def test_wrong_length_is_rejected_and_flagged(mercury, can_cfg):
     b = _board(mercury, can_cfg)
     _enter(b)

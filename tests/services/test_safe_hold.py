@@ -3,6 +3,7 @@ crashes, and every command it sends says so."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from services import msgs
@@ -33,3 +34,102 @@ def test_wblc_holds_when_a_peer_is_missing(missing: str) -> None:
     assert sum(wblc.holds.values()) >= 50 and wblc.holds[reason] > 0, dict(wblc.holds)
     assert wblc.last_tick >= 140
     assert set(wblc.sent) == {msgs.CommandMode.COMMAND_SAFE_HOLD}, dict(wblc.sent)
+
+
+KNEE = 2  # right_knee in Mercury's joint order
+
+
+def _stand_with(monkeypatch) -> tuple[dict, list[msgs.JointCommand]]:
+    """The whole stack in one process, standing for 0.1 s; every JointCommand the wblc sent."""
+    from services.wbc import service as W
+
+    sent: list[msgs.JointCommand] = []
+    publish = W.WblcService._publish
+
+    def record(self, k, js, cmd, mode, stamp):
+        publish(self, k, js, cmd, mode, stamp)
+        sent.append((mode, np.array(cmd[0]), np.array(cmd[3])))
+
+    monkeypatch.setattr(W.WblcService, "_publish", record)
+    services = run_in_process(
+        [resolve(n) for n in STACK],
+        robot_name="mercury",
+        deployment=load_deployment(None),
+        options={"scenario": "stand", "duration": 0.1, "robot_path": "mercury"},
+    )
+    return {s.ctx.name: s for s in services}, sent
+
+
+def test_a_board_that_never_answers_is_held_limp_not_driven_to_zero(monkeypatch):
+    """The knee board takes commands but its answers never arrive (a wrong reply id, a broken
+    RX path): the bridge reports it never measured (age_s -1, position 0.0). The hold must not
+    PD the knee toward that placeholder: kp 0 on it, and the knee stays where it was."""
+    from firmware_sim import board as B
+
+    replies = B.JointBoard.replies
+    monkeypatch.setattr(
+        B.JointBoard, "replies", lambda b: [] if b.cfg.joint == "right_knee" else replies(b)
+    )
+    by, sent = _stand_with(monkeypatch)
+    knee0 = by["plant"].robot.plant.initial_joints["right_knee"]
+    assert sent and all(mode == msgs.CommandMode.COMMAND_SAFE_HOLD for mode, _, _ in sent)
+    assert all(kp[KNEE] == 0.0 and (kp[:KNEE] > 0).all() for _, _, kp in sent)
+    assert abs(by["plant"].plant.joint_position()[KNEE] - knee0) < 0.05  # was driven to 0.12
+
+
+def test_an_encoder_fault_makes_the_wblc_hold(monkeypatch):
+    """The knee's joint-side encoder reads NaN from t = 0.05 s: its board latches ENCODER and
+    says so, and the wblc goes from walking control to a hold, kp 0 on the knee."""
+    from firmware_sim import plant as P
+
+    position = P.Plant.joint_position
+
+    def failing(self):
+        q = position(self)
+        if self.time >= 0.05:
+            q = q.copy()
+            q[KNEE] = np.nan
+        return q
+
+    monkeypatch.setattr(P.Plant, "joint_position", failing)
+    by, sent = _stand_with(monkeypatch)
+    modes = [mode for mode, _, _ in sent]
+    first_hold = modes.index(msgs.CommandMode.COMMAND_SAFE_HOLD)
+    assert set(modes[:first_hold]) == {msgs.CommandMode.COMMAND_NORMAL} and first_hold >= 70
+    assert set(modes[first_hold:]) == {msgs.CommandMode.COMMAND_SAFE_HOLD}
+    assert all(kp[KNEE] == 0.0 for _, _, kp in sent[first_hold:])
+    assert by["wblc"].holds["unmeasured joints"] == len(modes) - first_hold
+
+
+def test_realtime_tick_naming_a_plan_not_received_holds_instead_of_failing():
+    """Real time: clock/planner names plan 1, which never arrived (lost, or rejected): the
+    wblc holds ('no plan') every tick; it used to raise KeyError each tick until it died."""
+    from services import keys as K
+    from services.keys import Keys
+    from services.runtime import ServiceContext
+    from services.transport import BoundedQueue, LocalBus, LocalHub
+    from services.wbc.service import WblcService
+
+    dep, hub = load_deployment(None), LocalHub()
+    keys = Keys("mercury", dep.prefix)
+    bus = LocalBus(hub, dep, keys, "wblc")
+    svc = WblcService(ServiceContext("wblc", "mercury", dep, bus, "realtime", False, {}))
+    svc.setup()
+    other = LocalBus(hub, dep, keys, "stack")
+    cmds: BoundedQueue = BoundedQueue(1000)
+    other.subscribe(K.JOINT_COMMAND, cmds, max_age_s=None)
+    pubs = [other.publisher(t) for t in (K.PLANNER_TICK, K.JOINT_STATE, K.BASE_ESTIMATE)]
+    period, n = 666_667, svc.n
+    for k in range(1, 6):
+        js = msgs.JointState(tick=k, fresh=[True] * n, fault=[0] * n)
+        for f in (js.q, js.qd, js.motor_q, js.motor_qd, js.tau, js.age_s):
+            f.extend([0.0] * n)
+        est = msgs.BaseEstimate()
+        est.orientation.w = 1.0
+        for pub, m in zip(pubs, (msgs.TickClock(tick=k, plan_id=1), js, est), strict=True):
+            pub.publish(m, k * period)
+        svc.step()
+    got = list(cmds.drain())
+    assert len(got) == 5 and svc.errors == 0
+    assert all(c.mode == msgs.CommandMode.COMMAND_SAFE_HOLD for c in got)
+    assert svc.holds["no plan"] == 5
