@@ -19,8 +19,10 @@ import atexit
 import collections
 import contextlib
 import json
+import logging
 import math
 import threading
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, Generic, Protocol, TypeVar
@@ -30,6 +32,8 @@ from google.protobuf.message import DecodeError, Message
 
 from services.config.deployment import Deployment
 from services.keys import Keys, Topic
+
+log = logging.getLogger("wblc.transport")
 
 M = TypeVar("M", bound=Message)
 
@@ -155,8 +159,10 @@ class Validator:
     check_sequence: bool = True
 
     def __post_init__(self) -> None:
-        self._last: dict[tuple[str, str], tuple[int, int]] = {}  # (key, source) -> (seq, stamp)
+        # (key, source) -> (seq, stamp, session) of the last accepted message
+        self._last: dict[tuple[str, str], tuple[int, int, int]] = {}
         self._lock = threading.Lock()
+        self.restarts = 0  # sources seen again under a new session
 
     def accept(self, key: str, encoding: str, payload: bytes) -> Message | None:
         """The decoded message if it passes every check, else None (and the reject is counted)."""
@@ -190,12 +196,20 @@ class Validator:
         if self.check_sequence:
             with self._lock:
                 last = self._last.get((key, h.source))
-                if last is not None and (h.seq <= last[0] or h.stamp_ns < last[1]):
+                if last is not None and h.session != last[2] and h.stamp_ns > last[1]:
+                    # the source was restarted (a new session counts seq from 1 again) and
+                    # robot time moved on: its messages are new, not replays
+                    self.restarts += 1
+                    log.warning(
+                        "%s from %s: a new session (%d -> %d) at stamp %d; seq restarts",
+                        key, h.source, last[2], h.session, h.stamp_ns,
+                    )  # fmt: skip
+                elif last is not None and (h.seq <= last[0] or h.stamp_ns < last[1]):
                     self.rejects.add(
                         key, "sequence", f"seq {h.seq} stamp {h.stamp_ns} after {last[0]} {last[1]}"
                     )
                     return None
-                self._last[(key, h.source)] = (h.seq, h.stamp_ns)
+                self._last[(key, h.source)] = (h.seq, h.stamp_ns, h.session)
         if self.topic.periodic and self.clock is not None:
             self.clock.observe(h.stamp_ns)
         return msg
@@ -284,20 +298,27 @@ RawCallback = Callable[[str, str, bytes], None]  # (key, encoding, payload)
 # Publishers and buses
 
 
+def new_session() -> int:
+    """A publisher's incarnation id, the wall-clock ns of its creation: a restarted process
+    (same source name, seq from 1 again) is told apart from a replay of the old one."""
+    return time.time_ns()
+
+
 class TypedPublisher(Generic[M]):
-    """Stamps (robot time, seq, source) and publishes one topic's messages."""
+    """Stamps (robot time, seq, source, session) and publishes one topic's messages."""
 
     def __init__(self, topic: Topic, key: str, source: str, put: Callable[[bytes], None]):
         self.topic, self.key, self.source = topic, key, source
         self._put = put
         self.seq = 0
+        self.session = new_session()
 
     def publish(self, msg: M, stamp_ns: int) -> None:
         if not isinstance(msg, self.topic.msg):
             raise TypeError(f"{self.key} carries {self.topic.type_name}, got {type(msg).__name__}")
         self.seq += 1
         h = msg.header
-        h.stamp_ns, h.seq, h.source = int(stamp_ns), self.seq, self.source
+        h.stamp_ns, h.seq, h.source, h.session = int(stamp_ns), self.seq, self.source, self.session
         self._put(msg.SerializeToString())
 
 

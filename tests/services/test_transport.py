@@ -179,6 +179,32 @@ def test_bad_messages_rejected_and_counted(pair):
     # schema: wrong type tag, no type tag, missing header
 
 
+def test_a_restarted_publisher_is_accepted_a_replay_is_not(pair):
+    """A source restarted under the same name counts seq from 1 again with a new session: its
+    messages are new (robot time moved on) and accepted; an old-session message with an old
+    seq is still a replay."""
+    a, b = pair
+    q: BoundedQueue = BoundedQueue(100)
+    b.subscribe(K.JOINT_COMMAND, q)
+    _connected(a, b)
+    first = a.publisher(K.JOINT_COMMAND)
+    for k in range(1, 4):
+        first.publish(msgs.JointCommand(tick=k), k * 1_000_000)
+    assert wait_for(lambda: len(q) == 3)
+    again = a.publisher(K.JOINT_COMMAND)  # the restarted process: seq 1, a new session
+    assert again.session != first.session
+    again.publish(msgs.JointCommand(tick=4), 4_000_000)
+    again.publish(msgs.JointCommand(tick=5), 5_000_000)
+    assert wait_for(lambda: len(q) == 5)
+    replay = msgs.JointCommand(tick=9)
+    h = replay.header
+    h.stamp_ns, h.seq, h.source, h.session = 6_000_000, 1, "a", again.session
+    a.put_raw(K.JOINT_COMMAND, replay.SerializeToString())
+    assert wait_for(lambda: b.rejects.total == 1)
+    assert [m.tick for m in q.drain()] == [1, 2, 3, 4, 5]
+    assert b.rejects.by_reason() == {"sequence": 1}
+
+
 def test_events_never_stale(pair):
     a, b = pair
     slot: LatestSlot = LatestSlot()
