@@ -258,6 +258,20 @@ class BridgeService(Service):
         self.state_pub.publish(joint_state_msg(s, tick, age), stamp)
         return True
 
+    def health(self) -> msgs.Health:
+        """Also the CAN side, under key "can": frames refused (by reason), frames the bus
+        would not take (tx_dropped), answers that came too late for their tick (late), and
+        joint-ticks published without a fresh answer (stale)."""
+        h = super().health()
+        if self.gw is not None:
+            c = self.gw.counters
+            counts = {**c.rejected_frame, "tx_dropped": c.tx_dropped, "late": c.late}
+            counts["stale"] = c.stale
+            for reason, n in sorted(counts.items()):
+                if n:
+                    h.rejects.add(key="can", reason=reason, count=n)
+        return h
+
     def teardown(self) -> None:
         if self.gw is not None:
             if self.started:

@@ -379,7 +379,13 @@ def loop_of(plant: msgs.Health | None) -> dict:
 
 def build_summary(args: argparse.Namespace, result: dict) -> dict:
     services = {
-        name: {"ticks": h.ticks, "errors": h.errors, "rejected": h.rejected, "misses": h.misses}
+        name: {
+            "ticks": h.ticks,
+            "errors": h.errors,
+            "rejected": h.rejected,
+            "misses": h.misses,
+            "rejects": {f"{r.key} {r.reason}": r.count for r in h.rejects},
+        }
         for name, h in result["health"].items()
     }
     summary: dict = {

@@ -246,6 +246,7 @@ class RecorderService(Service):
         self.bus.subscribe_raw(
             self.ctx.keys.everything(), lambda k, e, p: self._inbox.put((k, e, p))
         )
+        self.count_overflow(self.ctx.keys.everything(), self._inbox)  # not in the log: say so
 
     def step(self) -> bool:
         n = 0

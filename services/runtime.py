@@ -102,6 +102,7 @@ class Service:
         self._wake = threading.Event()
         self._done = False
         self._t0 = time.monotonic()
+        self._queues: list[tuple[str, BoundedQueue]] = []  # their overflow goes into Health
         self._info: LatestSlot[msgs.RobotInfo] = LatestSlot(self._wake.set)
         self.bus.subscribe(K.ROBOT_INFO, self._info)
 
@@ -130,7 +131,12 @@ class Service:
         depth = depth or self.ctx.deployment.runtime.queue_depth
         q: BoundedQueue = BoundedQueue(depth, self._wake.set, wake_if)
         self.bus.subscribe(topic, q, max_age_s=max_age_s)
+        self.count_overflow(self.ctx.keys.key(topic), q)
         return q
+
+    def count_overflow(self, key: str, q: BoundedQueue) -> None:
+        """Report `q`'s dropped messages in Health (reason "overflow", under `key`)."""
+        self._queues.append((key, q))
 
     # -- lifecycle overridables ---------------------------------------------------------------
     def setup(self) -> None:
@@ -162,7 +168,8 @@ class Service:
 
     @property
     def rejected(self) -> int:
-        return self.bus.rejects.total
+        """Inputs not processed: rejected by validation, or dropped by a full queue."""
+        return self.bus.rejects.total + sum(q.dropped for _, q in self._queues)
 
     def finish(self) -> None:
         """The service is done (e.g. the plant reached the scenario's end): the runner stops it."""
@@ -187,6 +194,9 @@ class Service:
         )
         for key, reason, n in self.bus.rejects.items():
             h.rejects.add(key=key, reason=reason, count=n)
+        for key, q in self._queues:
+            if q.dropped:
+                h.rejects.add(key=key, reason="overflow", count=q.dropped)
         return h
 
     # -- used by the runners --------------------------------------------------------------------
