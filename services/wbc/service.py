@@ -11,7 +11,10 @@ failure, the command holds the last measured joint posture with the boards' gain
 feedforward (mode SAFE_HOLD), and the reason is counted. A joint without a valid measurement
 (never answered: age_s < 0; ENCODER or WATCHDOG fault) is held with kp = 0, damping only:
 its reported position is a placeholder, and a PD toward it would drive the joint there. A
-dead wblc sends nothing: the boards' watchdog takes over.
+dead wblc sends nothing: the boards' watchdog takes over. Real time, where joint states keep
+waking the service so the bounded wait never expires: a hold goes out whenever the newest
+joint state is validation.max_joint_age_s past the last command and the newest estimate
+(a dead or lagging estimator), inside the boards' watchdog time.
 """
 
 from __future__ import annotations
@@ -73,6 +76,11 @@ class WblcService(Service):
         self.lockstep = ctx.mode == "lockstep"
         self.idle_timeout_s = 0.5 * ctx.deployment.runtime.lockstep_wait_s
         self.max_joint_age_s = ctx.deployment.validation.max_joint_age_s
+        # real time: joint states keep waking this service, so the idle timeout never fires;
+        # hold once the newest joint state is this many ticks past the last command or
+        # estimate, and keep at most a second of unmatched inputs
+        self._rt_hold_ticks = max(1, round(self.max_joint_age_s * cfg.wbc.rate_hz))
+        self._rt_window_ticks = round(cfg.wbc.rate_hz)
         self.plan: Plan | None = None
         self._plans: dict[int, Plan] = {}
         self._states: dict[int, msgs.JointState] = {}
@@ -147,7 +155,23 @@ class WblcService(Service):
             worked = True
         if worked:
             self._forget(self.last_tick)
+        elif not self.lockstep and self._states:
+            worked = self._realtime_watch()
         return worked
+
+    def _realtime_watch(self) -> bool:
+        """Real time, no command this wake: hold if the newest joint state is more than
+        `_rt_hold_ticks` past the last command and the newest estimate (the estimator is dead
+        or late); drop inputs older than a second, which no estimate will match any more."""
+        k = max(self._states)
+        newest = max(self.last_tick, max(self._estimates, default=-1))
+        self._forget(k - self._rt_window_ticks)
+        if k - newest <= self._rt_hold_ticks:
+            return False
+        js = self._states[k]
+        self._publish(k, js, self._hold(js, "no estimate"), msgs.CommandMode.COMMAND_SAFE_HOLD, 0)
+        self._forget(k)
+        return True
 
     def _forget(self, upto: int) -> None:
         for d in (self._states, self._estimates, self._planner_ticks):

@@ -3,6 +3,8 @@ crashes, and every command it sends says so."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -101,9 +103,7 @@ def test_an_encoder_fault_makes_the_wblc_hold(monkeypatch):
     assert by["wblc"].holds["unmeasured joints"] == len(modes) - first_hold
 
 
-def test_realtime_tick_naming_a_plan_not_received_holds_instead_of_failing():
-    """Real time: clock/planner names plan 1, which never arrived (lost, or rejected): the
-    wblc holds ('no plan') every tick; it used to raise KeyError each tick until it died."""
+def _realtime_wblc():
     from services import keys as K
     from services.keys import Keys
     from services.runtime import ServiceContext
@@ -112,18 +112,51 @@ def test_realtime_tick_naming_a_plan_not_received_holds_instead_of_failing():
 
     dep, hub = load_deployment(None), LocalHub()
     keys = Keys("mercury", dep.prefix)
-    bus = LocalBus(hub, dep, keys, "wblc")
-    svc = WblcService(ServiceContext("wblc", "mercury", dep, bus, "realtime", False, {}))
+    svc = WblcService(
+        ServiceContext("wblc", "mercury", dep, LocalBus(hub, dep, keys, "wblc"), "realtime", False)
+    )
     svc.setup()
     other = LocalBus(hub, dep, keys, "stack")
     cmds: BoundedQueue = BoundedQueue(1000)
     other.subscribe(K.JOINT_COMMAND, cmds, max_age_s=None)
+    return svc, other, cmds
+
+
+def _joint_state(k: int, n: int) -> msgs.JointState:
+    js = msgs.JointState(tick=k, fresh=[True] * n, fault=[0] * n)
+    for f in (js.q, js.qd, js.motor_q, js.motor_qd, js.tau, js.age_s):
+        f.extend([0.0] * n)
+    return js
+
+
+def test_realtime_dead_estimator_gets_a_hold_before_the_watchdog():
+    """Real time, no estimate ever: joint states wake the wblc every tick (so its idle timeout
+    never fires). Once the newest joint state is max_joint_age_s (15 ticks) past the last
+    command, it holds, well inside the boards' 25 ms watchdog; unmatched inputs stay bounded."""
+    from services import keys as K
+
+    svc, other, cmds = _realtime_wblc()
+    pub = other.publisher(K.JOINT_STATE)
+    for k in range(1, 3001):
+        pub.publish(_joint_state(k, svc.n), k * 666_667)
+        svc.step()
+    got = list(cmds.drain())
+    assert [c.tick for c in got[:3]] == [15, 31, 47]
+    assert all(b.tick - a.tick == 16 for a, b in itertools.pairwise(got))  # 10.7 ms apart
+    assert all(c.mode == msgs.CommandMode.COMMAND_SAFE_HOLD for c in got)
+    assert svc.holds["no estimate"] == len(got) and len(svc._states) <= 16
+
+
+def test_realtime_tick_naming_a_plan_not_received_holds_instead_of_failing():
+    """Real time: clock/planner names plan 1, which never arrived (lost, or rejected): the
+    wblc holds ('no plan') every tick; it used to raise KeyError each tick until it died."""
+    from services import keys as K
+
+    svc, other, cmds = _realtime_wblc()
     pubs = [other.publisher(t) for t in (K.PLANNER_TICK, K.JOINT_STATE, K.BASE_ESTIMATE)]
-    period, n = 666_667, svc.n
+    period = 666_667
     for k in range(1, 6):
-        js = msgs.JointState(tick=k, fresh=[True] * n, fault=[0] * n)
-        for f in (js.q, js.qd, js.motor_q, js.motor_qd, js.tau, js.age_s):
-            f.extend([0.0] * n)
+        js = _joint_state(k, svc.n)
         est = msgs.BaseEstimate()
         est.orientation.w = 1.0
         for pub, m in zip(pubs, (msgs.TickClock(tick=k, plan_id=1), js, est), strict=True):
