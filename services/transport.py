@@ -133,11 +133,31 @@ class Rejects:
 
 class RobotClock:
     """The receiver's robot clock: the newest robot time (ns) of any accepted periodic message,
-    or a time the service sets itself (e.g. the plant's sim time). Monotone."""
+    or a time the service sets itself (e.g. the plant's sim time). Monotone.
 
-    def __init__(self) -> None:
+    `admit` guards it against one bad stamp: a message more than `max_future_ns` ahead may
+    move the clock only once a second source has jumped to the same time (a real jump, e.g.
+    after a stall, shows in every stream; a stray wall-clock stamp or a leftover process from
+    another run is one source)."""
+
+    def __init__(self, max_future_ns: int | None = None) -> None:
         self._lock = threading.Lock()
         self._now: int | None = None
+        self.max_future_ns = max_future_ns
+        self._jump: tuple[int, str] | None = None  # the last unconfirmed jump: stamp, source
+
+    def admit(self, stamp_ns: int, source: str) -> bool:
+        """Whether a periodic message stamped `stamp_ns` by `source` may be taken."""
+        with self._lock:
+            far = self.max_future_ns
+            if self._now is None or far is None or stamp_ns - self._now <= far:
+                return True
+            jump = self._jump
+            if jump is not None and jump[1] != source and abs(stamp_ns - jump[0]) <= far:
+                self._jump = None
+                return True
+            self._jump = (stamp_ns, source)
+            return False
 
     def observe(self, stamp_ns: int) -> None:
         with self._lock:
@@ -188,6 +208,11 @@ class Validator:
         if "header" not in msg.DESCRIPTOR.fields_by_name:
             return msg  # foxglove types: schema + finiteness only
         h = msg.header
+        if self.topic.periodic and self.clock is not None:
+            if not self.clock.admit(h.stamp_ns, h.source):
+                now = self.clock.now_ns()
+                self.rejects.add(key, "future", f"stamp {h.stamp_ns} ns, clock {now} ns")
+                return None
         if self.max_age_ns is not None and self.clock is not None:
             now = self.clock.now_ns()
             if now is not None and now - h.stamp_ns > self.max_age_ns:
@@ -342,7 +367,7 @@ class _BusBase:
     def __init__(self, keys: Keys, source: str, deployment: Deployment):
         self.keys, self.source, self.deployment = keys, source, deployment
         self.rejects = Rejects()
-        self.clock = RobotClock()
+        self.clock = RobotClock(round(deployment.validation.max_future_s * 1e9))
         self.lossless = False  # ZenohBus: publishers declared from now on wait, never drop
         self._closed = False
 

@@ -15,6 +15,9 @@ validation:
   # A periodic stream (sensors, joint state/command, estimate) older than this, relative to the
   # newest robot time the receiver has seen, is stale: 15 ticks at 1.5 kHz.
   max_age_s: 0.01
+  # A periodic message this far ahead of that robot time is refused unless a second source
+  # confirms the jump (a stray wall-clock stamp must not make every later message stale).
+  max_future_s: 1.0
   check_sequence: true
   max_joint_age_s: 0.01   # the wblc holds if a joint's last fresh reply is older (15 ticks)
 runtime:

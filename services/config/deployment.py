@@ -36,6 +36,13 @@ class Validation(Strict):
         gt=0,
         description="a periodic message older than this vs the receiver's robot clock is stale",
     )
+    max_future_s: float = Field(
+        default=1.0,
+        gt=0,
+        description="a periodic message this far ahead of the receiver's robot clock is "
+        "refused ('future') unless a second source confirms the jump: one bad stamp must not "
+        "advance the clock and make every later message stale",
+    )
     check_sequence: bool = True
     max_joint_age_s: float = Field(
         default=0.01,
