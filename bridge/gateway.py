@@ -84,6 +84,8 @@ class BridgeCounters:
     late: int = 0  # answers that belonged to an earlier frame
     stale: int = 0  # joint-ticks without a fresh answer
     tx_dropped: int = 0  # bus refused a frame (queue full, bus error)
+    after_window: int = 0  # answers in order but after their tick closed: kept, aged a tick
+    resyncs: int = 0  # SEA counter re-aligned to a board (a lost command frame)
     not_for_us: int = 0
     rejected_command: dict[str, int] = field(default_factory=dict)  # from the command API
     rejected_frame: dict[str, int] = field(default_factory=dict)  # from the bus
@@ -123,6 +125,7 @@ class Bridge:
         self._pending: list = [None] * n  # reply waiting for its SEA frame
         self._offset = np.zeros(n, dtype=np.int64)  # board counter - frames sent (lost frames)
         self._seen: list[int | None] = [None] * n  # a mismatched counter seen this tick
+        self._closed = False  # the current tick's state was handed out (finish/collect)
         self.state = JointState(
             tick=0,
             fresh=np.zeros(n, dtype=bool),
@@ -187,6 +190,9 @@ class Bridge:
                 self.counters._bump(self.counters.rejected_command, e.reason)
                 if atomic:
                     return np.zeros(n, dtype=bool)
+        # answers that came after the last window closed belong to that tick: take them now,
+        # so the new tick reports them as one tick old, never as this tick's answers
+        self.poll()
         self._new_tick()
         sent = np.zeros(n, dtype=bool)
         for i, data in enumerate(frames):
@@ -296,6 +302,8 @@ class Bridge:
         s.age[i] = 0
         self._awaiting[i] = False
         self.counters.accepted += 1
+        if self._closed:
+            self.counters.after_window += 1
 
     def _send(self, i: int, data: bytes) -> bool:
         b = self.boards[i]
@@ -322,13 +330,16 @@ class Bridge:
         s.age[s.age >= 0] += 1
         self._awaiting[:] = False
         self._seen = [None] * len(self.joints)
+        self._closed = False
         self.counters.ticks += 1
 
     def _finish_tick(self) -> JointState:
         for i, seen in enumerate(self._seen):
             if seen is not None and self._awaiting[i]:  # only an out-of-step answer: resync
                 self._offset[i] = (seen - self._n_sent[i]) & 0xFF
+                self.counters.resyncs += 1
         self.counters.stale += int((~self.state.fresh).sum())
+        self._closed = True
         s = self.state
         return JointState(
             s.tick, s.fresh.copy(), s.age.copy(), s.q_motor.copy(), s.qd_motor.copy(),

@@ -260,13 +260,14 @@ class BridgeService(Service):
 
     def health(self) -> msgs.Health:
         """Also the CAN side, under key "can": frames refused (by reason), frames the bus
-        would not take (tx_dropped), answers that came too late for their tick (late), and
-        joint-ticks published without a fresh answer (stale)."""
+        would not take (tx_dropped), answers out of step (late), answers kept but a tick old
+        (after_window), SEA counter re-alignments (resync) and joint-ticks published without
+        a fresh answer (stale)."""
         h = super().health()
         if self.gw is not None:
             c = self.gw.counters
             counts = {**c.rejected_frame, "tx_dropped": c.tx_dropped, "late": c.late}
-            counts["stale"] = c.stale
+            counts |= {"stale": c.stale, "after_window": c.after_window, "resync": c.resyncs}
             for reason, n in sorted(counts.items()):
                 if n:
                     h.rejects.add(key="can", reason=reason, count=n)

@@ -217,3 +217,21 @@ def test_a_failing_bus_is_counted_and_cannot_hang_a_poll(rig):
         assert dead_bridge.calls == k and dead_rack.calls == k
         assert rig.bridge.counters.rejected_frame["bus"] == k
         assert rig.rack.counters.rejected["bus"] == k
+
+
+def test_an_answer_after_its_window_is_a_tick_old_not_fresh(rig):
+    """A board that answers each command just after the bridge's window closed (USB-CAN
+    latency): the next tick reports that answer as one tick old (fresh false, age 1), never as
+    the new tick's fresh answer, and the SEA counters stay aligned (no resync)."""
+    rig.start()
+    n = len(rig.kp)
+    for k in range(1, 7):
+        rig.bridge.send(rig.cmd(tau=10.0 * k))
+        s = rig.bridge.collect(0.0)  # the window closes before the boards answered
+        rig.rack.poll()  # they answer now
+        rig.rack.step(rig.robot.substeps)
+        assert not s.fresh.any()
+        assert (s.age == (k if k == 1 else 1)).all(), (k, s.age)
+    rig.bridge.poll()  # the last tick's answers: taken as after-window too
+    c = rig.bridge.counters
+    assert c.after_window == 6 * n and c.resyncs == 0 and c.late == 0
