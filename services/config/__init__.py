@@ -62,6 +62,11 @@ class RobotConfig(Strict):
                 raise ValueError(
                     f"plant.model_error.joint_offsets: unknown joint '{key}' ({self.joint_names})"
                 )
+        if not (self.estimator.mocap.position_noise or self.sensors.mocap.position_noise):
+            raise ValueError(
+                "estimator.mocap.position_noise must be set (> 0) when "
+                "sensors.mocap.position_noise is 0: the filter needs a nonzero LED noise"
+            )
         return self
 
     @property

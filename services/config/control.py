@@ -213,10 +213,18 @@ class Planner(Strict):
         for t in self.t_prime:
             if not 0 < t < step:
                 raise ValueError(f"t_prime {t} must lie in (0, step period {step:.3f} s)")
-        if self.step_width > 0:  # the offset must exist (services.planner.tvr)
-            from services.planner.lip import lip_omega
-            from services.planner.tvr import step_width_offset
+        from services.planner.lip import lip_omega
+        from services.planner.tvr import closed_loop_eigenvalues, step_width_offset
 
-            omega = lip_omega(self.gravity, self.height)
+        omega = lip_omega(self.gravity, self.height)
+        if self.step_width > 0:  # the offset must exist (services.planner.tvr)
             step_width_offset(omega, step, self.t_prime[1], self.kappa[1], self.step_width)
+        for axis, t, k in zip("xy", self.t_prime, self.kappa, strict=True):
+            eig = float(closed_loop_eigenvalues(omega, step, t, k).max())
+            if eig >= 1.0:  # eq. 27: the footstep loop x_{k+1} = (A + B K) x_k must contract
+                raise ValueError(
+                    f"t_prime {t} and kappa {k} ({axis}): the TVR loop is not stable, "
+                    f"max |eig(A + BK)| = {eig:.3f} >= 1 (step period {step:.3f} s, "
+                    f"LIP height {self.height} m)"
+                )
         return self

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Literal
 
+import numpy as np
 from pydantic import Field, field_validator, model_validator
 
 from services.config.base import Strict, Vec3, check_positive, check_range
@@ -147,7 +148,21 @@ class BaseLink(Strict):
     boxes: list[Box] = []
     base_point: Vec3 = Field(description="the torso point used as CoM stand-in (paper 6.3), m")
     imu_pos: Vec3
-    mocap_leds: list[Vec3] = Field(min_length=1, description="LED positions on the body, m")
+    mocap_leds: list[Vec3] = Field(
+        min_length=3, description="LED positions on the body, m: >= 3, not collinear"
+    )
+
+    @field_validator("mocap_leds")
+    @classmethod
+    def _leds_span_a_plane(cls, v: list) -> list:
+        # the estimator takes the body orientation from the LED triad (section 6.3)
+        c = np.asarray(v, dtype=float)
+        s = np.linalg.svd(c - c.mean(axis=0), compute_uv=False)
+        if s[1] < 1e-6:
+            raise ValueError(
+                "the LEDs are collinear (or coincide): their triad gives no orientation"
+            )
+        return v
 
 
 class RobotBody(Strict):

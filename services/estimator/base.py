@@ -43,6 +43,8 @@ from services.estimator.orientation import (
 )
 from services.util.geometry import cross3
 
+_FUTURE_TOLERANCE_S = 1e-6  # a capture stamp this far after the tick is refused
+
 P, V = 0, 1  # state rows; feet follow at 2 + side index
 _I3 = np.eye(3)
 
@@ -231,7 +233,11 @@ class BaseEstimator:
         ok = frame.visible & np.all(np.isfinite(frame.positions), axis=1)
         if np.count_nonzero(ok) < 3:
             return False
-        R = triad_rotation(self.leds[ok], frame.positions[ok])
+        try:
+            R = triad_rotation(self.leds[ok], frame.positions[ok])
+        except ValueError:  # the visible LEDs read collinear (a bad frame): wait for another
+            self.rejected["mocap_triad"] += 1
+            return False
         p = np.mean(frame.positions[ok] - self.leds[ok] @ R.T, axis=0)
         self._start(t, p, R, np.zeros(3), n_orientation_frames=1)
         self._frame_t = frame.t
@@ -390,6 +396,11 @@ class BaseEstimator:
     def _mocap_rows(self, t: float, frame: MocapFrame, z: list) -> tuple[int, int]:
         """Append this frame's LED rows to z; return (fresh, held) row counts."""
         age = t - frame.t
+        if math.isfinite(frame.t) and age < -_FUTURE_TOLERANCE_S:
+            # captured after now: a bad stamp. Taken, it would make every real frame stale
+            # and the MoCap gap negative (never tripping max_mocap_gap_s)
+            self.rejected["mocap_future"] += 1
+            return 0, 0
         if not math.isfinite(frame.t) or frame.t <= self._frame_t or age > self.max_frame_age:
             self.rejected["mocap_stale"] += 1
             return 0, 0

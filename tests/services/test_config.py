@@ -127,3 +127,45 @@ def test_step_width_needs_a_sway_orbit():
     """t'_y = T / 2 makes the sway mode neutral: no step-width offset exists (clear error)."""
     with pytest.raises(ConfigError, match="no step-width orbit"):
         load_robot("mercury", {"planner": {"t_prime": [0.3, 0.2]}})  # T = 0.40 s
+
+
+@pytest.mark.parametrize(
+    ("override", "match"),
+    [
+        ({"planner": {"kappa": [-0.16, 0.16]}}, r"kappa -0.16 \(x\): the TVR loop is not stable"),
+        ({"planner": {"t_prime": [0.01, 0.3]}}, r"t_prime 0.01 .* max \|eig\(A \+ BK\)\| = 50.9"),
+        ({"planner": {"kappa": [0.0, 0.16]}}, r"kappa 0.0 \(x\).*= 1.000 >= 1"),
+    ],
+)
+def test_an_unstable_tvr_loop_is_a_config_error(override, match):
+    """Eq. 27: t' and kappa are accepted only if the footstep loop contracts (|eig| < 1)."""
+    with pytest.raises(ConfigError, match=match):
+        load_robot("mercury", override)
+
+
+@pytest.mark.parametrize(
+    ("override", "match"),
+    [
+        ({"body": {"base": {"mocap_leds": [[0, 0, 0], [0.1, 0, 0]]}}}, "at least 3 items"),
+        (
+            {"body": {"base": {"mocap_leds": [[0, 0, 0], [0.1, 0, 0], [0.2, 0, 0]]}}},
+            "the LEDs are collinear",
+        ),
+        ({"sensors": {"mocap": {"position_noise": 0.0}}}, "needs a nonzero LED noise"),
+    ],
+)
+def test_an_estimator_that_could_not_run_is_a_config_error(override, match):
+    """Fewer than 3 or collinear LEDs give no orientation; zero LED noise, a singular filter."""
+    with pytest.raises(ConfigError, match=match):
+        load_robot("mercury", override)
+
+
+def test_zero_sensor_noise_is_fine_with_an_estimator_noise():
+    cfg = load_robot(
+        "mercury",
+        {
+            "sensors": {"mocap": {"position_noise": 0.0}},
+            "estimator": {"mocap": {"position_noise": 0.005}},
+        },
+    )
+    assert cfg.sensors.mocap.position_noise == 0.0

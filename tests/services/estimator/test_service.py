@@ -225,6 +225,42 @@ def test_stops_publishing_when_mocap_is_gone_too_long():
     assert "mocap" in est.last_error
 
 
+def test_a_future_mocap_capture_stamp_is_refused():
+    """One frame stamped far after now (ticks 300-302, 1e9 s ahead), then MoCap is gone: the
+    bad frames are refused ('mocap_future'), real frames keep being taken, and the MoCap-gap
+    limit still trips (a taken future stamp made every later frame stale and the gap
+    negative, so the estimator published on leg odometry for good)."""
+    cfg = load_robot("mercury", {"estimator": {"streams": {"max_mocap_gap_s": 0.1}}})
+
+    def mutate(k, out):
+        if 300 <= k < 303:
+            out["mocap"].capture_stamp_ns = 10**18
+        elif k >= 400:
+            out.pop("mocap", None)
+        return out
+
+    est, fake = run(700, mutate=mutate, cfg=cfg)
+    assert est.math.rejected["mocap_future"] >= 1 and not est.math.rejected["mocap_stale"]
+    last = max(fake.estimates)
+    assert 400 + 0.1 / robot_period() - 5 <= last <= 400 + 0.1 / robot_period() + 1, last
+
+
+def test_a_start_up_frame_with_coincident_leds_is_rejected_not_raised():
+    """The first 30 MoCap frames report every LED at one point: no triad, so the filter waits
+    (counted 'mocap_triad') instead of raising from step(); it starts on the first good one."""
+
+    def mutate(k, out):
+        if k < 30:
+            for led in out["mocap"].leds:
+                led.position.x = led.position.y = 0.0
+                led.position.z = 0.9
+        return out
+
+    est, fake = run(100, mutate=mutate)
+    assert est.errors == 0 and est.math.rejected["mocap_triad"] >= 1
+    assert 30 <= min(fake.estimates) and max(fake.estimates) == 99
+
+
 def test_bad_input_rejected_counted_never_propagated():
     def mutate(k, out):
         j = out["joints"]
