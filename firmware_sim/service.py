@@ -131,7 +131,9 @@ class PlantService(Service):
         opts = ctx.options
         self.scenario = ctx.scenario  # the robot config carries its overrides (terrain, ...)
         robot = self.robot = ctx.robot
-        duration = opts.get("duration") or (self.scenario.duration_s if self.scenario else None)
+        duration = opts.get("duration")
+        if duration is None and self.scenario is not None:
+            duration = self.scenario.duration_s
         self.period_ns = round(msgs.NS_PER_S / robot.wbc.rate_hz)
         self.n_ticks = None if duration is None else round(duration * robot.wbc.rate_hz)
         self.lockstep = ctx.mode == "lockstep"

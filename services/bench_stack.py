@@ -27,6 +27,7 @@ import threading
 import time
 from pathlib import Path
 
+from services.util.cli import positive_seconds
 from services.util.stats import write_result
 
 BAR_MISS_FRACTION = 0.01
@@ -36,7 +37,7 @@ BAR_P99_US = 1500.0
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="mercury")
     p.add_argument("--scenario", default="stand", help="scenario name or YAML (default stand)")
-    p.add_argument("--duration", type=float, default=10.0, help="sim (= wall) seconds")
+    p.add_argument("--duration", type=positive_seconds, default=10.0, help="sim (= wall) seconds")
     p.add_argument("--deployment", default=None)
     p.add_argument("--keep", default=None, help="directory for the run's MCAP, summary, logs")
     p.add_argument("--out", default=None, help="JSON output (default bench-results/stack.json)")

@@ -55,6 +55,7 @@ from services.planner.plan import Phase
 from services.planner.service import walking_target
 from services.planner.state_machine import PlannerInput, WalkingStateMachine
 from services.robot.model import RobotModel
+from services.util.cli import positive_seconds
 from services.walking import WalkingController
 from services.wbc.dynwbc import ContactModel
 
@@ -411,7 +412,7 @@ def _progress(loop: ClosedLoop) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m services.closed_loop", description=__doc__)
     ap.add_argument("--robot", default="mercury")
-    ap.add_argument("--duration", type=float, default=20.0, help="sim time, s")
+    ap.add_argument("--duration", type=positive_seconds, default=20.0, help="sim time, s")
     ap.add_argument("--scenario", help="name in configs/scenarios/ or a YAML file")
     ap.add_argument("--state", choices=("truth", "com"), default="truth")
     ap.add_argument("--model-error", type=float, default=1.0, help="0: exact model")

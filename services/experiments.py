@@ -34,6 +34,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from services.util.cli import positive_seconds
+
 EXPERIMENTS = ("contact-smoothness", "spring-compensation")
 SCENARIO = "step-in-place"
 DEFAULT_DURATION_S = 10.0  # ~7.3 s measured after the 2.7 s bring-up: ~18 steps, ~36 switches
@@ -576,7 +578,9 @@ def execute(
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("name", choices=EXPERIMENTS)
     p.add_argument("--robot", default="mercury")
-    p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, help="sim s per run")
+    p.add_argument(
+        "--duration", type=positive_seconds, default=DEFAULT_DURATION_S, help="sim s per run"
+    )
     p.add_argument("--seed", type=int, default=0, help="scenario seed (every random source)")
     p.add_argument(
         "--window", type=float, default=SWITCH_WINDOW_S, help="half width around switches, s"

@@ -13,6 +13,7 @@ import logging
 import sys
 
 from services.runtime import Service, ServiceContext, StopFlag, run_service
+from services.util.cli import positive_seconds
 
 # The ONE service registry: name -> "module:Class". Workers add their service here.
 SERVICES: dict[str, str] = {
@@ -50,7 +51,9 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--deployment", default=None, help="deployment name or YAML (default one-host)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--scenario", default=None, help="scenario name or YAML path")
-    p.add_argument("--duration", type=float, default=None, help="sim seconds (overrides scenario)")
+    p.add_argument(
+        "--duration", type=positive_seconds, default=None, help="sim seconds (overrides scenario)"
+    )
     p.add_argument("--log", default="run.mcap", help="MCAP output (recorder)")
     p.add_argument(
         "--can",

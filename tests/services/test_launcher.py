@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
+
+import pytest
 
 from firmware_sim.service import LoopMeter
 from services import msgs
 from services.launcher_up import Watch, _HealthSink, loop_of
+from services.util.cli import positive_seconds
 
 
 def test_loop_meter_and_summary():
@@ -32,3 +37,15 @@ def test_the_plants_last_health_ends_the_run():
     assert not w.done.is_set()
     sink.put(msgs.Health(service="plant", state="stopping"))
     assert w.done.is_set() and set(w.health) == {"wblc", "plant"}
+
+
+def test_duration_must_be_a_finite_positive_number():
+    """`--duration 0` used to run forever (0 read as 'none'), -1 to do nothing and exit 0,
+    nan and inf to raise; each is now a clear usage error (exit 2) before anything starts."""
+    assert positive_seconds("2.5") == 2.5
+    for bad in ("0", "-1", "nan", "inf", "abc"):
+        with pytest.raises(Exception, match="seconds"):
+            positive_seconds(bad)
+    cmd = [sys.executable, "-m", "services.cli", "up", "--single-process", "--duration", "0"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "finite number of seconds > 0, got 0" in p.stderr
