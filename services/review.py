@@ -1075,10 +1075,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"wblc-hil review: no such file: {log}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else Path(str(log) + ".review")
+    if out.exists() and not out.is_dir():
+        print(f"wblc-hil review: --out {out} is a file, not a directory", file=sys.stderr)
+        return 2
     try:
         stats, st = review(log, out, args.robot, quiet=args.quiet, tail_s=args.tail)
     except NotMcapError as e:
         print(f"wblc-hil review: {e}", file=sys.stderr)
+        return 2
+    if st.messages == 0:  # nothing to review: say so, do not exit as if it had been
+        why = f" ({st.describe()})" if st.truncated else ""
+        print(f"wblc-hil review: no messages in {log}{why}", file=sys.stderr)
         return 2
     if st.truncated:
         print(f"wblc-hil review: WARNING: {st.describe()}; reviewed as far as it goes",

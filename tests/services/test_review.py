@@ -300,6 +300,21 @@ def test_bad_input_exits_2_with_one_line(tmp_path, content) -> None:
     assert len(p.stderr.strip().splitlines()) == 1 and p.stdout == ""
 
 
+def test_a_log_without_messages_or_a_file_as_out_exits_2(tmp_path) -> None:
+    """A well-formed MCAP with no messages is an error, not an empty review that exits 0;
+    --out naming a file is refused before any work (it was a FileExistsError traceback)."""
+    from services.recorder import McapSink
+
+    empty = tmp_path / "empty.mcap"
+    McapSink(empty, chunk_size=4096, compression="none").finish()
+    p = _cli("review", str(empty), "--out", str(tmp_path / "out"))
+    assert p.returncode == 2 and "no messages in" in p.stderr and "Traceback" not in p.stderr
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    p = _cli("review", str(empty), "--out", str(a_file))
+    assert p.returncode == 2 and "is a file, not a directory" in p.stderr
+
+
 def test_missing_file_exits_2(tmp_path) -> None:
     for target in (tmp_path / "nope.mcap", tmp_path):
         p = _cli("review", str(target))
