@@ -127,6 +127,18 @@ class Estimator(Strict):
         description="process noise of the accelerometer input incl. lever-arm and tilt "
         "errors, m/s^2/sqrt(Hz)",
     )
+    gyro_range_rad_s: float = Field(
+        default=35.0,
+        gt=0,
+        description="largest plausible |gyro| per axis (2000 deg/s): a larger sample is a "
+        "corrupt packet, refused ('imu_range') and the last valid one held",
+    )
+    accel_range_m_s2: float = Field(
+        default=300.0,
+        gt=0,
+        description="largest plausible |accel| per axis (~30 g; Mercury peaks near 4 g at "
+        "touchdown): beyond it, refused ('imu_range') and the last valid sample held",
+    )
     initial_position_std: float = Field(default=0.01, gt=0, description="m")
     initial_velocity_std: float = Field(default=0.05, gt=0, description="m/s")
     max_gap_s: float = Field(

@@ -54,6 +54,11 @@ def _finite(a: np.ndarray) -> bool:
     return math.isfinite(sum(a.ravel().tolist()))
 
 
+def _within(a: np.ndarray, bound: float) -> bool:
+    """Every entry in [-bound, bound] (a plain loop: cheaper than numpy for 3 values)."""
+    return all(-bound <= x <= bound for x in a.ravel().tolist())
+
+
 @dataclass(frozen=True)
 class MocapFrame:
     """One MoCap frame: world LED positions (n_leds, 3) and which LEDs were seen.
@@ -298,10 +303,15 @@ class BaseEstimator:
 
         if imu_missing:
             pass  # no sample: hold the last valid one
-        elif _finite(gyro) and _finite(accel):
-            self._omega, self._accel_body = gyro, accel
-        else:
+        elif not (_finite(gyro) and _finite(accel)):
             self.rejected["imu_nan"] += 1  # hold the last valid sample
+        elif not (
+            _within(gyro, self.params.gyro_range_rad_s)
+            and _within(accel, self.params.accel_range_m_s2)
+        ):
+            self.rejected["imu_range"] += 1  # finite but impossible: a corrupt sample, held
+        else:
+            self._omega, self._accel_body = gyro, accel
 
         if dt > 0:
             self._propagate(dt)

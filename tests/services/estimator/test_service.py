@@ -261,6 +261,24 @@ def test_a_start_up_frame_with_coincident_leds_is_rejected_not_raised():
     assert 30 <= min(fake.estimates) and max(fake.estimates) == 99
 
 
+@pytest.mark.parametrize(("field", "axis", "value"), [("accel", "z", 1e6), ("gyro", "x", 1e4)])
+def test_an_impossible_imu_sample_is_refused(field, axis, value):
+    """One finite but impossible IMU sample (tick 400) is refused ('imu_range') and the last
+    valid one held: the estimate stays within 1.5 cm of the truth (taken, 1e6 m/s^2 put it
+    7.8 m off with a reported sigma of 0.5 mm, and 1e4 rad/s 193 m)."""
+
+    def mutate(k, out):
+        if k == 400:
+            setattr(getattr(out["imu"], field), axis, value)
+        return out
+
+    est, fake = run(700, mutate=mutate)
+    assert est.math.rejected["imu_range"] == 1
+    for k in range(400, 700):
+        truth = truth_of(CFG, recording()[k][1]).base_point
+        assert np.linalg.norm(_vec(fake.estimates[k].position) - truth) < 0.015, k
+
+
 def test_bad_input_rejected_counted_never_propagated():
     def mutate(k, out):
         j = out["joints"]
