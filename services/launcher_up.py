@@ -313,7 +313,12 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
         stop_children(rec, rt.stop_timeouts_s)
         for c in children:
             rc = c.proc.returncode
-            if rc not in (0, None, -signal.SIGINT, 130) and not c.reported:
+            if rc in (0, None, -signal.SIGINT, 130) or c.reported:
+                continue
+            if stop.is_set():  # the interrupt reached a child still starting (exit 1): asked
+                say(f"{c.name} stopped by the interrupt (exit {rc})")
+                c.reported = True
+            else:
                 deaths.append(report_death(c))
         bus.close()
     say("stopped")
