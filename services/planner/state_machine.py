@@ -183,20 +183,30 @@ class WalkingStateMachine:
         the mid-swing decision still sets the landing point."""
         return self._tvr_footstep(inp, t0, side, self.pc.phases.swing_s)
 
-    def _redecided(self, step: Footstep, cur: Plan, heading: float) -> Footstep | None:
+    def _redecided(self, step: Footstep, cur: Plan, inp: PlannerInput) -> Footstep | None:
         """planner.redecide: the committed footstep moved outward (away from the stance foot,
         in the heading frame) by the lateral part of this late decision, if that part exceeds
         the threshold; else None. Lateral and outward only: late in the swing the forward
         prediction swings by +/- 8 cm from tick to tick in the undisturbed gait (the LIP
         misses the swing leg's momentum), and a push toward the stance foot would ask the swing
-        foot to cross it, which the step limits refuse anyway."""
+        foot to cross it, which the step limits refuse anyway. The moved point is clipped to
+        the step limits again: the committed one was clipped in the heading frame of its own
+        decision, and the base may have turned since."""
+        heading = inp.heading
         c, s = np.cos(heading), np.sin(heading)
         lateral = np.array([-s, c])
         committed = np.asarray(cur.footstep[:2])
         moved = float(lateral @ (step.position - committed))
         if lateral_sign(cur.swing_side) * moved <= self._redecide.lateral_m:
             return None
-        return replace(step, position=committed + moved * lateral)
+        pos = committed + moved * lateral
+        stance = inp.foot_pos[1 - SIDES.index(cur.swing_side)]
+        limited, clipped = self.tvr.limits.clip(pos, stance, cur.swing_side, heading)
+        if any(clipped):  # else keep pos as computed (the round trip through clip is inexact)
+            pos = limited
+            clipped = (clipped[0] or step.clipped[0], clipped[1] or step.clipped[1])
+            return replace(step, position=pos, clipped=clipped)
+        return replace(step, position=pos)
 
     def _replan_swing(self, inp: PlannerInput, step: Footstep | None = None) -> Plan:
         """TVR footstep and min-jerk re-plan of the swing trajectory (mid-swing, or a late
@@ -235,7 +245,7 @@ class WalkingStateMachine:
                     self.plan = cur = self._replan_swing(inp)
                 elif self._redecide is not None and cur.footstep is not None:
                     if t < cur.start_time + self._redecide.until_fraction * sw:
-                        step = self._redecided(self._footstep(inp), cur, inp.heading)
+                        step = self._redecided(self._footstep(inp), cur, inp)
                         if step is not None:
                             self.plan = cur = self._replan_swing(inp, step)
                 i = SIDES.index(cur.swing_side)

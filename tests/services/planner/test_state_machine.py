@@ -344,3 +344,39 @@ def test_default_target_tvr_aims_the_first_half_at_the_liftoff_footstep():
     assert checked >= 2
     # the paper's default (Mercury): below the base, +/- default_lateral
     assert CFG.planner.swing.default_target == "base"
+
+
+def test_late_redecisions_keep_the_step_limits_while_the_base_turns():
+    """Seeded fuzz: the base turns at up to 1 rad/s and lateral pushes come late in swings, so
+    late re-decisions (planner.redecide) move committed footsteps; every footstep a plan ever
+    carries satisfies the step limits in the heading frame it is planned in (the moved point
+    was not clipped again: up to 3.6 cm past the forward limit)."""
+    cfg = load_robot("mercury")
+    pc = cfg.planner
+    assert pc.redecide is not None
+    rng = np.random.default_rng(0)
+    dt, sides = 1 / 1500, ("right", "left")
+    for _ in range(12):
+        sm = WalkingStateMachine(cfg)
+        heading, yaw_rate = 0.0, rng.uniform(-1.0, 1.0)
+        feet = np.array([[0.0, -0.15, 0.0], [0.0, 0.15, 0.0]])
+        com, vel = np.array([0.0, 0.0, 1.0]), np.zeros(3)
+        seen: set[int] = set()
+        for k in range(int(4.0 / dt)):
+            t, p, contact = k * dt, sm.plan, (True, True)
+            if p is not None and p.phase == Phase.SWING:
+                c = [True, True]
+                c[sides.index(p.swing_side)] = t > p.end_time  # lands at the planned end
+                contact = tuple(c)
+                if t > p.start_time + 0.5 * pc.phases.swing_s:
+                    vel = vel + np.array([0.0, rng.normal(0.0, 3.0), 0.0]) * dt * 50
+            heading += yaw_rate * dt
+            plan = sm.update(PlannerInput.make(t, contact, com, vel, feet, heading=heading))
+            if plan.phase == Phase.SWING and plan.footstep is not None and plan.seq not in seen:
+                seen.add(plan.seq)
+                stance = feet[1 - sides.index(plan.swing_side)]
+                assert sm.tvr.limits.contains(
+                    plan.footstep[:2], stance, plan.swing_side, heading, tol=1e-9
+                ), (t, plan.footstep, stance, heading)
+            if plan.phase == Phase.TOUCHDOWN and sm.changed and plan.footstep is not None:
+                feet[sides.index(plan.swing_side), :2] = plan.footstep[:2]
