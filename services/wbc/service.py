@@ -60,6 +60,12 @@ def unmeasured_joints(js: msgs.JointState) -> np.ndarray:
     return (age < 0) | ((fault & _UNUSABLE) != 0)
 
 
+def any_unmeasured(js: msgs.JointState) -> bool:
+    """`unmeasured_joints(js).any()` for the per-tick test: plain Python, ~5x cheaper on a
+    few joints than building the arrays."""
+    return any(a < 0 for a in js.age_s) or any(f & _UNUSABLE for f in js.fault)
+
+
 class WblcService(Service):
     name = "wblc"
 
@@ -208,7 +214,7 @@ class WblcService(Service):
         timing: dict[str, float] = {}
         if self.plan is None:
             cmd, mode = self._hold(js, "no plan"), msgs.CommandMode.COMMAND_SAFE_HOLD
-        elif unmeasured_joints(js).any():
+        elif any_unmeasured(js):
             cmd, mode = self._hold(js, "unmeasured joints"), msgs.CommandMode.COMMAND_SAFE_HOLD
         elif max(js.age_s, default=0.0) > self.max_joint_age_s:
             cmd, mode = self._hold(js, "stale joints"), msgs.CommandMode.COMMAND_SAFE_HOLD

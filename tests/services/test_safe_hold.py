@@ -166,3 +166,16 @@ def test_realtime_tick_naming_a_plan_not_received_holds_instead_of_failing():
     assert len(got) == 5 and svc.errors == 0
     assert all(c.mode == msgs.CommandMode.COMMAND_SAFE_HOLD for c in got)
     assert svc.holds["no plan"] == 5
+
+
+def test_the_per_tick_check_agrees_with_the_mask():
+    """`any_unmeasured` (the cheap per-tick test) equals `unmeasured_joints(...).any()`."""
+    from services.wbc.service import any_unmeasured, unmeasured_joints
+
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        js = msgs.JointState(
+            age_s=rng.choice([-1.0, 0.0, 0.002], 6).tolist(),
+            fault=rng.choice([0, 1, 2, 4, 8, 10], 6).tolist(),
+        )
+        assert any_unmeasured(js) == bool(unmeasured_joints(js).any())
