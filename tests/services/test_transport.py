@@ -205,36 +205,32 @@ def test_a_restarted_publisher_is_accepted_a_replay_is_not(pair):
     assert b.rejects.by_reason() == {"sequence": 1}
 
 
-def test_one_future_stamp_does_not_blind_the_receiver(pair):
+def test_one_future_stamp_does_not_blind_the_receiver():
     """A message stamped far ahead (a wall-clock stamp, a leftover process) is refused as
     'future' and does not move the clock, so the correctly stamped stream goes on; a jump
-    that a second source confirms (the whole stack moved on) is taken."""
-    a, b = pair
+    that a second source confirms (the whole stack moved on) is taken. On the local bus: the
+    check is the receiver's (Validator, RobotClock), and across Zenoh sessions two sources'
+    messages have no order to script the confirmation with."""
+    dep, hub = load_deployment(), LocalHub()
+    a, b, c = (LocalBus(hub, dep, KEYS, n) for n in ("a", "b", "c"))
     q: BoundedQueue = BoundedQueue(100)
     b.subscribe(K.JOINT_COMMAND, q)
-    _connected(a, b)
     pub = a.publisher(K.JOINT_COMMAND)
     pub.publish(msgs.JointCommand(tick=1), 1_000_000)
     pub.publish(msgs.JointCommand(tick=99), 1_700_000_000_000_000_000)  # time.time_ns()
     for k in range(2, 5):
         pub.publish(msgs.JointCommand(tick=k), k * 1_000_000)
-    assert wait_for(lambda: len(q) == 4)
+    assert [m.tick for m in q.drain()] == [1, 2, 3, 4]
     assert b.clock.now_ns() == 4_000_000 and b.rejects.by_reason() == {"future": 1}
     # the whole stack jumps 5 s ahead: refused from one source, confirmed by a second
-    other = ZenohBus(b.deployment, KEYS, "c") if isinstance(b, ZenohBus) else None
-    c = other or LocalBus(a.hub, a.deployment, KEYS, "c")
-    try:
-        probe = c.publisher(K.JOINT_COMMAND)  # tick 0 at the current time, until it lands
-        assert wait_for(lambda: (probe.publish(msgs.JointCommand(), 4_000_000), len(q) > 4)[1])
-        pub.publish(msgs.JointCommand(tick=5000), 5_004_000_000)  # refused: one source
-        assert wait_for(lambda: b.rejects.by_reason().get("future") == 2)
-        probe.publish(msgs.JointCommand(tick=5001), 5_004_500_000)  # confirmed: taken
-        pub.publish(msgs.JointCommand(tick=5002), 5_005_000_000)
-        assert wait_for(lambda: b.clock.now_ns() == 5_005_000_000)
-        assert [m.tick for m in q.drain() if m.tick] == [1, 2, 3, 4, 5001, 5002]
-        assert b.rejects.by_reason() == {"future": 2}
-    finally:
-        c.close()
+    other = c.publisher(K.JOINT_COMMAND)
+    pub.publish(msgs.JointCommand(tick=5000), 5_004_000_000)  # refused: one source
+    other.publish(msgs.JointCommand(tick=5001), 5_004_500_000)  # confirmed: taken
+    pub.publish(msgs.JointCommand(tick=5002), 5_005_000_000)
+    assert [m.tick for m in q.drain()] == [5001, 5002]
+    assert b.clock.now_ns() == 5_005_000_000 and b.rejects.by_reason() == {"future": 2}
+    for bus in (a, b, c):
+        bus.close()
 
 
 def test_events_never_stale(pair):
