@@ -28,7 +28,7 @@ import can
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 from can.interfaces.virtual import VirtualBus
 
-from services.config.can import CanBus, CanConfig
+from wblc_hil.services.config.can import CanBus, CanConfig
 
 VIRTUAL_RX_QUEUE = 4096  # bounded: a reader that stops never grows memory without end
 

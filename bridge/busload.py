@@ -16,8 +16,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from bridge.protocol import COMMAND_LEN, SEA_LEN
-from services.config.can import CanConfig
+from wblc_hil.bridge.protocol import COMMAND_LEN, SEA_LEN
+from wblc_hil.services.config.can import CanConfig
 
 
 class BusLoadError(ValueError):

@@ -10,8 +10,15 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from services.config import CONFIG_DIR, ConfigError, RobotConfig, format_validation_error, read_yaml
-from services.config.can import CanConfig
+from wblc_hil.services.config import (
+    CONFIG_DIR,
+    ConfigError,
+    RobotConfig,
+    find_config,
+    format_validation_error,
+    read_yaml,
+)
+from wblc_hil.services.config.can import CanConfig
 
 
 def can_config_for(robot: RobotConfig, section=None) -> CanConfig:
@@ -25,7 +32,7 @@ def can_config_for(robot: RobotConfig, section=None) -> CanConfig:
     if can is None:
         path = CONFIG_DIR / "protocol" / f"{robot.name}_can.yaml"
     elif isinstance(can, (str, Path)):
-        path = Path(can)
+        path = find_config("protocol", can, "CAN config")
     if path is not None:
         can = read_yaml(path)
     if isinstance(can, dict):

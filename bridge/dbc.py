@@ -6,7 +6,7 @@ configs/protocol equals `generate_dbc(<mercury can section>)`. Signals are Motor
 the MSB of a byte. Scale and offset give the firmware's linear map (bridge.protocol):
 x = raw (hi - lo) / (2^bits - 1) + lo.
 
-    python -m bridge.dbc CAN_YAML OUT.dbc   # CAN_YAML: a robot YAML with a `can:` section,
+    python -m wblc_hil.bridge.dbc CAN_YAML OUT.dbc   # CAN_YAML: a robot YAML with a `can:` section,
                                             # or a YAML file holding the section alone
 """
 
@@ -15,7 +15,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from services.config.can import CanConfig, FieldRanges
+from wblc_hil.services.config.can import CanConfig, FieldRanges
 
 # (name, start bit, bits, range field, unit) for each frame, as laid out in bridge.protocol.
 COMMAND_SIGNALS = (
@@ -103,7 +103,7 @@ def generate_dbc(can: CanConfig) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from services.config import read_yaml
+    from wblc_hil.services.config import read_yaml
 
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 2:

@@ -27,9 +27,9 @@ from pathlib import Path
 import can
 import numpy as np
 
-from bridge.buses import close_buses, drain_buses, open_buses, wait_readable
-from bridge.busload import check_bus_load
-from bridge.protocol import (
+from wblc_hil.bridge.buses import close_buses, drain_buses, open_buses, wait_readable
+from wblc_hil.bridge.busload import check_bus_load
+from wblc_hil.bridge.protocol import (
     Command,
     FrameError,
     Mode,
@@ -38,8 +38,8 @@ from bridge.protocol import (
     encode_command,
     mode_frame,
 )
-from services.config import RobotConfig
-from services.config.can import CanConfig
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.config.can import CanConfig
 
 
 def motor_setpoint(q_joint_des: np.ndarray, tau_ff: np.ndarray, k_s: np.ndarray) -> np.ndarray:

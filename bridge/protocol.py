@@ -31,7 +31,7 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 
-from services.config.can import FieldRanges
+from wblc_hil.services.config.can import FieldRanges
 
 COMMAND_LEN = 8
 SEA_LEN = 6

@@ -40,12 +40,12 @@ import time
 
 import numpy as np
 
-from bridge.buses import BusWatcher, close_buses, open_buses, settle
-from bridge.config import service_can_config
-from bridge.gateway import Bridge, JointCommand, JointState
-from services import keys as K
-from services import msgs
-from services.runtime import Service, ServiceContext
+from wblc_hil.bridge.buses import BusWatcher, close_buses, open_buses, settle
+from wblc_hil.bridge.config import service_can_config
+from wblc_hil.bridge.gateway import Bridge, JointCommand, JointState
+from wblc_hil.services import msgs
+from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.service import Service, ServiceContext
 
 log = logging.getLogger("wblc.bridge")
 _FIELDS = ("q_des", "qd_des", "kp", "kd", "tau_ff")

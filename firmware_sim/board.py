@@ -35,8 +35,8 @@ from typing import Protocol
 import can
 import numpy as np
 
-from bridge.buses import drain_buses
-from bridge.protocol import (
+from wblc_hil.bridge.buses import drain_buses
+from wblc_hil.bridge.protocol import (
     COMMAND_LEN,
     Command,
     Fault,
@@ -48,8 +48,8 @@ from bridge.protocol import (
     encode_sea,
     uint_to_float,
 )
-from services.config import RobotConfig
-from services.config.can import Board, CanConfig, FieldRanges, Firmware
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.config.can import Board, CanConfig, FieldRanges, Firmware
 
 _TIME_EPS = 1e-9  # sim times are sums of timesteps: compare them with this slack
 

@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from services.config import RobotConfig
-from services.config.robot import Terrain
-from services.robot.description import FLOOR, ROOT_JOINT, Names, build_mjcf
-from services.util.geometry import cross3
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.config.robot import Terrain
+from wblc_hil.services.robot.description import FLOOR, ROOT_JOINT, Names, build_mjcf
+from wblc_hil.services.util.geometry import cross3
 
 _CMD_FIELDS = ("q_des", "qd_des", "kp", "kd", "tau_ff")
 

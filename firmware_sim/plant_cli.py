@@ -13,9 +13,9 @@ import time
 
 import numpy as np
 
-from firmware_sim.plant import Plant
-from firmware_sim.sensors import SensorSuite
-from services.config import load_robot
+from wblc_hil.firmware_sim.plant import Plant
+from wblc_hil.firmware_sim.sensors import SensorSuite
+from wblc_hil.services.config import load_robot
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from firmware_sim.plant import Plant
-from services.config.sensors import Sensors
+from wblc_hil.firmware_sim.plant import Plant
+from wblc_hil.services.config.sensors import Sensors
 
 TWO_PI = 2.0 * np.pi
 

@@ -35,16 +35,16 @@ import time
 
 import numpy as np
 
-from bridge.buses import BusWatcher, close_buses, open_buses, settle
-from bridge.config import service_can_config
-from bridge.service import PeerWatch
-from firmware_sim.board import BoardRack
-from firmware_sim.plant import ForceWindow, Plant, ball_impulse, quat_xyzw_to_matrix
-from firmware_sim.sensors import SensorFrame, SensorSuite
-from services import keys as K
-from services import msgs
-from services.runtime import Service, ServiceContext
-from services.transport import BoundedQueue
+from wblc_hil.bridge.buses import BusWatcher, close_buses, open_buses, settle
+from wblc_hil.bridge.config import service_can_config
+from wblc_hil.bridge.service import PeerWatch
+from wblc_hil.firmware_sim.board import BoardRack
+from wblc_hil.firmware_sim.plant import ForceWindow, Plant, ball_impulse, quat_xyzw_to_matrix
+from wblc_hil.firmware_sim.sensors import SensorFrame, SensorSuite
+from wblc_hil.services import msgs
+from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.service import Service, ServiceContext
+from wblc_hil.services.runtime.transport import BoundedQueue
 
 log = logging.getLogger("wblc.plant")
 

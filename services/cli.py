@@ -13,15 +13,27 @@ import sys
 
 # subcommand -> (module, help). `bench` takes a target name as its first argument.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "plant": ("firmware_sim.plant_cli", "step the MuJoCo plant alone, joints held by a PD"),
-    "uncertainty": ("services.planner.uncertainty_cli", "TVR uncertainty analysis (paper 5.2)"),
-    "bench": ("services.bench", "benchmarks: plant, can, wblc, stack"),
-    "run": ("services.launcher", "run one service in this process"),
-    "up": ("services.launcher_up", "start the whole stack, one process per service"),
-    "review": ("services.review", "figures and numbers from a recorded run (MCAP)"),
-    "sweep": ("services.sweep", "seeded sweeps: ball impacts, pushes at random gait phases"),
+    "plant": (
+        "wblc_hil.firmware_sim.plant_cli",
+        "step the MuJoCo plant alone, joints held by a PD",
+    ),
+    "uncertainty": (
+        "wblc_hil.services.analysis.uncertainty_cli",
+        "TVR uncertainty analysis (paper 5.2)",
+    ),
+    "bench": ("wblc_hil.services.bench", "benchmarks: plant, can, wblc, stack"),
+    "run": ("wblc_hil.services.launch.run", "run one service in this process"),
+    "up": ("wblc_hil.services.launch.up", "start the whole stack, one process per service"),
+    "review": (
+        "wblc_hil.services.analysis.review",
+        "figures and numbers from a recorded run (MCAP)",
+    ),
+    "sweep": (
+        "wblc_hil.services.analysis.sweep",
+        "seeded sweeps: ball impacts, pushes at random gait phases",
+    ),
     "experiment": (
-        "services.experiments",
+        "wblc_hil.services.analysis.experiments",
         "paper measurements: contact-smoothness, spring-compensation",
     ),
 }
@@ -44,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     except Exception as e:  # a clear one-line error for config and input problems
-        from services.config import ConfigError
+        from wblc_hil.services.config import ConfigError
 
         if isinstance(e, ConfigError):
             print(f"wblc-hil: config error:\n{e}", file=sys.stderr)

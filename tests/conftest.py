@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.config import RobotConfig, load_robot
+from wblc_hil.services.config import RobotConfig, load_robot
 
 
 @pytest.fixture(scope="session")

@@ -1,6 +1,6 @@
 # `can:` section for DRACO (configs/robots/draco.yaml), read by bridge.config.can_config_for().
 # Same MIT + SEA-extension protocol as Mercury (configs/protocol/mercury_can.yaml); the DBC
-# for these ids: python -m bridge.dbc configs/protocol/draco_can.yaml draco.dbc
+# for these ids: python -m wblc_hil.bridge.dbc configs/protocol/draco_can.yaml draco.dbc
 can:
   master_id: 0
   load_limit: 0.8

@@ -1,6 +1,6 @@
 # Proposed `can:` section of configs/robots/mercury.yaml (the lead moves it there; until then
 # bridge.config.can_config_for() reads this file). configs/protocol/mit_sea.dbc is generated
-# from it: python -m bridge.dbc configs/protocol/mercury_can.yaml configs/protocol/mit_sea.dbc
+# from it: python -m wblc_hil.bridge.dbc configs/protocol/mercury_can.yaml configs/protocol/mit_sea.dbc
 can:
   master_id: 0                 # id of every MIT reply (byte 0 names the board)
   load_limit: 0.8              # refuse a deployment loading any bus above 80 %

@@ -3,7 +3,7 @@
 # angles rad, torques N m. The leg is given for the LEFT side and mirrored for the right.
 # Inertia tensors are not published: they are estimated from the link masses and lengths
 # (rods and boxes) and marked as such.
-# Status (scenario draco-balance, truth state, python -m services.closed_loop): no fall in
+# Status (scenario draco-balance, truth state, python -m wblc_hil.services.analysis.closed_loop): no fall in
 # 20 s, 50 steps, landing error p50 1.8 cm / max 5.4 cm, base drift <= 0.15 m, heading drift
 # 0.04 rad (8 s: p50 1.7 cm / max 3.7 cm, tests/services/test_draco.py); on the single-process
 # stack with the estimator: 8 s p50 2.3 cm / max 6.1 cm, drift 0.12 m; 20 s p50 2.5 cm, drift

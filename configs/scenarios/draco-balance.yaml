@@ -4,7 +4,7 @@
 # task is (R_x, R_y, z) as on Mercury. t' = [0.21, 0.2], kappa = [0.08, 0.13] (the robot
 # config's values, as in the paper), kept: they work once the step period is T = 0.36 s
 # (draco.yaml planner.phases: at Table 2's T = 0.40 s = 2 t'_y the lateral mode is neutral).
-# Run with `--robot draco`. Truth state (python -m services.closed_loop), 20 s: no fall, 50
+# Run with `--robot draco`. Truth state (python -m wblc_hil.services.analysis.closed_loop), 20 s: no fall, 50
 # steps, landing error p50 1.8 cm / max 5.4 cm, base drift <= 0.15 m; single-process stack
 # with the estimator: 8 s p50 2.3 cm / max 6.1 cm, drift 0.12 m, 16 steps; 20 s p50 2.5 cm /
 # max 6.1 cm, drift 0.17 m, 50 steps, no fall. That is with draco.yaml's

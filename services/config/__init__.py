@@ -9,21 +9,23 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import yaml
 from pydantic import Field, ValidationError, model_validator
 
-from services.config.base import Strict
-from services.config.control import Planner, Wbc
-from services.config.estimator import Estimator
-from services.config.robot import Plant, RobotBody
-from services.config.sensors import Sensors
+from wblc_hil.services.config.base import Strict
+from wblc_hil.services.config.control import Planner, Wbc
+from wblc_hil.services.config.estimator import Estimator
+from wblc_hil.services.config.files import CONFIG_DIR as CONFIG_DIR
+from wblc_hil.services.config.files import (
+    ConfigError,
+    find_config,
+    format_validation_error,
+    read_yaml,
+    shipped,
+)
+from wblc_hil.services.config.robot import Plant, RobotBody
+from wblc_hil.services.config.sensors import Sensors
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
-ROBOTS_DIR = CONFIG_DIR / "robots"
-
-
-class ConfigError(ValueError):
-    """A config file broke a rule. The message names the file, the key and the rule."""
+ROBOTS_DIR = shipped("robots")
 
 
 class RobotConfig(Strict):
@@ -102,62 +104,9 @@ class RobotConfig(Strict):
         raise KeyError(joint_name)
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """YAML loader that refuses duplicate keys instead of silently keeping the last one."""
-
-
-def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False):
-    seen: dict[Any, int] = {}
-    for key_node, _ in node.value:
-        key = loader.construct_object(key_node, deep=deep)
-        if key in seen:
-            raise yaml.constructor.ConstructorError(
-                None, None, f"duplicate key '{key}'", key_node.start_mark
-            )
-        seen[key] = 1
-    return loader.construct_mapping(node, deep=deep)
-
-
-_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
-
-
-def read_yaml(path: Path) -> dict[str, Any]:
-    """Read a YAML mapping, with file and line in any syntax or duplicate-key error."""
-    try:
-        data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: invalid YAML: {e}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
-    return data
-
-
-def format_validation_error(path: Path, err: ValidationError) -> str:
-    """One line per broken rule: file: dotted.key: rule (got value)."""
-    lines = []
-    for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"]) or "<top>"
-        rule = e["msg"]
-        if e["type"] == "extra_forbidden":
-            rule = "unknown key"
-        got = e.get("input")
-        shown = "" if isinstance(got, dict) else f" (got {got!r})"
-        lines.append(f"{path}: {key}: {rule}{shown}")
-    return "\n".join(lines)
-
-
 def resolve_robot_path(robot: str | Path) -> Path:
     """`--robot` takes a name from configs/robots/ or a path to a robot YAML file."""
-    p = Path(robot)
-    if p.suffix in (".yaml", ".yml") or p.exists():
-        return p
-    candidate = ROBOTS_DIR / f"{robot}.yaml"
-    if not candidate.exists():
-        known = sorted(q.stem for q in ROBOTS_DIR.glob("*.yaml"))
-        raise ConfigError(f"unknown robot '{robot}': not a file and not one of {known}")
-    return candidate
+    return find_config("robots", robot)
 
 
 def load_robot(robot: str | Path, overrides: dict[str, Any] | None = None) -> RobotConfig:

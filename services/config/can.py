@@ -12,7 +12,7 @@ from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from services.config.base import Strict, check_range
+from wblc_hil.services.config.base import Strict, check_range
 
 Range = tuple[float, float]
 

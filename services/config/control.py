@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from services.config.base import Strict, check_range
+from wblc_hil.services.config.base import Strict, check_range
 
 Vec2 = tuple[float, float]
 
@@ -213,8 +213,8 @@ class Planner(Strict):
         for t in self.t_prime:
             if not 0 < t < step:
                 raise ValueError(f"t_prime {t} must lie in (0, step period {step:.3f} s)")
-        from services.planner.lip import lip_omega
-        from services.planner.tvr import closed_loop_eigenvalues, step_width_offset
+        from wblc_hil.services.planner.lip import lip_omega
+        from wblc_hil.services.planner.tvr import closed_loop_eigenvalues, step_width_offset
 
         omega = lip_omega(self.gravity, self.height)
         if self.step_width > 0:  # the offset must exist (services.planner.tvr)

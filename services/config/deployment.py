@@ -12,9 +12,16 @@ from pathlib import Path
 
 from pydantic import Field, ValidationError, field_validator
 
-from services.config.base import Strict
+from wblc_hil.services.config.base import Strict
+from wblc_hil.services.config.files import (
+    ConfigError,
+    find_config,
+    format_validation_error,
+    read_yaml,
+    shipped,
+)
 
-DEPLOYMENTS_DIR = Path(__file__).resolve().parents[2] / "configs" / "deployments"
+DEPLOYMENTS_DIR = shipped("deployments")
 DEFAULT_DEPLOYMENT = "one-host"
 
 
@@ -130,15 +137,7 @@ def loopback_endpoints(names: list[str], base_port: int) -> dict[str, str]:
 
 def load_deployment(name_or_path: str | Path | None = None) -> Deployment:
     """Load `configs/deployments/<name>.yaml` or a YAML path; `ConfigError` on any bad key."""
-    from services.config import ConfigError, format_validation_error, read_yaml
-
-    p = Path(name_or_path or DEFAULT_DEPLOYMENT)
-    if not (p.suffix in (".yaml", ".yml") or p.exists()):
-        candidate = DEPLOYMENTS_DIR / f"{p}.yaml"
-        if not candidate.exists():
-            known = sorted(q.stem for q in DEPLOYMENTS_DIR.glob("*.yaml"))
-            raise ConfigError(f"unknown deployment '{p}': not a file and not one of {known}")
-        p = candidate
+    p = find_config("deployments", name_or_path or DEFAULT_DEPLOYMENT)
     data = read_yaml(p)
     try:
         return Deployment.model_validate(data)

@@ -11,7 +11,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from services.config.base import Strict
+from wblc_hil.services.config.base import Strict
 
 
 class MocapFusion(Strict):

@@ -12,7 +12,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
-from services.config.base import Strict, Vec3, check_positive, check_range
+from wblc_hil.services.config.base import Strict, Vec3, check_positive, check_range
 
 Side = Literal["right", "left"]
 

@@ -20,7 +20,7 @@ config. Times are robot (sim) seconds from the start of the run.
     robot_name: draco           # optional: the robot the scenario is for (others are refused)
     fall: {min_base_height_m: 0.5, max_tilt_rad: 0.6}   # the summary's `fell` criterion
     expect: {landing_error_p50_m: 0.01, recovery_steps: 4}  # optional bars, the summary's
-                                # `checks` (services.scenario_checks)
+                                # `checks` (services.analysis.checks)
     support_release_s: 2.0      # optional: when the bring-up support lets go (default: at the
                                 # first mid-swing TVR decision, `first_decision_time`)
 """
@@ -33,9 +33,16 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, ValidationError, model_validator
 
-from services.config.base import Strict, Vec3
+from wblc_hil.services.config.base import Strict, Vec3
+from wblc_hil.services.config.files import (
+    ConfigError,
+    find_config,
+    format_validation_error,
+    read_yaml,
+    shipped,
+)
 
-SCENARIOS_DIR = Path(__file__).resolve().parents[2] / "configs" / "scenarios"
+SCENARIOS_DIR = shipped("scenarios")
 
 Vec2 = tuple[float, float]
 
@@ -126,7 +133,7 @@ class FallCriterion(Strict):
 
 class Expect(Strict):
     """What a run must show besides not falling; scored from its log by
-    services.scenario_checks (the `up` summary's `checks`). Every bar is optional."""
+    services.analysis.checks (the `up` summary's `checks`). Every bar is optional."""
 
     landing_error_p50_m: float | None = Field(default=None, gt=0)
     base_drift_m: float | None = Field(default=None, gt=0)
@@ -169,7 +176,7 @@ class Scenario(Strict):
     def check_robot(self, robot: str) -> None:
         """ConfigError if the scenario is written for another robot than `robot`."""
         if self.robot_name is not None and self.robot_name != robot:
-            from services.config import ConfigError
+            from wblc_hil.services.config import ConfigError
 
             raise ConfigError(
                 f"scenario {self.name} is for robot {self.robot_name}, not {robot} "
@@ -208,7 +215,7 @@ class Scenario(Strict):
         if self.sensors is not None:
             out["sensors"] = self.sensors
         if self.robot is not None:
-            from services.config import deep_merge
+            from wblc_hil.services.config import deep_merge
 
             out = deep_merge(self.robot, out)
         return out
@@ -216,15 +223,7 @@ class Scenario(Strict):
 
 def load_scenario(name_or_path: str | Path, duration_s: float | None = None) -> Scenario:
     """Load a scenario by name (configs/scenarios/) or path; `duration_s` overrides its length."""
-    from services.config import ConfigError, format_validation_error, read_yaml
-
-    p = Path(name_or_path)
-    if not (p.suffix in (".yaml", ".yml") or p.exists()):
-        candidate = SCENARIOS_DIR / f"{p}.yaml"
-        if not candidate.exists():
-            known = sorted(q.stem for q in SCENARIOS_DIR.glob("*.yaml"))
-            raise ConfigError(f"unknown scenario '{p}': not a file and not one of {known}")
-        p = candidate
+    p = find_config("scenarios", name_or_path)
     data = read_yaml(p)
     if duration_s is not None:
         data = {**data, "duration_s": duration_s}

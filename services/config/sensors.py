@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pydantic import Field, model_validator
 
-from services.config.base import Strict
+from wblc_hil.services.config.base import Strict
 
 
 class Encoders(Strict):

@@ -33,15 +33,15 @@ import numpy as np
 import pinocchio as pin
 from filterpy.kalman import KalmanFilter
 
-from services.config import RobotConfig
-from services.config.estimator import Estimator
-from services.estimator.orientation import (
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.config.estimator import Estimator
+from wblc_hil.services.estimator.orientation import (
     integrate_gyro,
     quat_xyzw,
     rotation_from_quat_xyzw,
     triad_rotation,
 )
-from services.util.geometry import cross3
+from wblc_hil.services.util.geometry import cross3
 
 _FUTURE_TOLERANCE_S = 1e-6  # a capture stamp this far after the tick is refused
 

@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from services.config import RobotConfig
-from services.config.estimator import Estimator
-from services.robot.model import RobotModel
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.config.estimator import Estimator
+from wblc_hil.services.robot.model import RobotModel
 
 
 class ContactDetector:

@@ -15,9 +15,9 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from services.config import RobotConfig
-from services.estimator.base import BaseState
-from services.robot.model import RobotModel
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.estimator.base import BaseState
+from wblc_hil.services.robot.model import RobotModel
 
 
 def transmission_ratios(cfg: RobotConfig) -> np.ndarray:

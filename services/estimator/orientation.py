@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from services.util.geometry import cross3
+from wblc_hil.services.util.geometry import cross3
 
 
 def integrate_gyro(R: np.ndarray, omega_body: np.ndarray, dt: float) -> np.ndarray:

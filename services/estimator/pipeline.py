@@ -14,21 +14,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.config import RobotConfig
-from services.config.estimator import Estimator
-from services.estimator.base import BaseEstimator, BaseState, MocapFrame
-from services.estimator.contact import (
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.config.estimator import Estimator
+from wblc_hil.services.estimator.base import BaseEstimator, BaseState, MocapFrame
+from wblc_hil.services.estimator.contact import (
     AnkleVelocityContactDetector,
     ContactDetector,
     LegLoadContact,
 )
-from services.estimator.joints import (
+from wblc_hil.services.estimator.joints import (
     LegKinematics,
     build_configuration,
     joint_velocity_from_motor,
     transmission_ratios,
 )
-from services.robot.model import RobotModel
+from wblc_hil.services.robot.model import RobotModel
 
 
 @dataclass(frozen=True)

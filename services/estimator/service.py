@@ -42,11 +42,11 @@ from collections import Counter
 import numpy as np
 from google.protobuf.message import Message
 
-from services import keys as K
-from services import msgs
-from services.estimator.base import BaseState, MocapFrame
-from services.estimator.pipeline import StateEstimator
-from services.runtime import Service, ServiceContext
+from wblc_hil.services import msgs
+from wblc_hil.services.estimator.base import BaseState, MocapFrame
+from wblc_hil.services.estimator.pipeline import StateEstimator
+from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.service import Service, ServiceContext
 
 log = logging.getLogger("wblc.estimator")
 

@@ -12,7 +12,7 @@ from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf.message import Message
 
-from services.msgs.wblc_pb2 import (
+from wblc_hil.services.msgs.wblc_pb2 import (
     BaseEstimate,
     CommandMode,
     ContactSchedule,

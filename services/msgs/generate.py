@@ -2,7 +2,7 @@
 
 The generated module is committed so running the stack needs only the protobuf runtime;
 tests/services/test_msgs.py regenerates into a temp dir and fails if the committed file differs.
-Usage: `python -m services.msgs.generate [OUT_DIR]`.
+Usage: `python -m wblc_hil.services.msgs.generate [OUT_DIR]`.
 """
 
 from __future__ import annotations

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from services import msgs
-from services.planner.plan import BodyHeightProfile, Phase, Plan, TouchdownBlend
-from services.planner.schedule import ContactSchedule, FootRamp, FootWeights
-from services.planner.swing import SwingParams, SwingTrajectory
-from services.planner.tvr import WalkingTarget
+from wblc_hil.services import msgs
+from wblc_hil.services.planner.plan import BodyHeightProfile, Phase, Plan, TouchdownBlend
+from wblc_hil.services.planner.schedule import ContactSchedule, FootRamp, FootWeights
+from wblc_hil.services.planner.swing import SwingParams, SwingTrajectory
+from wblc_hil.services.planner.tvr import WalkingTarget
 
 SIDES = ("right", "left")
 _SIDE_TO_MSG = {

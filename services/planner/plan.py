@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from services.planner.schedule import ContactSchedule
-from services.planner.swing import SwingTrajectory, min_jerk, touchdown_blend_weight
-from services.planner.tvr import WalkingTarget
+from wblc_hil.services.planner.schedule import ContactSchedule
+from wblc_hil.services.planner.swing import SwingTrajectory, min_jerk, touchdown_blend_weight
+from wblc_hil.services.planner.tvr import WalkingTarget
 
 
 class Phase(str, Enum):

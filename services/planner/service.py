@@ -14,13 +14,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from services import keys as K
-from services import msgs
-from services.config.scenario import Scenario, Target
-from services.planner.messages import plan_to_msg
-from services.planner.state_machine import PlannerInput, WalkingStateMachine
-from services.planner.tvr import WalkingTarget
-from services.runtime import Service, ServiceContext
+from wblc_hil.services import msgs
+from wblc_hil.services.config.scenario import Scenario, Target
+from wblc_hil.services.planner.messages import plan_to_msg
+from wblc_hil.services.planner.state_machine import PlannerInput, WalkingStateMachine
+from wblc_hil.services.planner.tvr import WalkingTarget
+from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.service import Service, ServiceContext
 
 
 def yaw_of(q: msgs.Quat) -> float:

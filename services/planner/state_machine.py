@@ -21,10 +21,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from services.planner.plan import BodyHeightProfile, Phase, Plan, TouchdownBlend
-from services.planner.schedule import ContactSchedule, FootWeights
-from services.planner.swing import SwingTrajectory
-from services.planner.tvr import Footstep, TVRPlanner, WalkingTarget, lateral_sign
+from wblc_hil.services.planner.plan import BodyHeightProfile, Phase, Plan, TouchdownBlend
+from wblc_hil.services.planner.schedule import ContactSchedule, FootWeights
+from wblc_hil.services.planner.swing import SwingTrajectory
+from wblc_hil.services.planner.tvr import Footstep, TVRPlanner, WalkingTarget, lateral_sign
 
 __all__ = ["ContactSchedule", "Phase", "Plan", "PlannerInput", "WalkingStateMachine"]
 

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import make_interp_spline
 
-from services.planner.tvr import lateral_sign
+from wblc_hil.services.planner.tvr import lateral_sign
 
 
 def min_jerk(s: float) -> tuple[float, float, float]:

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from services.planner.lip import lip_matrices, lip_omega, lip_state
+from wblc_hil.services.planner.lip import lip_matrices, lip_omega, lip_state
 
 SIDES = ("right", "left")
 

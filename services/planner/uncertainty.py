@@ -22,8 +22,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from services.planner.lip import lip_matrices
-from services.planner.tvr import tvr_gain
+from wblc_hil.services.planner.lip import lip_matrices
+from wblc_hil.services.planner.tvr import tvr_gain
 
 
 def _n(m: NDArray) -> float:

@@ -22,8 +22,8 @@ from typing import Literal
 
 import numpy as np
 
-from services.config import RobotConfig
-from services.config.robot import Link, Terrain
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.config.robot import Link, Terrain
 
 Variant = Literal["plant", "control"]
 

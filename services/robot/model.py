@@ -15,8 +15,8 @@ import tempfile
 import numpy as np
 import pinocchio as pin
 
-from services.config import RobotConfig
-from services.robot.description import ROOT_JOINT, Names, build_mjcf
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.robot.description import ROOT_JOINT, Names, build_mjcf
 
 WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 

@@ -44,10 +44,10 @@ from typing import Literal
 import numpy as np
 from scipy.linalg.lapack import dposv
 
-from services.config import RobotConfig
-from services.config.control import ContactWeights
-from services.wbc.contacts import PointContact
-from services.wbc.qp import (
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.config.control import ContactWeights
+from wblc_hil.services.wbc.contacts import PointContact
+from wblc_hil.services.wbc.qp import (
     DenseQP,
     QPResult,
     QPSolver,

@@ -15,7 +15,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg.lapack import dgesdd, dgesvd
 
-from services.wbc.tasks import Task
+from wblc_hil.services.wbc.tasks import Task
 
 
 def pinv_svd(J: np.ndarray, threshold: float) -> np.ndarray:

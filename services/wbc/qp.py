@@ -161,7 +161,7 @@ class PiqpSolver(QPSolver):
         s.settings.verbose = False
         s.settings.compute_timings = False
         # the data change little from tick to tick: keep the Ruiz scaling of the setup
-        # (same solution to the tolerance, ~10% less per solve; see services.wbc.bench)
+        # (same solution to the tolerance, ~10% less per solve; see services.bench.wblc)
         s.settings.preconditioner_reuse_on_update = True
         return s
 

@@ -1,5 +1,5 @@
 """The wblc process: every tick, sample the current plan and run KinWBC + DynWBC
-(services.walking.WalkingController), publish joint commands and the timing.
+(services.wbc.walking.WalkingController), publish joint commands and the timing.
 
 Tick k needs the bridge's JointState(k), the estimator's BaseEstimate(k) and, in lockstep,
 the planner's `clock/planner`(k) with the plan it names: then exactly one JointCommand(k)
@@ -25,13 +25,13 @@ from collections import Counter
 import numpy as np
 import pinocchio as pin
 
-from bridge.protocol import Fault
-from services import keys as K
-from services import msgs
-from services.planner.messages import PlanDecodeError, plan_from_msg
-from services.planner.plan import Plan
-from services.runtime import Service, ServiceContext
-from services.walking import WalkingController
+from wblc_hil.bridge.protocol import Fault
+from wblc_hil.services import msgs
+from wblc_hil.services.planner.messages import PlanDecodeError, plan_from_msg
+from wblc_hil.services.planner.plan import Plan
+from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.service import Service, ServiceContext
+from wblc_hil.services.wbc.walking import WalkingController
 
 
 def floating_base_state(

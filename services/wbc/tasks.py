@@ -19,8 +19,8 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from services.robot.model import WORLD_ALIGNED, RobotModel
-from services.util.geometry import cross3
+from wblc_hil.services.robot.model import WORLD_ALIGNED, RobotModel
+from wblc_hil.services.util.geometry import cross3
 
 
 class Task:

@@ -14,10 +14,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from services.config import RobotConfig
-from services.robot.model import WORLD_ALIGNED, RobotModel
-from services.wbc._blas import limit_blas_threads
-from services.wbc.dynwbc import (
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.robot.model import WORLD_ALIGNED, RobotModel
+from wblc_hil.services.wbc._blas import limit_blas_threads
+from wblc_hil.services.wbc.dynwbc import (
     ContactModel,
     DynWBC,
     DynWBCResult,
@@ -25,9 +25,9 @@ from services.wbc.dynwbc import (
     Formulation,
     acceleration_command,
 )
-from services.wbc.kinwbc import KinWBC, KinWBCResult
-from services.wbc.qp import QPSolver
-from services.wbc.tasks import BodyPostureTask, JointTask, SwingFootTask, Task
+from wblc_hil.services.wbc.kinwbc import KinWBC, KinWBCResult
+from wblc_hil.services.wbc.qp import QPSolver
+from wblc_hil.services.wbc.tasks import BodyPostureTask, JointTask, SwingFootTask, Task
 
 
 @dataclass

@@ -17,9 +17,9 @@ import signal
 
 import numpy as np
 
-from services import keys as K
-from services import msgs
-from services.runtime import Service, ServiceContext
+from wblc_hil.services import msgs
+from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.service import Service, ServiceContext
 
 AMPLITUDE = 0.05  # rad
 FREQUENCY = 2.0  # Hz

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from bridge.config import can_config_for
-from services.config import RobotConfig
-from services.config.can import CanConfig
+from wblc_hil.bridge.config import can_config_for
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.config.can import CanConfig
 
 
 @pytest.fixture(scope="session")

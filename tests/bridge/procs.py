@@ -1,7 +1,7 @@
 """Test-only harness: services in separate OS processes over Zenoh, a test 'launcher'.
 
 `python -m tests.bridge.procs SPEC.json` runs one service (`spec`: module:Class, instance
-name, robot, mode, deployment as JSON, options) with `services.runtime.run_service`, as
+name, robot, mode, deployment as JSON, options) with `services.runtime.service.run_service`, as
 `wblc-hil run` does, but with arbitrary options (a CAN section on unique multicast ports).
 """
 
@@ -76,11 +76,11 @@ def stop(procs: list[subprocess.Popen], timeout: float = 10.0) -> None:
 def main(argv: list[str]) -> int:
     import logging
 
-    from services.config.deployment import Deployment
-    from services.keys import Keys
-    from services.launcher import resolve
-    from services.runtime import ServiceContext, StopFlag, run_service
-    from services.transport import ZenohBus
+    from wblc_hil.services.config.deployment import Deployment
+    from wblc_hil.services.launch.run import resolve
+    from wblc_hil.services.runtime.keys import Keys
+    from wblc_hil.services.runtime.service import ServiceContext, StopFlag, run_service
+    from wblc_hil.services.runtime.transport import ZenohBus
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     spec = json.loads(Path(argv[0]).read_text())

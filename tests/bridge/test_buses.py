@@ -10,11 +10,11 @@ import sys
 import pytest
 import yaml
 
-from bridge.buses import BusOpenError, open_bus
-from services.config import CONFIG_DIR
-from services.config.can import CanBus
-from services.launcher_up import add_arguments, child_command
-from tests.services.test_transport import free_port_deployment
+from tests.services.runtime.test_transport import free_port_deployment
+from wblc_hil.bridge.buses import BusOpenError, open_bus
+from wblc_hil.services.config import CONFIG_DIR
+from wblc_hil.services.config.can import CanBus
+from wblc_hil.services.launch.up import add_arguments, child_command
 
 MISSING = "wblc_absent0"  # no machine has this device: opening it fails everywhere
 
@@ -42,7 +42,7 @@ def test_can_option_reaches_the_bridge(tmp_path):
     """`wblc-hil run bridge --can FILE` opens FILE's buses: here absent socketcan devices, so
     setup fails (exit 3) and the log names the bus; nothing runs on the emulated buses."""
     dep_path = free_port_deployment(tmp_path)
-    cmd = [sys.executable, "-m", "services.cli", "run", "bridge", "--robot", "mercury"]
+    cmd = [sys.executable, "-m", "wblc_hil.services.cli", "run", "bridge", "--robot", "mercury"]
     cmd += ["--deployment", str(dep_path), "--can", _socketcan_section(tmp_path)]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert p.returncode == 3, p.stderr[-3000:]

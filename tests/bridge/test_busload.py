@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import pytest
 
-from bridge.busload import BusLoadError, bus_loads, check_bus_load, frame_bits
 from tests.bridge.conftest import with_buses
+from wblc_hil.bridge.busload import BusLoadError, bus_loads, check_bus_load, frame_bits
 
 RIGHT = ["right_abduct", "right_hip", "right_knee"]
 LEFT = ["left_abduct", "left_hip", "left_knee"]
@@ -99,8 +99,8 @@ def test_mercury_deployment_is_accepted(mercury_can, mercury):
 
 def test_draco_shares_buses_two_joints_each_at_1khz():
     """configs/protocol/draco_can.yaml: 10 boards, 2 per bus, 73 % at DRACO's 1 kHz."""
-    from bridge.config import can_config_for
-    from services.config import load_robot
+    from wblc_hil.bridge.config import can_config_for
+    from wblc_hil.services.config import load_robot
 
     cfg = load_robot("draco")
     can = can_config_for(cfg)

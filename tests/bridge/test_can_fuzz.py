@@ -8,9 +8,9 @@ import math
 import can
 import numpy as np
 
-from bridge import protocol as P
-from bridge.gateway import Bridge, JointCommand
-from firmware_sim.board import BoardRack, LockedLinkBench
+from wblc_hil.bridge import protocol as P
+from wblc_hil.bridge.gateway import Bridge, JointCommand
+from wblc_hil.firmware_sim.board import BoardRack, LockedLinkBench
 
 N_FRAMES = 100_000
 

@@ -8,11 +8,11 @@ import can
 import numpy as np
 import pytest
 
-from bridge import protocol as P
-from bridge.busload import BusLoadError
-from bridge.gateway import Bridge, JointCommand
-from firmware_sim.board import BoardRack, LockedLinkBench
 from tests.bridge.conftest import with_buses
+from wblc_hil.bridge import protocol as P
+from wblc_hil.bridge.busload import BusLoadError
+from wblc_hil.bridge.gateway import Bridge, JointCommand
+from wblc_hil.firmware_sim.board import BoardRack, LockedLinkBench
 
 _ids = itertools.count()
 

@@ -10,9 +10,9 @@ import cantools
 import numpy as np
 import pytest
 
-from bridge import protocol as P
-from bridge.dbc import generate_dbc
-from services.config import CONFIG_DIR
+from wblc_hil.bridge import protocol as P
+from wblc_hil.bridge.dbc import generate_dbc
+from wblc_hil.services.config import CONFIG_DIR
 
 N = 10_000
 DBC_PATH = CONFIG_DIR / "protocol" / "mit_sea.dbc"
@@ -26,7 +26,8 @@ def db():
 def test_dbc_file_is_generated_from_the_config(mercury_can):
     assert DBC_PATH.read_text() == generate_dbc(mercury_can), (
         "configs/protocol/mit_sea.dbc is out of date: "
-        "python -m bridge.dbc configs/protocol/mercury_can.yaml configs/protocol/mit_sea.dbc"
+        "python -m wblc_hil.bridge.dbc configs/protocol/mercury_can.yaml "
+        "configs/protocol/mit_sea.dbc"
     )
 
 
@@ -37,7 +38,7 @@ def _uniform(rng, r, n):
 def test_hand_packed_command():
     """Bits by hand: p raw 0x1234, v 0xABC, kp 0x123, kd 0x456, t 0x789 over [0, 2^bits-1]
     ranges (so raw == value) pack as 12 34 AB C1 23 45 67 89."""
-    from services.config.can import FieldRanges
+    from wblc_hil.services.config.can import FieldRanges
 
     r = FieldRanges(p=(0, 65535), v=(0, 4095), kp=(0, 4095), kd=(0, 4095), t=(0, 4095))
     data = P.encode_command(P.Command(0x1234, 0xABC, 0x123, 0x456, 0x789), r)

@@ -10,24 +10,24 @@ import time
 import numpy as np
 import pytest
 
-from bridge import protocol as P
-from bridge.config import can_config_for
-from bridge.service import BridgeService
-from firmware_sim.service import PlantService
-from services import keys as K
-from services.config.deployment import load_deployment
-from services.keys import Keys
-from services.runtime import robot_info, run_in_process
-from services.transport import BoundedQueue, ZenohBus
 from tests.bridge.commander import Commander
 from tests.bridge.procs import free_udp_port_block, spawn, stop
-from tests.services.test_transport import free_ports
+from tests.services.runtime.test_transport import free_ports
+from wblc_hil.bridge import protocol as P
+from wblc_hil.bridge.config import can_config_for
+from wblc_hil.bridge.service import BridgeService
+from wblc_hil.firmware_sim.service import PlantService
+from wblc_hil.services.config.deployment import load_deployment
+from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.keys import Keys
+from wblc_hil.services.runtime.service import robot_info, run_in_process
+from wblc_hil.services.runtime.transport import BoundedQueue, ZenohBus
 
 HELD = {"support_s": 1e6}  # the base held by the bring-up support: the legs swing in the air
 NAMES = ("launcher", "plant", "bridge", "commander")
 SPECS = {
-    "plant": "firmware_sim.service:PlantService",
-    "bridge": "bridge.service:BridgeService",
+    "plant": "wblc_hil.firmware_sim.service:PlantService",
+    "bridge": "wblc_hil.bridge.service:BridgeService",
     "commander": "tests.bridge.commander:Commander",
 }
 
@@ -244,7 +244,7 @@ def test_watchdog_engages_when_the_commander_is_killed(tmp_path, mercury):
 def test_bus_watcher_is_not_woken_by_its_own_frames():
     import can
 
-    from bridge.buses import BusWatcher, LoopbackMulticastBus
+    from wblc_hil.bridge.buses import BusWatcher, LoopbackMulticastBus
 
     port = free_udp_port_block(1)
     a, b = (LoopbackMulticastBus("239.74.163.2", port) for _ in range(2))

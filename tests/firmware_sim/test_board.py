@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from bridge import protocol as P
-from bridge.config import can_config_for
-from bridge.gateway import Bridge, JointCommand, motor_setpoint
-from firmware_sim.board import BoardRack, JointBoard, LockedLinkBench, make_boards
+from wblc_hil.bridge import protocol as P
+from wblc_hil.bridge.config import can_config_for
+from wblc_hil.bridge.gateway import Bridge, JointCommand, motor_setpoint
+from wblc_hil.firmware_sim.board import BoardRack, JointBoard, LockedLinkBench, make_boards
 
 
 @pytest.fixture(scope="module")
@@ -219,7 +219,7 @@ def test_watchdog_on_the_bench(mercury, can_cfg):
 def test_watchdog_and_pd_on_the_plant(mercury, can_cfg):
     """The same watchdog on the MuJoCo plant; and there, each step, the torque the plant
     applies is eq. (19) of the board's command on the plant's own encoders."""
-    from firmware_sim.plant import Plant
+    from wblc_hil.firmware_sim.plant import Plant
 
     plant = Plant(mercury)
     rack = BoardRack(mercury, can_cfg, plant)

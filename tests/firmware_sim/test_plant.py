@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from firmware_sim.plant import ForceWindow, Plant, ball_impulse
-from services.config import RobotConfig, load_robot
+from wblc_hil.firmware_sim.plant import ForceWindow, Plant, ball_impulse
+from wblc_hil.services.config import RobotConfig, load_robot
 
 
 def _frictionless(robot: str) -> RobotConfig:
@@ -129,7 +129,7 @@ def test_torque_limit_is_enforced(mercury: RobotConfig) -> None:
 
 
 def test_blocks_terrain_is_seeded_and_bounded(mercury: RobotConfig) -> None:
-    from services.config.robot import Terrain
+    from wblc_hil.services.config.robot import Terrain
 
     t = Terrain(kind="blocks", height_variation=0.025, friction=0.4, seed=3)
     a, b = Plant(mercury, terrain=t), Plant(mercury, terrain=t)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from firmware_sim.plant import Plant
-from firmware_sim.sensors import (
+from wblc_hil.firmware_sim.plant import Plant
+from wblc_hil.firmware_sim.sensors import (
     ContactSwitches,
     Imu,
     Mocap,
@@ -14,7 +14,7 @@ from firmware_sim.sensors import (
     SensorSuite,
     quantize_joint_encoder,
 )
-from services.config import RobotConfig
+from wblc_hil.services.config import RobotConfig
 
 N = 10_000
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import logging
 
-from services import keys as K
-from services import msgs
-from services.runtime import Service, ServiceContext
+from wblc_hil.services import msgs
+from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.service import Service, ServiceContext
 
 log = logging.getLogger("pingpong")
 PERIOD_NS = 1_000_000  # 1 ms of robot time per tick

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from services.config import ROBOTS_DIR, ConfigError, load_robot
+from wblc_hil.services.config import ROBOTS_DIR, ConfigError, load_robot
 
 
 def _write(tmp_path: Path, mutate) -> Path:

@@ -1,4 +1,4 @@
-"""DRACO (configs/robots/draco.yaml) in the plain closed loop (services.closed_loop).
+"""DRACO (configs/robots/draco.yaml) in the plain closed loop (services.analysis.closed_loop).
 
 Paper section 7.3, Fig. 13: DRACO steps in place unsupported with Mercury's WBLC and TVR,
 hip yaw held by a WBLC joint task, soft ankles (scenario draco-balance). A short run: the
@@ -8,10 +8,10 @@ robot is released at the first TVR decision (~2.7 s) and must keep stepping.
 import numpy as np
 import pytest
 
-from services import closed_loop
-from services.config import load_robot
-from services.config.scenario import load_scenario
-from services.planner.tvr import closed_loop_eigenvalues
+from wblc_hil.services.analysis import closed_loop
+from wblc_hil.services.config import load_robot
+from wblc_hil.services.config.scenario import load_scenario
+from wblc_hil.services.planner.tvr import closed_loop_eigenvalues
 
 SIM_S = 8.0
 

@@ -7,8 +7,8 @@ import importlib.util
 import pytest
 from google.protobuf.descriptor import FieldDescriptor
 
-from services import msgs
-from services.msgs import generate
+from wblc_hil.services import msgs
+from wblc_hil.services.msgs import generate
 
 
 def _fill(m, depth: int = 0) -> None:
@@ -84,7 +84,9 @@ def test_robot_time_ns_is_exact_for_ticks():
 def test_generated_module_is_up_to_date(tmp_path):
     fresh = generate.generate(tmp_path).read_bytes()
     committed = (generate.MSGS_DIR / "wblc_pb2.py").read_bytes()
-    assert fresh == committed, "wblc_pb2.py is stale: run `python -m services.msgs.generate`"
+    assert fresh == committed, (
+        "wblc_pb2.py is stale: run `python -m wblc_hil.services.msgs.generate`"
+    )
 
 
 def test_generated_module_matches_proto_descriptor():
@@ -93,6 +95,6 @@ def test_generated_module_matches_proto_descriptor():
 
     text = generate.PROTO.read_text()
     declared = set(re.findall(r"^message (\w+) \{", text, flags=re.M))
-    from services.msgs import wblc_pb2
+    from wblc_hil.services.msgs import wblc_pb2
 
     assert declared == set(wblc_pb2.DESCRIPTOR.message_types_by_name)

@@ -8,10 +8,10 @@ import itertools
 import numpy as np
 import pytest
 
-from services import msgs
-from services.config.deployment import load_deployment
-from services.launcher import resolve
-from services.runtime import run_in_process
+from wblc_hil.services import msgs
+from wblc_hil.services.config.deployment import load_deployment
+from wblc_hil.services.launch.run import resolve
+from wblc_hil.services.runtime.service import run_in_process
 
 STACK = ("plant", "bridge", "estimator", "planner", "wblc")
 
@@ -43,7 +43,7 @@ KNEE = 2  # right_knee in Mercury's joint order
 
 def _stand_with(monkeypatch) -> tuple[dict, list[msgs.JointCommand]]:
     """The whole stack in one process, standing for 0.1 s; every JointCommand the wblc sent."""
-    from services.wbc import service as W
+    from wblc_hil.services.wbc import service as W
 
     sent: list[msgs.JointCommand] = []
     publish = W.WblcService._publish
@@ -66,7 +66,7 @@ def test_a_board_that_never_answers_is_held_limp_not_driven_to_zero(monkeypatch)
     """The knee board takes commands but its answers never arrive (a wrong reply id, a broken
     RX path): the bridge reports it never measured (age_s -1, position 0.0). The hold must not
     PD the knee toward that placeholder: kp 0 on it, and the knee stays where it was."""
-    from firmware_sim import board as B
+    from wblc_hil.firmware_sim import board as B
 
     replies = B.JointBoard.replies
     monkeypatch.setattr(
@@ -82,7 +82,7 @@ def test_a_board_that_never_answers_is_held_limp_not_driven_to_zero(monkeypatch)
 def test_an_encoder_fault_makes_the_wblc_hold(monkeypatch):
     """The knee's joint-side encoder reads NaN from t = 0.05 s: its board latches ENCODER and
     says so, and the wblc goes from walking control to a hold, kp 0 on the knee."""
-    from firmware_sim import plant as P
+    from wblc_hil.firmware_sim import plant as P
 
     position = P.Plant.joint_position
 
@@ -104,11 +104,11 @@ def test_an_encoder_fault_makes_the_wblc_hold(monkeypatch):
 
 
 def _realtime_wblc():
-    from services import keys as K
-    from services.keys import Keys
-    from services.runtime import ServiceContext
-    from services.transport import BoundedQueue, LocalBus, LocalHub
-    from services.wbc.service import WblcService
+    from wblc_hil.services.runtime import keys as K
+    from wblc_hil.services.runtime.keys import Keys
+    from wblc_hil.services.runtime.service import ServiceContext
+    from wblc_hil.services.runtime.transport import BoundedQueue, LocalBus, LocalHub
+    from wblc_hil.services.wbc.service import WblcService
 
     dep, hub = load_deployment(None), LocalHub()
     keys = Keys("mercury", dep.prefix)
@@ -133,7 +133,7 @@ def test_realtime_dead_estimator_gets_a_hold_before_the_watchdog():
     """Real time, no estimate ever: joint states wake the wblc every tick (so its idle timeout
     never fires). Once the newest joint state is max_joint_age_s (15 ticks) past the last
     command, it holds, well inside the boards' 25 ms watchdog; unmatched inputs stay bounded."""
-    from services import keys as K
+    from wblc_hil.services.runtime import keys as K
 
     svc, other, cmds = _realtime_wblc()
     pub = other.publisher(K.JOINT_STATE)
@@ -150,7 +150,7 @@ def test_realtime_dead_estimator_gets_a_hold_before_the_watchdog():
 def test_realtime_tick_naming_a_plan_not_received_holds_instead_of_failing():
     """Real time: clock/planner names plan 1, which never arrived (lost, or rejected): the
     wblc holds ('no plan') every tick; it used to raise KeyError each tick until it died."""
-    from services import keys as K
+    from wblc_hil.services.runtime import keys as K
 
     svc, other, cmds = _realtime_wblc()
     pubs = [other.publisher(t) for t in (K.PLANNER_TICK, K.JOINT_STATE, K.BASE_ESTIMATE)]
@@ -170,7 +170,7 @@ def test_realtime_tick_naming_a_plan_not_received_holds_instead_of_failing():
 
 def test_the_per_tick_check_agrees_with_the_mask():
     """`any_unmeasured` (the cheap per-tick test) equals `unmeasured_joints(...).any()`."""
-    from services.wbc.service import any_unmeasured, unmeasured_joints
+    from wblc_hil.services.wbc.service import any_unmeasured, unmeasured_joints
 
     rng = np.random.default_rng(0)
     for _ in range(500):

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from services.config import ConfigError, load_robot
-from services.config.scenario import load_scenario
+from wblc_hil.services.config import ConfigError, load_robot
+from wblc_hil.services.config.scenario import load_scenario
 
 
 @pytest.mark.parametrize("name", ["stand", "step-in-place"])

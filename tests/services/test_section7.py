@@ -1,7 +1,7 @@
 """The paper's section 7 experiments in short form, on the whole stack in one process
 (`wblc-hil up --single-process`, the same service objects as the multi-process run, estimator in
 the loop): each must not fall and must meet its own bar, scored from its log by the scenario's
-`expect:` (services.scenario_checks). The shipped scenarios keep their full length and bars; a
+`expect:` (services.analysis.checks). The shipped scenarios keep their full length and bars; a
 short form here keeps the robot, terrain, overrides and disturbance kinds and compresses the
 timeline (the bring-up support lets go at ~2.7 s).
 
@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from services.config.scenario import SCENARIOS_DIR
+from wblc_hil.services.config.scenario import SCENARIOS_DIR
 
 
 def velocity_targets(*segments: tuple[float, tuple[float, float]]) -> list[dict]:
@@ -85,7 +85,7 @@ def run_short(name: str, tmp: Path) -> dict:
     path.write_text(yaml.safe_dump(sc, sort_keys=False))
     log, summary = tmp / "run.mcap", tmp / "run.json"
     p = subprocess.run(
-        [sys.executable, "-m", "services.cli", "up", "--single-process", "--robot", robot,
+        [sys.executable, "-m", "wblc_hil.services.cli", "up", "--single-process", "--robot", robot,
          "--scenario", str(path), "--log", str(log), "--summary", str(summary), "--quiet"],
         capture_output=True, text=True, timeout=1200,
     )  # fmt: skip

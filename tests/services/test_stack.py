@@ -17,8 +17,8 @@ from pathlib import Path
 import psutil
 import pytest
 
-from services.mcap_io import planned_footsteps, read_messages
-from tests.services.test_transport import free_port_deployment
+from tests.services.runtime.test_transport import free_port_deployment
+from wblc_hil.services.runtime.mcap_io import planned_footsteps, read_messages
 
 DURATION_S = float(os.environ.get("WBLC_STACK_TEST_S", "16"))  # >= 15 s (issue 5)
 pytestmark = pytest.mark.slow
@@ -26,7 +26,7 @@ pytestmark = pytest.mark.slow
 
 def _up(tmp: Path, name: str, *extra: str, duration: float = DURATION_S) -> subprocess.Popen:
     cmd = [
-        sys.executable, "-m", "services.cli", "up", "--robot", "mercury",
+        sys.executable, "-m", "wblc_hil.services.cli", "up", "--robot", "mercury",
         "--scenario", "step-in-place", "--duration", str(duration), "--mode", "lockstep",
         "--log", str(tmp / f"{name}.mcap"), "--summary", str(tmp / f"{name}.json"), "--quiet",
         "--deployment", str(free_port_deployment(tmp)),

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from services.config import RobotConfig
-from services.estimator import MocapFrame
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.estimator import MocapFrame
 
 G = np.array([0.0, 0.0, -9.81])
 H_FD = 1e-4  # central-difference step for the truth's derivatives

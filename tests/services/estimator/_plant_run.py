@@ -9,9 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from firmware_sim.plant import ForceWindow, GroundTruth, Plant
-from firmware_sim.sensors import SensorFrame, SensorSuite
-from services.config import RobotConfig
+from wblc_hil.firmware_sim.plant import ForceWindow, GroundTruth, Plant
+from wblc_hil.firmware_sim.sensors import SensorFrame, SensorSuite
+from wblc_hil.services.config import RobotConfig
 
 
 @dataclass

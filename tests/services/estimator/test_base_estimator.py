@@ -7,10 +7,10 @@ import pinocchio as pin
 import pytest
 from scipy.stats import chi2
 
-from services.config import load_robot
-from services.config.estimator import Estimator, LegKinematicsFusion, MocapFusion
-from services.estimator import BaseEstimator, MocapFrame
 from tests.services.estimator._estimator_synth import make_run, run_estimator
+from wblc_hil.services.config import load_robot
+from wblc_hil.services.config.estimator import Estimator, LegKinematicsFusion, MocapFusion
+from wblc_hil.services.estimator import BaseEstimator, MocapFrame
 
 RATE = 1500.0
 

@@ -8,12 +8,12 @@ import pinocchio as pin
 import pytest
 from pydantic import ValidationError
 
-from firmware_sim.plant import ForceWindow, Plant, quat_xyzw_to_matrix
-from services.config import load_robot
-from services.config.estimator import ContactDetection
-from services.estimator.contact import ContactDetector, LegForceEstimator, LoadDetector
-from services.estimator.pipeline import StateEstimator
-from services.robot.model import RobotModel
+from wblc_hil.firmware_sim.plant import ForceWindow, Plant, quat_xyzw_to_matrix
+from wblc_hil.services.config import load_robot
+from wblc_hil.services.config.estimator import ContactDetection
+from wblc_hil.services.estimator.contact import ContactDetector, LegForceEstimator, LoadDetector
+from wblc_hil.services.estimator.pipeline import StateEstimator
+from wblc_hil.services.robot.model import RobotModel
 
 
 def _held_plant(cfg, clearance: float | None = None, push_n: float = 0.0) -> Plant:

@@ -8,9 +8,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from services.config import load_robot
-from services.estimator import MocapFrame, StateEstimator
 from tests.services.estimator._plant_run import HeldPlant, truth_of
+from wblc_hil.services.config import load_robot
+from wblc_hil.services.estimator import MocapFrame, StateEstimator
 
 DURATION, SETTLE = 2.6, 0.3  # s; errors are scored after SETTLE
 OCCLUSION = (1.8, 2.0)  # a full MoCap occlusion of 0.2 s

@@ -1,4 +1,4 @@
-"""EstimatorService in single-process mode (services.runtime.run_in_process) against a fake
+"""EstimatorService in single-process mode (services.runtime.service.run_in_process) against a fake
 robot that replays recorded plant sensor frames in lockstep: IMU, MOCAP, CONTACTS and
 JOINT_STATE stamped t_k for tick k, then a (bounded) wait for BASE_ESTIMATE t_k."""
 
@@ -11,13 +11,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from services import keys as K
-from services import msgs
-from services.config import load_robot
-from services.config.deployment import load_deployment
-from services.estimator.service import EstimatorService
-from services.runtime import Service, ServiceContext, run_in_process
 from tests.services.estimator._plant_run import HeldPlant, truth_of
+from wblc_hil.services import msgs
+from wblc_hil.services.config import load_robot
+from wblc_hil.services.config.deployment import load_deployment
+from wblc_hil.services.estimator.service import EstimatorService
+from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.service import Service, ServiceContext, run_in_process
 
 CFG = load_robot("mercury")
 PERIOD_NS = round(1e9 / CFG.wbc.rate_hz)

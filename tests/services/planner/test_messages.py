@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services import msgs
-from services.planner.messages import PlanDecodeError, plan_from_msg, plan_to_msg
-from services.planner.plan import Phase
-from services.planner.state_machine import PlannerInput, WalkingStateMachine
+from wblc_hil.services import msgs
+from wblc_hil.services.planner.messages import PlanDecodeError, plan_from_msg, plan_to_msg
+from wblc_hil.services.planner.plan import Phase
+from wblc_hil.services.planner.state_machine import PlannerInput, WalkingStateMachine
 
 
 def _plans(cfg, duration: float = 3.0):
@@ -46,7 +46,7 @@ def test_round_trip_is_exact(mercury) -> None:
 
 
 def test_display_axes_follow_the_swing(mercury) -> None:
-    from services.recorder import eval_piecewise
+    from wblc_hil.services.recorder.service import eval_piecewise
 
     plan = next(p for p in _plans(mercury) if p.swing is not None)
     m = plan_to_msg(plan)
@@ -79,7 +79,7 @@ def test_reference_round_trip_is_exact(mercury) -> None:
     com_target_velocity carries its velocity (the log's reviewer rebuilds Fig. 9b from it)."""
     from dataclasses import replace
 
-    from services.planner.tvr import WalkingTarget
+    from wblc_hil.services.planner.tvr import WalkingTarget
 
     ref = WalkingTarget((0.0123456789, -0.987654321), (0.1, -1.0 / 3.0), t0=2.7000000000000006)
     for p in _plans(mercury):

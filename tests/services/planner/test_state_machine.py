@@ -6,10 +6,10 @@ import json
 import numpy as np
 import pytest
 
-from services.config import load_robot
-from services.planner.lip import lip_omega, lip_state
-from services.planner.state_machine import Phase, Plan, PlannerInput, WalkingStateMachine
-from services.planner.tvr import StepLimits
+from wblc_hil.services.config import load_robot
+from wblc_hil.services.planner.lip import lip_omega, lip_state
+from wblc_hil.services.planner.state_machine import Phase, Plan, PlannerInput, WalkingStateMachine
+from wblc_hil.services.planner.tvr import StepLimits
 
 CFG = load_robot("mercury")
 PC, WBC = CFG.planner, CFG.wbc

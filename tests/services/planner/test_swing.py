@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from services.config import load_robot
-from services.planner.swing import SwingTrajectory, touchdown_blend_weight
+from wblc_hil.services.config import load_robot
+from wblc_hil.services.planner.swing import SwingTrajectory, touchdown_blend_weight
 
 SW = load_robot("mercury").planner.swing
 DUR = 0.33

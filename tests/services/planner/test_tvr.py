@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from services.config import load_robot
-from services.planner.lip import lip_matrices, lip_omega, lip_state
-from services.planner.tvr import (
+from wblc_hil.services.config import load_robot
+from wblc_hil.services.planner.lip import lip_matrices, lip_omega, lip_state
+from wblc_hil.services.planner.tvr import (
     StepLimits,
     TVRPlanner,
     WalkingTarget,

@@ -8,10 +8,10 @@ from contextlib import redirect_stdout
 import numpy as np
 import pytest
 
-from services.config import load_robot
-from services.planner import uncertainty_cli
-from services.planner.lip import lip_omega
-from services.planner.uncertainty import analyze, two_step_state
+from wblc_hil.services.analysis import uncertainty_cli
+from wblc_hil.services.config import load_robot
+from wblc_hil.services.planner.lip import lip_omega
+from wblc_hil.services.planner.uncertainty import analyze, two_step_state
 
 PC = load_robot("mercury").planner
 W = lip_omega(PC.gravity, PC.height)

@@ -15,9 +15,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from services.config import RobotConfig
-from services.robot.description import Names, build_mjcf
-from services.robot.model import RobotModel
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.robot.description import Names, build_mjcf
+from wblc_hil.services.robot.model import RobotModel
 
 N_CONFIGS = 20
 
@@ -117,7 +117,7 @@ def test_model_error_is_applied_and_zero_on_request(mercury: RobotConfig) -> Non
 def test_plant_and_control_model_agree_on_link_kinematics(mercury: RobotConfig) -> None:
     """The plant (with rotors and springs) and the exact control model place the contact
     points identically for the same link-side joint angles."""
-    from firmware_sim.plant import Plant
+    from wblc_hil.firmware_sim.plant import Plant
 
     plant = Plant(mercury)
     gt = plant.ground_truth()

@@ -6,8 +6,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from services.config import RobotConfig
-from services.robot.model import RobotModel
+from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.robot.model import RobotModel
 
 
 @pytest.fixture(scope="session")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from services.wbc.contacts import PointContact, SurfaceContact
+from wblc_hil.services.wbc.contacts import PointContact, SurfaceContact
 
 
 def test_point_pyramid_matches_definition() -> None:

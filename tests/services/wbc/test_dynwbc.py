@@ -8,11 +8,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from services.config import RobotConfig, load_robot
-from services.robot.model import RobotModel
-from services.wbc.dynwbc import FootWeights
-from services.wbc.qp import SOLVERS
-from services.wbc.wblc import WBLC, BodyTarget, SwingTarget, WblcInput
+from wblc_hil.services.config import RobotConfig, load_robot
+from wblc_hil.services.robot.model import RobotModel
+from wblc_hil.services.wbc.dynwbc import FootWeights
+from wblc_hil.services.wbc.qp import SOLVERS
+from wblc_hil.services.wbc.wblc import WBLC, BodyTarget, SwingTarget, WblcInput
 
 TOL = 1e-6
 

@@ -6,9 +6,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from services.robot.model import RobotModel
-from services.wbc.kinwbc import KinWBC, pinv_svd
-from services.wbc.tasks import BodyPostureTask, JointTask, SwingFootTask
+from wblc_hil.services.robot.model import RobotModel
+from wblc_hil.services.wbc.kinwbc import KinWBC, pinv_svd
+from wblc_hil.services.wbc.tasks import BodyPostureTask, JointTask, SwingFootTask
 
 from .conftest import random_state
 

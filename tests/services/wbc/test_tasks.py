@@ -12,8 +12,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from services.robot.model import RobotModel
-from services.wbc.tasks import BodyPostureTask, JointTask, SwingFootTask, Task
+from wblc_hil.services.robot.model import RobotModel
+from wblc_hil.services.wbc.tasks import BodyPostureTask, JointTask, SwingFootTask, Task
 
 from .conftest import random_state
 

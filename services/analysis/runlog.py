@@ -1,0 +1,190 @@
+"""Loading a recorded run: the MCAP decoded by its embedded schemas into the series a review
+needs (tolerant of a truncated file)."""
+
+from __future__ import annotations
+
+from array import array
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from wblc_hil.services import msgs
+from wblc_hil.services.analysis.landings import LandingTracker
+from wblc_hil.services.planner.messages import PlanDecodeError, reference_from_msg
+from wblc_hil.services.planner.tvr import WalkingTarget
+from wblc_hil.services.runtime.mcap_io import McapScan, ScanStatus
+
+PROGRESS_MIN_BYTES = 4_000_000  # about 2 s of robot time of the full stack
+
+
+PROGRESS_STEP = 0.1  # a progress line every 10 % of the file
+
+
+WANTED = {
+    "wblc_hil.RobotInfo",
+    "wblc_hil.GroundTruth",
+    "wblc_hil.BaseEstimate",
+    "wblc_hil.JointCommand",
+    "wblc_hil.JointState",
+    "wblc_hil.WblcTiming",
+    "wblc_hil.Plan",
+    "wblc_hil.Health",
+}
+
+
+class Table:
+    """Append-only float64 columns keyed by name; a column's width is fixed by its first row.
+
+    array('d') instead of lists of tuples: a long log holds millions of samples. A row whose
+    widths disagree with the first one (a malformed message) is dropped and counted.
+    """
+
+    def __init__(self) -> None:
+        self.t = array("d")
+        self.cols: dict[str, array] = {}
+        self.widths: dict[str, int] = {}
+        self.dropped = 0
+
+    def add(self, t: float, **cols) -> None:
+        vals = {k: [float(x) for x in v] for k, v in cols.items()}
+        if not self.widths:
+            self.widths = {k: len(v) for k, v in vals.items()}
+            self.cols = {k: array("d") for k in vals}
+        if {k: len(v) for k, v in vals.items()} != self.widths:
+            self.dropped += 1
+            return
+        self.t.append(t)
+        for k, v in vals.items():
+            self.cols[k].extend(v)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def times(self) -> NDArray:
+        return np.frombuffer(self.t, dtype=float) if len(self.t) else np.zeros(0)
+
+    def col(self, name: str) -> NDArray:
+        """(n, width) array of one column (n x 0 if the table is empty)."""
+        w = self.widths.get(name, 0)
+        if not len(self.t) or name not in self.cols:
+            return np.zeros((0, w))
+        return np.frombuffer(self.cols[name], dtype=float).reshape(-1, w)
+
+
+@dataclass
+class PlanEvent:
+    t: float  # header stamp, s
+    plan_id: int
+    phase: int
+    start_time: float
+    swing_side: int
+    reference: WalkingTarget | None
+
+
+@dataclass
+class RunData:
+    """The series a review needs (robot time, s)."""
+
+    robot: str | None = None
+    joint_names: list[str] = field(default_factory=list)
+    truth: Table = field(default_factory=Table)
+    estimate: Table = field(default_factory=Table)
+    command: Table = field(default_factory=Table)
+    joint: Table = field(default_factory=Table)
+    timing: Table = field(default_factory=Table)
+    plans: list[PlanEvent] = field(default_factory=list)
+    modes: Counter = field(default_factory=Counter)
+    plant_loop: dict | None = None
+    by_truth: LandingTracker = field(default_factory=LandingTracker)
+    by_estimate: LandingTracker = field(default_factory=LandingTracker)
+    status: ScanStatus | None = None
+
+    @property
+    def has_truth(self) -> bool:
+        return len(self.truth) > 0
+
+    @property
+    def steps(self) -> LandingTracker:
+        """Touchdowns from truth (contact force) if the log has it, else from the estimator."""
+        return self.by_truth if self.has_truth else self.by_estimate
+
+
+def _reference_of(m) -> WalkingTarget | None:
+    """The x_des(t) a Plan carries; None in logs from before the field, or if not finite (the
+    wblc would have refused that plan)."""
+    try:
+        return reference_from_msg(m)
+    except PlanDecodeError:
+        return None
+
+
+def load(path: str | Path, threshold_n: float = 0.0, progress=None, n_sides: int = 2) -> RunData:
+    """Read the log (tolerant of a truncated file: `d.status.truncated`)."""
+    d = RunData(by_truth=LandingTracker(n_sides), by_estimate=LandingTracker(n_sides))
+    scan = McapScan(path, progress=progress, progress_step=PROGRESS_STEP, schemas=WANTED)
+    for rec in scan:
+        s, m = rec.schema, rec.message
+        t = m.header.stamp_ns / 1e9  # as services.msgs.seconds: the planner's times exactly
+        if s == "wblc_hil.GroundTruth":
+            feet = [msgs.xyz(p) for p in m.foot_positions]
+            fz = [f.z for f in m.contact_forces]
+            q = m.base_orientation
+            d.truth.add(
+                t,
+                base=msgs.xyz(m.base_position),
+                quat=(q.x, q.y, q.z, q.w),
+                vel=msgs.xyz(m.base_linear_velocity),
+                omega=msgs.xyz(m.base_angular_velocity),
+                com=msgs.xyz(m.com_position),
+                com_vel=msgs.xyz(m.com_velocity),
+                feet=[c for p in feet for c in p],
+                fz=fz,
+            )
+            d.by_truth.contacts(t, [f > threshold_n for f in fz], [p[:2] for p in feet])
+        elif s == "wblc_hil.BaseEstimate":
+            feet = [msgs.xyz(p) for p in m.foot_positions]
+            d.estimate.add(
+                t,
+                pos=msgs.xyz(m.position),
+                vel=msgs.xyz(m.velocity),
+                feet=[c for p in feet for c in p],
+            )
+            d.by_estimate.contacts(t, list(m.contacts), [p[:2] for p in feet])
+        elif s == "wblc_hil.JointCommand":
+            d.command.add(t, q_des=m.q_des, tau_ff=m.tau_ff)
+            d.modes[int(m.mode)] += 1
+        elif s == "wblc_hil.JointState":
+            d.joint.add(t, q=m.q, motor_q=m.motor_q, tau=m.tau)
+        elif s == "wblc_hil.WblcTiming":
+            d.timing.add(
+                t,
+                us=(m.total_us, m.kin_wbc_us, m.dyn_wbc_us, m.qp_us, m.loop_latency_us),
+            )
+        elif s == "wblc_hil.Plan":
+            d.plans.append(
+                PlanEvent(t, m.plan_id, m.phase, m.start_time_s, m.swing_side, _reference_of(m))
+            )
+            d.by_truth.plan(t, m)
+            d.by_estimate.plan(t, m)
+        elif s == "wblc_hil.RobotInfo":
+            d.robot = m.robot or d.robot
+            d.joint_names = list(m.joint_names) or d.joint_names
+        elif s == "wblc_hil.Health" and m.service == "plant" and m.HasField("loop"):
+            lp = m.loop
+            d.plant_loop = {
+                "ticks": lp.ticks,
+                "misses": lp.misses,
+                "commands": lp.commands,
+                "overruns": lp.overruns,
+                "latency_us": {
+                    "p50": lp.latency_p50_us,
+                    "p99": lp.latency_p99_us,
+                    "max": lp.latency_max_us,
+                },
+                "jitter_p99_us": lp.jitter_p99_us,
+            }
+    d.status = scan.status
+    return d

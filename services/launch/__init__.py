@@ -1,0 +1,1 @@
+"""Starting the stack: `run` (one service), `up` (all of them), summaries."""

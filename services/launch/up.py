@@ -1,0 +1,426 @@
+"""`wblc-hil up`: start the whole stack, one OS process per service, watch it, stop it cleanly.
+
+    wblc-hil up --robot mercury --scenario step-in-place --duration 60 --mode lockstep \
+                --log run.mcap --summary run.json
+
+- Each service runs as `python -m wblc_hil.services.cli run NAME ...`, its stdout+stderr in
+  `<logdir>/<name>.log`, in its own process group (so Ctrl-C reaches the launcher only and
+  the launcher decides the stop order) and with a parent-death signal (no orphan if the
+  launcher itself is killed).
+- Health: liveliness tokens (Zenoh) and Health messages; a progress line every health period.
+  Once every token is up the launcher publishes RobotInfo: the "go" for the plant.
+- End: the plant's last Health (state "stopping": the scenario is over), a child exiting 0 (it
+  finished), Ctrl-C/SIGTERM, or `--wall-timeout`. A child that dies with an error is reported
+  (exit code, last log lines) and the rest keeps running (the boards' watchdog takes over),
+  unless `--stop-on-death`.
+- Stop: every service but the recorder, then the recorder (so it logs the others' last words
+  and finishes the MCAP): SIGINT, then SIGTERM, then SIGKILL, with the deployment's timeouts.
+- `--single-process`: the same Service objects in this process (deterministic lockstep).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from wblc_hil.services import msgs
+from wblc_hil.services.launch.run import STACK, add_common, resolve
+from wblc_hil.services.runtime import keys as K
+
+TAIL_LINES = 20
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_common(p)
+    p.add_argument("--summary", default=None, help="summary JSON output")
+    p.add_argument("--services", default=None, help=f"comma list (default: {','.join(STACK)})")
+    p.add_argument("--logdir", default=None, help="per-service logs (default: <log>.d/)")
+    p.add_argument("--single-process", action="store_true", help="all services in this process")
+    p.add_argument("--wall-timeout", type=float, default=None, help="stop after this wall time")
+    p.add_argument("--stop-on-death", action="store_true", help="stop the stack if one dies")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+    reported: bool = False
+
+    def tail(self, n: int = TAIL_LINES) -> list[str]:
+        try:
+            with open(self.log_path, errors="replace") as f:
+                return [line.rstrip("\n") for line in deque(f, maxlen=n)]
+        except OSError:
+            return []
+
+
+def _set_pdeathsig() -> None:  # runs in the child before exec (Linux): die with the launcher
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def child_command(name: str, args: argparse.Namespace) -> list[str]:
+    cmd = [sys.executable, "-m", "wblc_hil.services.cli", "run", name, "--robot", args.robot]
+    cmd += ["--mode", args.mode, "--log", args.log]
+    if args.deployment:
+        cmd += ["--deployment", str(args.deployment)]
+    if args.scenario:
+        cmd += ["--scenario", str(args.scenario)]
+    if args.duration is not None:
+        cmd += ["--duration", repr(args.duration)]
+    if args.can:
+        cmd += ["--can", str(args.can)]
+    return cmd
+
+
+def spawn(name: str, args: argparse.Namespace, logdir: Path) -> Child:
+    logdir.mkdir(parents=True, exist_ok=True)
+    log_path = logdir / f"{resolve(name).name}.log"
+    out = open(log_path, "wb")
+    try:
+        proc = subprocess.Popen(
+            child_command(name, args),
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+            preexec_fn=_set_pdeathsig,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+    finally:
+        out.close()
+    return Child(resolve(name).name, proc, log_path)
+
+
+def stop_children(children: list[Child], timeouts: tuple[float, float]) -> None:
+    """SIGINT, wait; SIGTERM, wait; SIGKILL. Always reaps, so no zombie or orphan is left."""
+    live = [c for c in children if c.proc.poll() is None]
+    for sig, wait in (
+        (signal.SIGINT, timeouts[0]),
+        (signal.SIGTERM, timeouts[1]),
+        (signal.SIGKILL, None),
+    ):
+        for c in live:
+            with contextlib.suppress(ProcessLookupError):
+                c.proc.send_signal(sig)
+        deadline = time.monotonic() + (wait if wait is not None else 10.0)
+        for c in live:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        live = [c for c in live if c.proc.poll() is None]
+        if not live:
+            return
+
+
+def report_death(c: Child, out=sys.stderr) -> dict:
+    rc = c.proc.returncode
+    how = f"signal {-rc}" if rc is not None and rc < 0 else f"exit code {rc}"
+    lines = c.tail()
+    print(f"[up] service '{c.name}' died ({how}); last log lines ({c.log_path}):", file=out)
+    for line in lines:
+        print(f"[up]   | {line}", file=out)
+    out.flush()
+    c.reported = True
+    return {"service": c.name, "exit_code": rc, "log": str(c.log_path), "last_lines": lines}
+
+
+@dataclass
+class Watch:
+    """What the launcher learns over Zenoh (filled by callbacks: only dict updates)."""
+
+    alive: set[str] = field(default_factory=set)
+    ever_alive: set[str] = field(default_factory=set)
+    health: dict[str, msgs.Health] = field(default_factory=dict)
+    done: threading.Event = field(default_factory=threading.Event)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_live(self, name: str, up: bool) -> None:
+        with self.lock:
+            (self.alive.add if up else self.alive.discard)(name)
+            if up:
+                self.ever_alive.add(name)
+
+
+class _HealthSink:
+    """Health of every service; the plant's last one ("stopping") ends the run. (Not the tick
+    clock: a message per tick to the launcher would only load the loop.)"""
+
+    def __init__(self, w: Watch, clock: str = "plant") -> None:
+        self.w, self.clock = w, clock
+
+    def put(self, m: msgs.Health) -> None:
+        with self.w.lock:
+            self.w.health[m.service] = m
+        if m.service == self.clock and m.state == "stopping":
+            self.w.done.set()
+
+
+def run(args: argparse.Namespace) -> int:
+    from wblc_hil.services.config import resolve_robot_path
+    from wblc_hil.services.config.deployment import load_deployment
+    from wblc_hil.services.runtime.service import StopFlag
+
+    names = args.services.split(",") if args.services else list(STACK)
+    for n in names:
+        resolve(n)  # fail fast on an unknown or broken service
+    deployment = load_deployment(args.deployment)
+    robot_name = resolve_robot_path(args.robot).stem
+    if args.scenario:  # fail fast, before any process starts
+        from wblc_hil.services.config.scenario import load_scenario
+
+        load_scenario(args.scenario, args.duration).check_robot(robot_name)
+    stop = StopFlag().install()
+    if args.single_process:
+        result = _run_single(names, args, deployment, robot_name, stop)
+    else:
+        result = _run_multi(names, args, deployment, robot_name, stop)
+    if args.summary:
+        summary = build_summary(args, result)
+        Path(args.summary).write_text(json.dumps(summary, indent=2))
+        print(f"[up] summary -> {args.summary}", file=sys.stderr)
+    return 0 if not result["deaths"] else 1
+
+
+def _run_single(names, args, deployment, robot_name, stop) -> dict:
+    from wblc_hil.services.launch.run import options_of
+    from wblc_hil.services.runtime.service import run_in_process
+
+    t0 = time.monotonic()
+    services = run_in_process(
+        [resolve(n) for n in names],
+        robot_name=robot_name,
+        deployment=deployment,
+        mode=args.mode,
+        options=options_of(args),
+        stop=stop,
+    )
+    health = {s.ctx.name: s.health() for s in services}
+    wall = time.monotonic() - t0
+    return {"health": health, "deaths": [], "exit_codes": {}, "wall_s": wall, "run_s": wall}
+
+
+def _run_multi(names, args, deployment, robot_name, stop) -> dict:
+    from wblc_hil.services.runtime.keys import Keys
+    from wblc_hil.services.runtime.service import robot_info
+    from wblc_hil.services.runtime.transport import ZenohBus
+
+    rt = deployment.runtime
+    logdir = Path(args.logdir) if args.logdir else Path(str(args.log) + ".d")
+    watch = Watch()
+    bus = ZenohBus(deployment, Keys(robot_name, deployment.prefix), "launcher")
+    children: list[Child] = []
+    deaths: list[dict] = []
+    t0 = time.monotonic()
+    t_go: float | None = None
+    run_s: float | None = None  # from the go to the end (no start-up, no shutdown)
+
+    def say(msg: str) -> None:
+        if not args.quiet:
+            print(f"[up {time.monotonic() - t0:7.1f}s] {msg}", file=sys.stderr, flush=True)
+
+    try:
+        bus.watch_liveliness(watch.on_live)
+        bus.subscribe(K.HEALTH_ANY, _HealthSink(watch))
+        go = bus.publisher(K.ROBOT_INFO)
+        for n in names:
+            children.append(spawn(n, args, logdir))
+            say(f"started {children[-1].name} (pid {children[-1].proc.pid})")
+        expected = {c.name for c in children}
+
+        def check_deaths() -> bool:
+            """Report new deaths; True if a child finished normally (exit 0)."""
+            finished = False
+            for c in children:
+                rc = c.proc.poll()
+                if rc is not None and not c.reported:
+                    if rc == 0:
+                        say(f"{c.name} finished (exit 0)")
+                        c.reported = True
+                        finished = True
+                    else:
+                        deaths.append(report_death(c))
+            return finished
+
+        # 1. every token up (or a child dies / times out)
+        deadline = time.monotonic() + rt.startup_timeout_s
+        while not stop.is_set() and time.monotonic() < deadline:
+            with watch.lock:
+                missing = expected - watch.alive
+            if not missing:
+                break
+            if check_deaths() or deaths:
+                break
+            time.sleep(0.02)
+        with watch.lock:
+            missing = expected - watch.alive
+        if missing and not deaths and not stop.is_set():
+            say(f"startup timeout: no liveliness from {sorted(missing)}")
+            deaths.extend(report_death(c) for c in children if c.name in missing)
+        if not deaths and not stop.is_set():
+            say(f"all alive: {sorted(expected)}; go")
+            info = robot_info(robot_name, args.mode, _robot_or_none(args.robot))
+            go.publish(info, 0)
+            t_go = time.monotonic()
+            # 2. run until the end
+            next_progress = time.monotonic() + rt.health_period_s
+            while not stop.is_set() and not watch.done.is_set():
+                if check_deaths():
+                    break
+                if deaths and args.stop_on_death:
+                    break
+                if args.wall_timeout is not None and time.monotonic() - t0 > args.wall_timeout:
+                    say("wall timeout")
+                    break
+                if time.monotonic() >= next_progress:
+                    next_progress = time.monotonic() + rt.health_period_s
+                    go.publish(robot_info(robot_name, args.mode), 0)  # late joiners get the go
+                    with watch.lock:
+                        lost = watch.ever_alive & expected - watch.alive
+                        parts = [
+                            f"{h.service}:{h.ticks}t/{h.errors}e/{h.rejected}r"
+                            for h in watch.health.values()
+                        ]
+                    say(
+                        ("lost: " + ",".join(sorted(lost)) + " | " if lost else "")
+                        + " ".join(parts)
+                    )
+                time.sleep(0.05)
+        if t_go is not None:
+            run_s = time.monotonic() - t_go
+        if stop.is_set():
+            say(f"signal {stop.signal}: stopping")
+    finally:
+        others = [c for c in children if c.name != "recorder"]
+        rec = [c for c in children if c.name == "recorder"]
+        stop_children(others, rt.stop_timeouts_s)
+        time.sleep(min(0.2, rt.health_period_s))  # let the recorder take the last messages
+        stop_children(rec, rt.stop_timeouts_s)
+        for c in children:
+            rc = c.proc.returncode
+            if rc in (0, None, -signal.SIGINT, 130) or c.reported:
+                continue
+            if stop.is_set():  # the interrupt reached a child still starting (exit 1): asked
+                say(f"{c.name} stopped by the interrupt (exit {rc})")
+                c.reported = True
+            else:
+                deaths.append(report_death(c))
+        bus.close()
+    say("stopped")
+    with watch.lock:
+        health = dict(watch.health)
+    return {
+        "health": health,
+        "deaths": deaths,
+        "exit_codes": {c.name: c.proc.returncode for c in children},
+        "wall_s": time.monotonic() - t0,
+        "run_s": run_s,
+    }
+
+
+def _robot_or_none(robot: str, overrides: dict | None = None):
+    with contextlib.suppress(Exception):
+        from wblc_hil.services.config import load_robot
+
+        return load_robot(robot, overrides)
+    return None
+
+
+def summarize(d, fall) -> dict:
+    """Score a run from its log, loaded once by services.analysis.runlog.load: `fell`
+    from ground truth (base height or tilt), landings paired as the review pairs them, ticks
+    from the plant's ground truth (one sample per tick, from tick 0)."""
+    from wblc_hil.services.analysis.metrics import quat_matrices
+    from wblc_hil.services.util.stats import pct
+
+    t = d.truth.times()
+    out: dict = {"fell": False, "sim_time_s": 0.0, "steps": 0, "base_drift_m": None}
+    lands = d.by_truth.landings
+    out["steps"] = len(lands)
+    out["landing_error_m"] = {
+        k: v for k, v in pct([ld.error for ld in lands]).items() if k != "p99"
+    }
+    out["loop"] = {"ticks": max(len(t) - 1, 0), "misses": None, "latency_us": pct([])}
+    if len(t):
+        base = d.truth.col("base")
+        tilt = np.arccos(np.clip(quat_matrices(d.truth.col("quat"))[:, 2, 2], -1.0, 1.0))
+        out["fell"] = bool(
+            (base[:, 2] < fall.min_base_height_m).any() or (tilt > fall.max_tilt_rad).any()
+        )
+        out["sim_time_s"] = float(t[-1])
+        out["base_drift_m"] = float(np.hypot(*(base[-1, :2] - base[0, :2])))
+    return out
+
+
+def loop_of(plant: msgs.Health | None) -> dict:
+    """The summary's `loop` from the plant's LoopStats (Health.loop): what the boards saw."""
+    if plant is None:
+        return {}
+    lp = plant.loop
+    lat = {"p50": None, "p99": None, "max": None}
+    if lp.commands:
+        lat = {"p50": lp.latency_p50_us, "p99": lp.latency_p99_us, "max": lp.latency_max_us}
+    out = {"misses": lp.misses, "overruns": lp.overruns, "commands": lp.commands}
+    out["latency_us"] = lat
+    if lp.period_us:
+        out["jitter_p99_us"] = lp.jitter_p99_us
+    return out
+
+
+def build_summary(args: argparse.Namespace, result: dict) -> dict:
+    services = {
+        name: {
+            "ticks": h.ticks,
+            "errors": h.errors,
+            "rejected": h.rejected,
+            "misses": h.misses,
+            "rejects": {f"{r.key} {r.reason}": r.count for r in h.rejects},
+        }
+        for name, h in result["health"].items()
+    }
+    summary: dict = {
+        "mode": "single-process" if args.single_process else args.mode,
+        "wall_s": result["wall_s"],
+        "services": services,
+        "deaths": result["deaths"],
+        "exit_codes": result["exit_codes"],
+    }
+    log = Path(args.log)
+    if log.exists() and args.scenario:
+        from wblc_hil.services.config.scenario import load_scenario
+
+        sc = load_scenario(args.scenario, args.duration)
+        cfg = _robot_or_none(args.robot, sc.robot_overrides())
+        from wblc_hil.services.analysis.checks import as_json, evaluate
+        from wblc_hil.services.analysis.runlog import load
+
+        thr = cfg.body.leg.foot.switch_threshold_n if cfg else 0.0
+        d = load(log, thr, n_sides=len(cfg.sides) if cfg else 2)
+        summary.update(summarize(d, sc.fall))
+        summary["loop"].update(loop_of(result["health"].get("plant")))
+        if sc.expect is not None and cfg is not None:
+            summary["checks"] = as_json(evaluate(sc, d, sc.support_release_time(cfg)))
+            summary["checks_ok"] = not summary["fell"] and all(
+                c["ok"] for c in summary["checks"].values()
+            )
+        summary["realtime_factor"] = (
+            summary["sim_time_s"] / result["wall_s"] if result["wall_s"] > 0 else None
+        )
+        run_s = result.get("run_s")
+        summary["loop"]["ticks_per_s"] = summary["loop"]["ticks"] / run_s if run_s else None
+    return summary

@@ -1,0 +1,1 @@
+"""The recorder process: every message into one MCAP."""

@@ -1,0 +1,445 @@
+"""The `Service` base class every process of the stack is built on, and its two runners.
+
+A service is a thin shell around core math: it declares typed publishers and subscriptions
+(topics from services.runtime.keys), reacts in `step()` when input arrived (or every `period_s` in
+real time), and counts ticks, errors, misses and rejected messages. The runtime publishes its
+Health, holds its liveliness token and shuts it down cleanly.
+
+- `run_service(svc, stop)`: one service in this process over its own bus (multi-process mode).
+- `run_in_process(services, stop)`: several services, one thread, a `LocalBus` each on a shared
+  `LocalHub`, stepped in a fixed order until quiescent: deterministic (single-process mode).
+  "No input arrived within the bounded wait" is `on_idle()` in both: after `idle_timeout_s` of
+  wall time in a process, or when the whole in-process system is quiescent.
+
+Start signal: services that drive time (the plant) should wait for `self.go`, which turns true
+when the launcher (or the in-process runner) publishes RobotInfo once every service is alive.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import signal
+import threading
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from wblc_hil.services import msgs
+from wblc_hil.services.config.deployment import Deployment
+from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.keys import Keys, Topic
+from wblc_hil.services.runtime.transport import (
+    _DEFAULT,
+    BoundedQueue,
+    Bus,
+    LatestSlot,
+    LocalBus,
+    LocalHub,
+)
+
+log = logging.getLogger("wblc.runtime")
+
+EXIT_OK = 0
+EXIT_SETUP_FAILED = 3
+EXIT_STEP_FAILED = 4
+
+
+@dataclass
+class ServiceContext:
+    """Everything a service gets from the runtime."""
+
+    name: str  # instance name (also its liveliness token and Health key)
+    robot_name: str
+    deployment: Deployment
+    bus: Bus
+    mode: str = "lockstep"  # "lockstep" | "realtime"
+    single_process: bool = False
+    options: dict[str, Any] = field(default_factory=dict)  # CLI/launcher extras (log path, ...)
+    _robot: Any = None
+    _scenario: Any = None
+
+    @property
+    def robot(self):
+        """The validated RobotConfig (loaded on first use)."""
+        if self._robot is None:
+            from wblc_hil.services.config import load_robot
+
+            overrides = self.scenario.robot_overrides() if self.scenario else None
+            self._robot = load_robot(self.options.get("robot_path") or self.robot_name, overrides)
+        return self._robot
+
+    @property
+    def scenario(self):
+        """The run's Scenario (`--scenario`, `--duration` applied), or None."""
+        if self._scenario is None and self.options.get("scenario"):
+            from wblc_hil.services.config.scenario import load_scenario
+
+            self._scenario = load_scenario(self.options["scenario"], self.options.get("duration"))
+            if not self.options.get("robot_path"):
+                self._scenario.check_robot(self.robot_name)
+        return self._scenario
+
+    @property
+    def keys(self) -> Keys:
+        return self.bus.keys
+
+
+class Service:
+    """Base of every service. Subclasses set `name`, override `setup`, `step` (and maybe
+    `on_idle`, `teardown`); they never touch Zenoh directly."""
+
+    name: ClassVar[str] = "service"
+    period_s: float | None = None  # real time: step() every period (wall clock), input or not
+    idle_timeout_s: float | None = None  # on_idle() after this long with no input (process mode)
+
+    def __init__(self, ctx: ServiceContext):
+        self.ctx = ctx
+        self.bus = ctx.bus
+        self.ticks = 0
+        self.errors = 0
+        self.misses = 0
+        self.overruns = 0  # real time: whole periods lost (the step came a period late)
+        self.lateness_s = 0.0  # real time: how late the latest periodic step started
+        self.last_error = ""
+        self.state = "starting"
+        self._wake = threading.Event()
+        self._done = False
+        self._t0 = time.monotonic()
+        self._queues: list[tuple[str, BoundedQueue]] = []  # their overflow goes into Health
+        self._info: LatestSlot[msgs.RobotInfo] = LatestSlot(self._wake.set)
+        self.bus.subscribe(K.ROBOT_INFO, self._info)
+
+    # -- declaration helpers (call from setup) ------------------------------------------------
+    def publisher(self, topic: Topic):
+        return self.bus.publisher(topic)
+
+    def latest(self, topic: Topic, *, max_age_s: float | None = _DEFAULT) -> LatestSlot:
+        """Newest-value slot for `topic`; its arrival wakes `step()`."""
+        slot: LatestSlot = LatestSlot(self._wake.set)
+        self.bus.subscribe(topic, slot, max_age_s=max_age_s)
+        return slot
+
+    def queue(
+        self,
+        topic: Topic,
+        depth: int | None = None,
+        *,
+        max_age_s: float | None = _DEFAULT,
+        wake_if: Callable[[Any], bool] | None = None,
+    ) -> BoundedQueue:
+        """Bounded FIFO for `topic` (oldest dropped and counted when full); wakes `step()`, or,
+        with `wake_if`, only for a message it accepts (called in the receiving thread: cheap,
+        never blocking). A wake-up costs far more than the test, so a service that needs all
+        of several inputs wakes once they are in, not at each."""
+        depth = depth or self.ctx.deployment.runtime.queue_depth
+        q: BoundedQueue = BoundedQueue(depth, self._wake.set, wake_if)
+        self.bus.subscribe(topic, q, max_age_s=max_age_s)
+        self.count_overflow(self.ctx.keys.key(topic), q)
+        return q
+
+    def count_overflow(self, key: str, q: BoundedQueue) -> None:
+        """Report `q`'s dropped messages in Health (reason "overflow", under `key`)."""
+        self._queues.append((key, q))
+
+    # -- lifecycle overridables ---------------------------------------------------------------
+    def setup(self) -> None:
+        """Declare publishers and subscriptions."""
+
+    def step(self) -> bool:
+        """React to input. Return True if this was a tick of work (counted)."""
+        return False
+
+    def on_idle(self) -> None:
+        """No input within the bounded wait (process) / system quiescent (in-process)."""
+
+    def on_input(self) -> None:
+        """Real time (`period_s` set, process mode): input arrived between two periodic steps
+        (e.g. a CAN frame the plant's boards answer at once). Default: wait for the step."""
+
+    def teardown(self) -> None:
+        """Release resources (files, devices). Called exactly once, even after errors."""
+
+    # -- state --------------------------------------------------------------------------------
+    @property
+    def go(self) -> bool:
+        """True once the launcher (or in-process runner) has announced the stack is up."""
+        return self._info.peek() is not None
+
+    @property
+    def info(self) -> msgs.RobotInfo | None:
+        return self._info.peek()
+
+    @property
+    def rejected(self) -> int:
+        """Inputs not processed: rejected by validation, or dropped by a full queue."""
+        return self.bus.rejects.total + sum(q.dropped for _, q in self._queues)
+
+    def finish(self) -> None:
+        """The service is done (e.g. the plant reached the scenario's end): the runner stops it."""
+        self._done = True
+        self._wake.set()
+
+    @property
+    def done(self) -> bool:
+        return self._done
+
+    def health(self) -> msgs.Health:
+        h = msgs.Health(
+            service=self.ctx.name,
+            ticks=self.ticks,
+            errors=self.errors,
+            rejected=self.rejected,
+            misses=self.misses + self.overruns,
+            state=self.state,
+            pid=os.getpid(),
+            wall_time_s=time.monotonic() - self._t0,
+            last_error=self.last_error or self.bus.rejects.last,
+        )
+        for key, reason, n in self.bus.rejects.items():
+            h.rejects.add(key=key, reason=reason, count=n)
+        for key, q in self._queues:
+            if q.dropped:
+                h.rejects.add(key=key, reason="overflow", count=q.dropped)
+        return h
+
+    # -- used by the runners --------------------------------------------------------------------
+    def _safe_step(self) -> None:
+        try:
+            if self.step():
+                self.ticks += 1
+        except Exception as e:  # counted and reported; the loop goes on unless it keeps failing
+            self.errors += 1
+            self.last_error = f"{type(e).__name__}: {e}"
+            log.error("%s: step failed: %s\n%s", self.ctx.name, e, traceback.format_exc())
+            raise
+
+    def _safe_idle(self) -> None:
+        self._guard(self.on_idle)
+
+    def _safe_input(self) -> None:
+        self._guard(self.on_input)
+
+    def _guard(self, fn: Callable[[], None]) -> None:
+        try:
+            fn()
+        except Exception as e:
+            self.errors += 1
+            self.last_error = f"{type(e).__name__}: {e}"
+            log.error("%s: %s failed: %s", self.ctx.name, fn.__name__, e)
+            raise
+
+
+ServiceFactory = Callable[[ServiceContext], Service]
+
+
+class _Stepper:
+    """Shared bookkeeping: Health publishing and consecutive-failure limit."""
+
+    MAX_CONSECUTIVE_ERRORS = 50  # a step that always throws is a dead service, not a busy one
+
+    def __init__(self, svc: Service, robot_stamp: Callable[[], int]):
+        self.svc = svc
+        self.pub = svc.bus.publisher(K.health(svc.ctx.name))
+        self.robot_stamp = robot_stamp
+        self.consecutive = 0
+
+    def publish_health(self) -> None:
+        with contextlib.suppress(Exception):
+            self.pub.publish(self.svc.health(), self.robot_stamp())
+
+    def guarded(self, fn: Callable[[], None]) -> None:
+        try:
+            fn()
+            self.consecutive = 0
+        except Exception:
+            self.consecutive += 1
+            if self.consecutive >= self.MAX_CONSECUTIVE_ERRORS:
+                raise
+
+
+def _robot_stamp(svc: Service) -> int:
+    return svc.bus.clock.now_ns() or 0
+
+
+class StopFlag:
+    """A threading.Event set by SIGINT/SIGTERM (installed only in the main thread)."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signal: int | None = None
+        self._wakes: list[Callable[[], None]] = []
+
+    def install(self) -> StopFlag:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, self._on_signal)
+        return self
+
+    def _on_signal(self, signum, _frame) -> None:
+        self.signal = signum
+        self.set()
+
+    def on_set(self, wake: Callable[[], None]) -> None:
+        self._wakes.append(wake)
+
+    def set(self) -> None:
+        self.event.set()
+        for w in self._wakes:
+            w()
+
+    def is_set(self) -> bool:
+        return self.event.is_set()
+
+
+def run_service(svc: Service, stop: StopFlag) -> int:
+    """Run one service until `stop` or `svc.finish()`; returns the process exit code.
+    The bus is closed on every path, so the process never hangs at exit."""
+    stop.on_set(svc._wake.set)
+    rt = svc.ctx.deployment.runtime
+    svc.bus.lossless = svc.ctx.mode == "lockstep"  # publishers wait rather than drop
+    try:
+        try:
+            svc.setup()
+        except Exception as e:
+            log.error("%s: setup failed: %s\n%s", svc.ctx.name, e, traceback.format_exc())
+            return EXIT_SETUP_FAILED
+        stepper = _Stepper(svc, lambda: _robot_stamp(svc))
+        svc.bus.declare_token(svc.ctx.name)
+        svc.state = "running"
+        stepper.publish_health()
+        next_health = time.monotonic() + rt.health_period_s
+        last_input = time.monotonic()
+        next_period = time.monotonic() + (svc.period_s or 0.0)
+        while not stop.is_set() and not svc.done:
+            now = time.monotonic()
+            if svc.period_s is not None:
+                # real time: until the next deadline, serve input as it comes (on_input), then
+                # step whether or not input came. Sleep, and spin only the last SPIN_S.
+                while (delay := next_period - time.monotonic()) > SPIN_S and not stop.is_set():
+                    if svc._wake.wait(delay - SPIN_S):
+                        svc._wake.clear()
+                        stepper.guarded(svc._safe_input)
+                _spin_until(next_period)
+                svc.lateness_s = time.monotonic() - next_period
+                next_period += svc.period_s
+                if next_period < time.monotonic() - svc.period_s:
+                    svc.overruns += 1  # overran a whole period: skip ahead, count it
+                    next_period = time.monotonic() + svc.period_s
+                svc._wake.clear()
+                stepper.guarded(svc._safe_step)
+            else:
+                timeout = next_health - now
+                if svc.idle_timeout_s is not None:
+                    timeout = min(timeout, last_input + svc.idle_timeout_s - now)
+                if svc._wake.wait(max(timeout, 0.0)):
+                    svc._wake.clear()
+                    last_input = time.monotonic()
+                    stepper.guarded(svc._safe_step)
+                elif svc.idle_timeout_s is not None and (
+                    time.monotonic() - last_input >= svc.idle_timeout_s
+                ):
+                    last_input = time.monotonic()
+                    stepper.guarded(svc._safe_idle)
+            if time.monotonic() >= next_health:
+                stepper.publish_health()
+                next_health = time.monotonic() + rt.health_period_s
+        svc.state = "stopping"
+        stepper.publish_health()
+        return EXIT_OK
+    except Exception as e:
+        log.error("%s: stopped by repeated failures: %s", svc.ctx.name, e)
+        return EXIT_STEP_FAILED
+    finally:
+        with contextlib.suppress(Exception):
+            svc.teardown()
+        svc.bus.close()
+
+
+SPIN_S = 1.5e-4  # real time: a sleep overshoots by tens of us; spin the rest to the deadline
+
+
+def _spin_until(t: float) -> None:
+    while time.monotonic() < t:
+        pass
+
+
+def robot_info(name: str, mode: str, cfg=None) -> msgs.RobotInfo:
+    """The 'go' announcement: robot, joints and loop rate."""
+    info = msgs.RobotInfo(robot=name, mode=mode)
+    if cfg is not None:
+        info.joint_names.extend(cfg.joint_names)
+        info.sides.extend(cfg.sides)
+        info.control_rate_hz = cfg.wbc.rate_hz
+    return info
+
+
+def run_in_process(
+    factories: Sequence[ServiceFactory],
+    *,
+    robot_name: str,
+    deployment: Deployment,
+    mode: str = "lockstep",
+    options: dict[str, Any] | None = None,
+    stop: StopFlag | None = None,
+    max_idle_rounds: int = 1,
+    announce: bool = True,
+) -> list[Service]:
+    """Single-process mode: build every service on a shared LocalHub, step them in the given
+    order until a service calls `finish()`, `stop` is set, or the system stays quiescent
+    after `max_idle_rounds` rounds of `on_idle()`. Deterministic: no threads, no wall clock in
+    the control flow. Returns the services (counters, recorded state) after teardown."""
+    if mode != "lockstep":
+        raise ValueError("single-process mode runs lockstep only (there is no wall-clock pacing)")
+    stop = stop or StopFlag()
+    hub = LocalHub()
+    keys = Keys(robot_name, deployment.prefix)
+    services: list[Service] = []
+    steppers: list[_Stepper] = []
+    try:
+        for make in factories:
+            name = getattr(make, "name", None) or "service"
+            bus = LocalBus(hub, deployment, keys, name)
+            ctx = ServiceContext(name, robot_name, deployment, bus, mode, True, dict(options or {}))
+            services.append(make(ctx))
+        for s in services:
+            s.setup()
+            s.bus.declare_token(s.ctx.name)
+            s.state = "running"
+            steppers.append(_Stepper(s, lambda s=s: _robot_stamp(s)))
+        if announce:
+            cfg = services[0].ctx._robot if services else None
+            announcer = LocalBus(hub, deployment, keys, "launcher")
+            announcer.publisher(K.ROBOT_INFO).publish(robot_info(robot_name, mode, cfg), 0)
+            announcer.close()
+        idle_rounds = 0
+        while not stop.is_set() and not any(s.done for s in services):
+            progressed = False
+            for s, st in zip(services, steppers, strict=True):
+                if s._wake.is_set():
+                    s._wake.clear()
+                    st.guarded(s._safe_step)
+                    progressed = True
+            if progressed:
+                idle_rounds = 0
+                continue
+            if idle_rounds >= max_idle_rounds:
+                break  # nothing moves even after the bounded waits expired: stop, don't spin
+            idle_rounds += 1
+            puts = hub.puts
+            for s, st in zip(services, steppers, strict=True):
+                st.guarded(s._safe_idle)
+            if hub.puts != puts:  # a message went out (it may wake nobody yet): not stuck
+                idle_rounds = 0
+        for s, st in zip(services, steppers, strict=True):
+            s.state = "stopping"
+            st.publish_health()
+        return services
+    finally:
+        for s in reversed(services):
+            with contextlib.suppress(Exception):
+                s.teardown()
+            s.bus.close()

@@ -1,0 +1,80 @@
+"""The scenario bars' measures (services.analysis.checks) on signals with known answers."""
+
+import numpy as np
+import pytest
+
+from wblc_hil.services.analysis.checks import (
+    ENVELOPE_MARGIN,
+    ENVELOPE_SLACK_M_S,
+    gait_envelope,
+    recovery_steps,
+    step_peaks,
+    stride_velocity,
+)
+from wblc_hil.services.config.scenario import Scenario
+
+STEP = 0.4
+
+
+def _gait(peaks: list[float]) -> list[tuple[float, float, float]]:
+    return [(k * STEP, (k + 1) * STEP, p) for k, p in enumerate(peaks)]
+
+
+def test_step_peaks_are_per_touchdown_interval():
+    t = np.linspace(0.0, 1.2, 1201)
+    speed = np.abs(np.sin(np.pi * t / STEP)) * (1 + t)  # one hump per step, growing
+    tds = np.array([0.0, 0.4, 0.8, 1.2])
+    steps = step_peaks(t, speed, tds)
+    assert [(a, b) for a, b, _ in steps] == [(0.0, 0.4), (0.4, 0.8), (0.8, 1.2)]
+    for a, b, p in steps:
+        m = (t >= a) & (t < b)
+        assert p == pytest.approx(speed[m].max())
+        assert 1 + a + 0.5 * STEP - 1e-9 <= p <= 1 + b  # the hump tops after mid-step
+    assert steps[0][2] < steps[1][2] < steps[2][2]
+
+
+def test_recovery_counts_steps_until_two_are_back_in_the_envelope():
+    calm = [0.2] * 6  # steps end at 0.4 ... 2.4 s
+    hit = [0.9, 0.6, 0.25, 0.22, 0.21]  # steps ending 2.8 ... 4.4 s
+    bound = ENVELOPE_MARGIN * 0.2 + ENVELOPE_SLACK_M_S
+    assert 0.25 <= bound < 0.6  # the third step after the hit is the first one back
+    steps = _gait(calm + hit)
+    env = gait_envelope(steps, t_first=2.45)
+    assert env == pytest.approx(0.2)
+    assert recovery_steps(steps, t_end=2.45, envelope=env) == 3
+    # a push that lasts: counting starts at its end
+    assert recovery_steps(steps, t_end=3.1, envelope=env) == 2  # the 0.9 step is over
+    # a later disturbance is judged against the undisturbed gait, not the first one's wake
+    assert gait_envelope(steps, t_first=3.25) > env
+
+
+def test_recovery_none_without_a_baseline_or_when_never_back():
+    assert gait_envelope(_gait([0.9, 0.8]), t_first=0.0) is None
+    assert recovery_steps(_gait([0.9, 0.8]), 0.0, None) is None
+    assert recovery_steps(_gait([0.2] * 6 + [0.9, 0.8, 0.7]), 2.45, 0.2) is None
+    # one good step is not enough: two in a row
+    assert recovery_steps(_gait([0.2] * 6 + [0.9, 0.2, 0.9]), 2.45, 0.2) is None
+
+
+def test_expect_block_is_validated():
+    base = {"name": "s", "duration_s": 5.0, "fall": {"min_base_height_m": 0.5, "max_tilt_rad": 1}}
+    sc = Scenario.model_validate(base | {"expect": {"recovery_steps": 4, "tail_s": 1.5}})
+    assert sc.expect.recovery_steps == 4 and sc.expect.tail_s == 1.5
+    for bad in ({"recovery_steps": 0}, {"landing_error_p50_m": -0.01}, {"typo_bar": 1.0}):
+        with pytest.raises(ValueError):
+            Scenario.model_validate(base | {"expect": bad})
+
+
+def test_stride_velocity_cancels_the_sway():
+    """Walking at (0.1, 0.05) m/s with a +/-7 cm lateral sway at the stride frequency: over whole
+    strides the mean is exact; the end points of an arbitrary window are off by ~0.07 m/s."""
+    t = np.arange(0.0, 6.0, 1e-3)
+    v = np.array([0.1, 0.05])
+    xy = t[:, None] * v + np.c_[np.zeros_like(t), 0.07 * np.sin(2 * np.pi * t / (2 * STEP))]
+    tds = [(0.13 + k * STEP, k % 2) for k in range(14)]  # alternating feet
+    got = stride_velocity(t, xy, tds, 2.0, 4.0)
+    np.testing.assert_allclose(got, v, atol=1e-3)
+    a, b = np.searchsorted(t, [2.2, 4.2])  # a 2 s tail from sway trough to crest
+    naive = (xy[b] - xy[a]) / (t[b] - t[a])
+    assert np.hypot(*(naive - v)) > 0.05  # what the stride mean is for
+    assert stride_velocity(t, xy, tds, 2.0, 2.5) is None  # no foot lands twice in 0.5 s
