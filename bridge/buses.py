@@ -15,6 +15,7 @@ interface (virtual, socketcan, pcan, kvaser, slcan, ...) goes straight to `can.B
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import os
 import queue
@@ -119,11 +120,65 @@ class LoopbackMulticastBus(can.BusABC):
         self._tx.close()
 
 
+class _FrameQueue:
+    """A virtual bus's receive queue with `queue.Queue`'s put/get interface (what python-can's
+    VirtualBus calls on its peers' queues) on a deque: one frame costs an append and a pop, not
+    a lock and a condition each (18 frames a tick at 1.5 kHz). Bounded: `put` on a full queue
+    raises queue.Full at once (a sender never blocks the control loop: it counts a drop)."""
+
+    def __init__(self, maxsize: int = 0) -> None:
+        self._q: collections.deque[can.Message] = collections.deque()
+        self.maxsize = maxsize
+        self._ready = threading.Event()  # only for a blocking get (a Notifier, a test peer)
+
+    def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
+        if self.maxsize and len(self._q) >= self.maxsize:
+            raise queue.Full
+        self._q.append(item)
+        self._ready.set()
+
+    def get(self, block: bool = True, timeout: float | None = None) -> can.Message:
+        try:
+            return self._q.popleft()
+        except IndexError:
+            pass
+        if not block or timeout == 0:
+            raise queue.Empty
+        end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            self._ready.clear()
+            try:
+                return self._q.popleft()
+            except IndexError:
+                pass
+            left = None if end is None else end - time.monotonic()
+            if (left is not None and left <= 0) or not self._ready.wait(left):
+                raise queue.Empty
+
+    def qsize(self) -> int:
+        return len(self._q)
+
+    def empty(self) -> bool:
+        return not self._q
+
+
 class WakingVirtualBus(VirtualBus):
-    """python-can's virtual bus; `send` also calls the hooks of the other buses on the channel."""
+    """python-can's virtual bus (in-process), with a deque receive queue (`_FrameQueue`), a
+    `recv` without python-can's per-call filter and timing overhead when no filter is set,
+    and `send` that also calls the hooks of the other buses on the channel: a service stepped
+    without threads (in one process) is woken by a frame as a process is by its socket."""
 
     _hooks: dict[object, dict[int, Callable[[], None]]] = {}
     _lock = threading.Lock()
+
+    def __init__(self, *args, rx_queue_size: int = 0, **kwargs) -> None:
+        super().__init__(*args, rx_queue_size=rx_queue_size, **kwargs)
+        from can.interfaces.virtual import channels_lock
+
+        fast = _FrameQueue(rx_queue_size)
+        with channels_lock:
+            self.channel[self.channel.index(self.queue)] = fast
+            self.queue = fast  # type: ignore[assignment]
 
     def on_receive(self, hook: Callable[[], None] | None) -> None:
         """Call `hook` (no arguments, must not block) whenever a peer sends a frame."""
@@ -133,6 +188,22 @@ class WakingVirtualBus(VirtualBus):
                 peers.pop(id(self), None)
             else:
                 peers[id(self)] = hook
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self._filters is not None:
+            return super().recv(timeout)
+        self._check_if_open()
+        try:
+            return self.queue.get(block=timeout != 0, timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        self._check_if_open()
+        try:
+            return self.queue.get(block=timeout != 0, timeout=timeout), False
+        except queue.Empty:
+            return None, False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """VirtualBus.send with a plain field copy instead of deepcopy (5x cheaper), then
@@ -159,15 +230,17 @@ class WakingVirtualBus(VirtualBus):
                 check=False,
             )
             try:
-                q.put(copy, block=True, timeout=timeout)
+                q.put(copy, block=False)
             except queue.Full:
                 full = True
         if full:
             raise can.CanOperationError("Could not send message to one or more recipients")
-        with self._lock:
-            hooks = [h for k, h in self._hooks.get(self.channel_id, {}).items() if k != id(self)]
-        for h in hooks:
-            h()
+        hooks = self._hooks.get(self.channel_id)
+        if hooks:
+            me = id(self)
+            for k, h in list(hooks.items()):
+                if k != me:
+                    h()
 
     def shutdown(self) -> None:
         self.on_receive(None)

@@ -48,19 +48,31 @@ def can_config_for(robot: RobotConfig, section=None) -> CanConfig:
     return can
 
 
+def can_tag(svc) -> str:
+    """A tag unique to the process and bus of a service: in-process `virtual` channels get it
+    as a suffix, so the emulated buses of two stacks in one process (tests) never meet."""
+    return str(id(getattr(svc.bus, "hub", None) or getattr(svc.bus, "session", svc.bus)))
+
+
 def service_can_config(
-    robot: RobotConfig, override=None, single_process: bool = False, tag: str = ""
+    robot: RobotConfig,
+    override=None,
+    in_process: bool = False,
+    tag: str = "",
+    udp_base_port: int | None = None,
 ) -> CanConfig:
     """The CAN section a service opens (plant and bridge resolve it the same way).
 
     `override`: the `can` option of a service (see can_config_for; default: the robot's).
-    In one process every `virtual` channel gets the suffix `tag` (one run's buses never
-    meet another run's); across processes the `virtual` buses become loopback
-    udp_multicast (`CanConfig.across_processes`).
+    `in_process`: the boards and the bridge run in this one process (single-process mode, or a
+    deployment process hosting both): every `virtual` channel gets the suffix `tag` (one
+    run's buses never meet another run's). Across processes the `virtual` buses become
+    loopback udp_multicast (`CanConfig.across_processes`), bus i on `udp_base_port` + i
+    (default: the CAN config's own base port). Real interfaces are never remapped.
     """
     can = can_config_for(robot, override)
-    if not single_process:
-        return can.across_processes()
+    if not in_process:
+        return can.across_processes(udp_base_port)
     buses = [
         b.model_copy(update={"channel": f"{b.channel}@{tag}"}) if b.interface == "virtual" else b
         for b in can.buses

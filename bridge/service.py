@@ -1,30 +1,38 @@
 """The bridge service: Zenoh joint commands -> CAN frames, CAN replies -> Zenoh joint state.
 
-A thin shell over bridge.gateway.Bridge (eq. 20 lives there, in `motor_setpoint`). Lockstep:
+A thin shell over bridge.gateway.Bridge (eq. 20 lives there, in `motor_setpoint`). Its clock
+is the robot's: the plant's SensorFrame of each tick (on a real robot, the sensor process's).
+Lockstep:
   - on `go`: ENTER on every board; their answers (state at t_0) -> JOINT_STATE(tick 0).
   - JOINT_COMMAND(tick k): checked (length, range, tick), sent as one frame per board, then
     the answers are collected (CAN frames are handled in step(), woken by the buses) and
     published as JOINT_STATE(tick k+1, stamp t_{k+1}). A board that has not answered when
-    the bounded wait ends (deployment.runtime.lockstep_wait_s; real time: can.reply_timeout_s;
-    in one process: when the system is quiescent) is stale: `fresh` false, `age_s` its age,
-    its last fresh values (never re-reported as new).
-  - TICK(j) from the plant with no command sent for tick j-1 (the controller is silent or
-    dead; the plant stepped on after its bounded wait): JOINT_STATE(j) with every joint stale.
-  - A JointCommand is rejected and counted in the bus's Rejects (Health) and never reaches a
-    board when: a field has the wrong length ("length"), a field is out of its frame range
-    ("range", the whole command), its tick is older than the joint state it answers or was
-    already served ("stale_tick"). NaN/inf, wrong schema and stale stamps are rejected by
-    the transport's Validator before.
-  - on stop: EXIT on every board.
-Real time: a command is sent as soon as it comes, and every plant tick (TICK) closes a CAN
-  cycle: if no command went out for it, the latest one is sent again (for at most the boards'
-  watchdog time, so a dead controller still lets the watchdog trip; before the first command, ENTER
-  is sent again, which the boards answer and which keeps them limp), and the answers are published
-  as the joint state of the plant's newest tick, so the estimator and the wblc get a state
-  every tick and pipeline.
+    the bounded wait ends (deployment.runtime.lockstep_wait_s; in one process: when the
+    system is quiescent) is stale: `fresh` false, `age_s` its age, its last fresh values
+    (never re-reported as new).
+  - SensorFrame(j) with no command sent for tick j-1 (the controller is silent or dead; the
+    plant stepped on after its bounded wait): JOINT_STATE(j) with every joint stale.
+Real time (pipelined, one CAN cycle per tick, as a CAN master does):
+  - a command is checked as it comes and held; at each plant tick (SensorFrame k) the newest
+    held command goes out (so the command the boards apply from t_k was computed from the
+    state of tick k-1) and the answers are published as JOINT_STATE(k), which the estimator
+    and the wblc then work on. A cycle with no new command is a miss: the latest command is
+    sent again (for at most the boards' watchdog time, so a dead controller still lets the
+    watchdog trip; before the first command, ENTER is sent again, which the boards answer and
+    which keeps them limp).
+  - A command older than the one sent is refused as `stale_tick`; two commands within one
+    cycle: the older is `superseded` (never sent).
+Both: a JointCommand is rejected and counted in the bus's Rejects (Health) and never reaches a
+  board when: a field has the wrong length ("length"), a field is out of its frame range
+  ("range", the whole command), its tick is older than the joint state it answers or was
+  already served ("stale_tick"). NaN/inf, wrong schema and stale stamps are rejected by the
+  transport's Validator before. On stop: EXIT on every board.
+Loop timing (`LoopMeter`, Health.loop): latency = wall time from publishing JOINT_STATE(k) to
+  the moment every board has acknowledged the frame carrying the command computed from it.
+
 Options: can (CAN section override, see bridge.config.service_can_config), can_log (python-can
-log file, .asc or .blf, of every frame sent and received), peers (services seen alive before
-ENTER in multi-process mode; default none).
+log file of every frame sent and received, format by suffix), peers (services seen alive
+before ENTER in multi-process mode; default none).
 
 JointState fields: q = joint-side absolute encoder (SEA frame; a plain MIT board: the motor
 position), qd = motor velocity, joint-referred (the paper's choice, section 6.3), motor_q,
@@ -41,7 +49,7 @@ import time
 import numpy as np
 
 from wblc_hil.bridge.buses import BusWatcher, close_buses, open_buses, settle
-from wblc_hil.bridge.config import service_can_config
+from wblc_hil.bridge.config import can_tag, service_can_config
 from wblc_hil.bridge.gateway import Bridge, JointCommand, JointState
 from wblc_hil.services import msgs
 from wblc_hil.services.runtime import keys as K
@@ -70,6 +78,38 @@ def joint_state_msg(s: JointState, tick: int, age_s: np.ndarray) -> msgs.JointSt
     m.age_s.extend(np.asarray(age_s, dtype=float).tolist())
     m.fault.extend(int(f) for f in s.faults)
     return m
+
+
+class LoopMeter:
+    """Latency (JOINT_STATE of tick k out -> every board acknowledged the command computed from
+    it) and CAN cycles without a new command, wall clock; `stats()` as a LoopStats message."""
+
+    KEEP = 256  # publish times of this many recent ticks (a command older than that is lost)
+
+    def __init__(self) -> None:
+        self._sent: dict[int, float] = {}
+        self.latency_s: list[float] = []
+        self.cycles = 0
+        self.misses = 0
+
+    def state_out(self, k: int) -> None:
+        self._sent[k] = time.monotonic()
+        self._sent.pop(k - self.KEEP, None)
+
+    def held(self, k: int) -> None:
+        t0 = self._sent.get(k)
+        if t0 is not None:
+            self.latency_s.append(time.monotonic() - t0)
+
+    def stats(self) -> msgs.LoopStats:
+        m = msgs.Health().loop  # LoopStats, without naming the class outside services.msgs
+        m.ticks, m.misses = self.cycles, self.misses
+        m.commands = len(self.latency_s)
+        if self.latency_s:
+            a = np.asarray(self.latency_s) * 1e6
+            m.latency_p50_us, m.latency_p99_us = np.percentile(a, (50, 99))
+            m.latency_max_us = a.max()
+        return m
 
 
 class PeerWatch:
@@ -121,13 +161,19 @@ class BridgeService(Service):
         self.served = -1  # tick of the last command sent
         self.plant_tick = -1
         self._last: tuple[JointCommand, int] | None = None  # latest command sent, its tick
+        self._next: tuple[JointCommand, int] | None = None  # real time: held for the next cycle
+        self._inflight = -1  # tick of the command the awaited answers acknowledge (-1: none)
+        self.superseded = 0
         self.deadline = 0.0
         self.fresh_tick = np.full(len(self.robot.joint_names), -1, dtype=np.int64)
+        self.meter = LoopMeter()
 
     def setup(self) -> None:
         r, opts = self.robot, self.ctx.options
-        tag = str(id(getattr(self.bus, "hub", self.bus)))
-        self.can = service_can_config(r, opts.get("can"), self.ctx.single_process, tag)
+        self.can = service_can_config(
+            r, opts.get("can"), self.in_process_with("plant"), can_tag(self),
+            self.ctx.deployment.can_udp_base_port,
+        )  # fmt: skip
         buses = open_buses(self.can)
         try:
             self.gw = Bridge(r, self.can, buses=buses, log_path=opts.get("can_log"))
@@ -146,7 +192,7 @@ class BridgeService(Service):
         # hold it, so a dead controller trips them at most one watchdog period later
         self.resend_ticks = int(self.can.firmware.watchdog_s * self.robot.wbc.rate_hz)
         self.commands = self.queue(K.JOINT_COMMAND)
-        self.ticks_in = self.queue(K.TICK)
+        self.ticks_in = self.queue(K.SENSORS)
         self.state_pub = self.publisher(K.JOINT_STATE)
         self.peer_watch = PeerWatch(self, self.peers) if self.peers else None
         self.command_key = self.ctx.keys.key(K.JOINT_COMMAND)
@@ -164,7 +210,7 @@ class BridgeService(Service):
             gw.start()
             self._await(0)
         gw.poll()
-        if self.pending is not None and gw.waiting and not self.ctx.single_process:
+        if self.pending is not None and gw.waiting and not self.in_process_with("plant"):
             if gw.state.fresh.any():  # the rest of the answers are in flight
                 settle(self.buses.values(), gw.poll, lambda: not gw.waiting, SETTLE_S)
         self.watcher.rearm()
@@ -173,11 +219,13 @@ class BridgeService(Service):
         for t in self.ticks_in.drain():
             self.plant_tick = max(self.plant_tick, int(t.tick))
         for m in self.commands.drain():
-            worked |= self._on_command(m)
+            worked |= self._on_command(m) if self.lockstep else self._hold_command(m)
         if self.lockstep and self.pending is None and self.plant_tick > self.state_tick:
             # the plant stepped on without a command: every tick it stepped is all stale (each
             # one published, however late this process woke)
             for tick in range(self.state_tick + 1, self.plant_tick + 1):
+                if tick > 0:
+                    self.meter.misses += 1
                 worked |= self._publish(gw.skip(), tick)
         elif not self.lockstep and self.pending is None and self.plant_tick > self.state_tick:
             worked |= self._cycle()
@@ -194,19 +242,42 @@ class BridgeService(Service):
         if self.pending is not None:
             self._publish(self.gw.finish_tick())
 
-    def _on_command(self, m: msgs.JointCommand) -> bool:
+    def _checked(self, m: msgs.JointCommand) -> JointCommand | None:
+        """The command as arrays if its lengths and tick are acceptable, else None (counted)."""
         n = len(self.gw.joints)
         tick = int(m.tick)
         bad = [f for f in _FIELDS if len(getattr(m, f)) != n]
         if bad:
-            return self._reject("length", f"tick {tick}: {bad} must have {n} values")
-        if tick <= self.served or (self.lockstep and tick < self.state_tick):
-            return self._reject(
+            self._reject("length", f"tick {tick}: {bad} must have {n} values")
+            return None
+        newest = max(self.served, self._next[1] if self._next else -1)
+        if tick <= newest or (self.lockstep and tick < self.state_tick):
+            self._reject(
                 "stale_tick", f"tick {tick}, joint state at {self.state_tick}, sent {self.served}"
             )
+            return None
+        return JointCommand(*(np.asarray(getattr(m, f), dtype=float) for f in _FIELDS))
+
+    def _on_command(self, m: msgs.JointCommand) -> bool:
+        """Lockstep: send at once; the answers come after the plant's step (tick k+1)."""
+        cmd = self._checked(m)
+        if cmd is None:
+            return False
         if self.pending is not None:  # the previous tick's answers are late: it ends stale
             self._publish(self.gw.finish_tick())
-        cmd = JointCommand(*(np.asarray(getattr(m, f), dtype=float) for f in _FIELDS))
+        return self._send(cmd, int(m.tick), int(m.tick) + 1)
+
+    def _hold_command(self, m: msgs.JointCommand) -> bool:
+        """Real time: keep the newest good command for the next CAN cycle."""
+        cmd = self._checked(m)
+        if cmd is None:
+            return False
+        if self._next is not None:
+            self.superseded += 1
+        self._next = (cmd, int(m.tick))
+        return False
+
+    def _send(self, cmd: JointCommand, tick: int, state_tick: int) -> bool:
         before = dict(self.gw.counters.rejected_command)
         sent = self.gw.send(cmd, atomic=True)
         if not sent.any():
@@ -216,7 +287,8 @@ class BridgeService(Service):
             return self._reject(",".join(sorted(reasons)) or "bus", f"tick {tick}: not sent")
         self.served = tick
         self._last = (cmd, tick)
-        self._await(tick + 1 if self.lockstep else self._rt_tick())
+        self._inflight = tick
+        self._await(state_tick)
         return True
 
     def _rt_tick(self) -> int:
@@ -225,19 +297,28 @@ class BridgeService(Service):
         return max(self.plant_tick, self.state_tick + 1)
 
     def _cycle(self) -> bool:
-        """Real time, a plant tick with no command sent for it yet: the CAN cycle goes on (a
-        joint state every tick, so the estimator and wblc can pipeline). The latest command is
-        sent again while it is at most `resend_ticks` old; after that the boards get nothing and
-        their watchdog guards them (a silent controller), and the state is all stale."""
+        """Real time, one CAN cycle per plant tick: the newest held command goes out, and the
+        answers become this tick's joint state (so the estimator and the wblc pipeline). With no
+        new command (a miss) the latest is sent again while it is at most `resend_ticks` old;
+        after that the boards get nothing and their watchdog guards them (a silent controller),
+        and the state is all stale."""
+        tick = self._rt_tick()
+        if self._next is not None:
+            (cmd, k), self._next = self._next, None
+            if self._send(cmd, k, tick):
+                return True
         if self._last is None:  # no command yet: ENTER again (the boards answer mode frames)
             self.gw.start()
-            self._await(self._rt_tick())
+            self._inflight = -1
+            self._await(tick)
             return True
+        self.meter.misses += 1
         if self.plant_tick - self._last[1] <= self.resend_ticks:
             if self.gw.send(self._last[0], atomic=True).any():
-                self._await(self._rt_tick())
+                self._inflight = -1
+                self._await(tick)
                 return True
-        return self._publish(self.gw.skip(), self._rt_tick())
+        return self._publish(self.gw.skip(), tick)
 
     def _reject(self, reason: str, detail: str) -> bool:
         self.bus.rejects.add(self.command_key, reason, detail)
@@ -248,6 +329,9 @@ class BridgeService(Service):
         self.deadline = time.monotonic() + self.wait_s
 
     def _publish(self, s: JointState, tick: int | None = None) -> bool:
+        if self._inflight >= 0 and s.fresh.all():  # every board acknowledged that command
+            self.meter.held(self._inflight)
+        self._inflight = -1
         tick = self.pending if tick is None else tick
         self.pending = None
         self.state_tick = tick
@@ -256,6 +340,8 @@ class BridgeService(Service):
         self.fresh_tick[s.fresh] = tick
         age = np.where(self.fresh_tick >= 0, (tick - self.fresh_tick) * self.dt, -1.0)
         self.state_pub.publish(joint_state_msg(s, tick, age), stamp)
+        self.meter.cycles += 1
+        self.meter.state_out(tick)
         return True
 
     def health(self) -> msgs.Health:
@@ -264,6 +350,9 @@ class BridgeService(Service):
         (after_window), SEA counter re-alignments (resync) and joint-ticks published without
         a fresh answer (stale)."""
         h = super().health()
+        h.loop.CopyFrom(self.meter.stats())
+        if self.superseded:
+            h.rejects.add(key=self.command_key, reason="superseded", count=self.superseded)
         if self.gw is not None:
             c = self.gw.counters
             counts = {**c.rejected_frame, "tx_dropped": c.tx_dropped, "late": c.late}

@@ -1,31 +1,32 @@
-"""The plant service: the "robot" process (MuJoCo plant, sensors, joint boards on CAN).
+"""The plant service: the simulated robot (MuJoCo plant, sensors, joint boards on CAN).
 
 A thin shell over firmware_sim.plant.Plant, firmware_sim.sensors.SensorSuite and
 firmware_sim.board.BoardRack. Tick k is robot time t_k = k dt, dt = 1 / wbc.rate_hz, stamps
-are integer ns k * period_ns.
+are integer ns k * period_ns. Per tick it publishes one SensorFrame (IMU, the latest MoCap
+frame with its number and capture stamp, contact switches; `done` on the scenario's last tick)
+and the GroundTruth, both stamped t_k.
 
 Lockstep (the default; deterministic):
   after `go`, at tick k with the plant at t_k: apply the scenario's disturbances due at t_k
-  (DISTURBANCE events), publish IMU, MOCAP (every tick: the latest frame with its number
-  and capture stamp), CONTACTS, GROUND_TRUTH stamped t_k, then TICK(k). Then wait until every
-  board took a command frame for this tick (CAN frames are handled in step(), never in a
-  callback), bounded by deployment.runtime.lockstep_wait_s of wall time (in one process:
-  until the system is quiescent); a miss is counted in `misses` and the plant steps on with
-  whatever the boards hold, their watchdog acting in sim time. Stepping runs every board's PD
-  at each plant substep; then the answers owed to this tick's commands go out on CAN
-  (encoders at t_{k+1}), then tick k+1 is published. At the scenario's end: TICK(done) and finish().
-Real time: the plant is paced by the wall clock (period_s); between steps the boards answer
-  every frame at once (on_input); nothing waits. A step with no complete new command set since
-  the previous one is a deadline miss; a whole period lost is an overrun (the runner's).
-Loop timing (`LoopMeter`, reported in Health.loop): latency = wall time from publishing the
-  sensors of tick k to the moment every board holds the command computed from them. In
-  lockstep that is the command of tick k; in real time the command's tick is read from the
-  JointCommand on Zenoh (a measurement side channel: the CAN frames carry no tick).
+  (DISTURBANCE events), publish SensorFrame(k) and GroundTruth(k). Then wait until every board
+  took a command frame for this tick (CAN frames are handled in step(), never in a callback),
+  bounded by deployment.runtime.lockstep_wait_s of wall time (in one process: until the system
+  is quiescent); a miss is counted in `misses` and the plant steps on with whatever the boards
+  hold, their watchdog acting in sim time. Stepping runs every board's PD at each plant
+  substep; then the answers owed to this tick's commands go out on CAN (encoders at t_{k+1}),
+  then tick k+1 is published. At the scenario's end: SensorFrame(done) and finish().
+Real time: the plant is paced by the wall clock (period_s): at each deadline it steps from t_k
+  to t_{k+1} with the commands the boards hold and publishes tick k+1; between deadlines the
+  boards answer every frame at once (on_input), as firmware does. The bridge's CAN cycle
+  follows each SensorFrame (pipelined: the command sent then was computed from tick k). A
+  whole period lost is an overrun (the runner's); the bridge counts the cycles that brought no
+  new command (Health.loop).
 
 Options (ServiceContext.options): scenario, duration, can (CAN section override: CanConfig,
 dict or YAML), peers (services whose liveliness the plant sees before tick 0 in
-multi-process mode; default ["bridge"]), support_s (hold the base with the bring-up support
-for the first S sim seconds; default: the scenario's support release time, 0 without one).
+multi-process mode; default ["bridge"] when the bridge runs in another process), support_s
+(hold the base with the bring-up support for the first S sim seconds; default: the scenario's
+support release time, 0 without one).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ import time
 import numpy as np
 
 from wblc_hil.bridge.buses import BusWatcher, close_buses, open_buses, settle
-from wblc_hil.bridge.config import service_can_config
+from wblc_hil.bridge.config import can_tag, service_can_config
 from wblc_hil.bridge.service import PeerWatch
 from wblc_hil.firmware_sim.board import BoardRack
 from wblc_hil.firmware_sim.plant import ForceWindow, Plant, ball_impulse, quat_xyzw_to_matrix
@@ -44,7 +45,6 @@ from wblc_hil.firmware_sim.sensors import SensorFrame, SensorSuite
 from wblc_hil.services import msgs
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.service import Service, ServiceContext
-from wblc_hil.services.runtime.transport import BoundedQueue
 
 log = logging.getLogger("wblc.plant")
 
@@ -73,54 +73,33 @@ def ground_truth_msg(g) -> msgs.GroundTruth:
     return m
 
 
-def sensor_msgs(
-    f: SensorFrame, frame: int, capture_ns: int
-) -> tuple[msgs.Imu, msgs.Mocap, msgs.ContactSwitches]:
-    """IMU, MoCap (the latest frame, number `frame` taken at `capture_ns`; re-sent every tick)
-    and contact switches of one sample. An occluded LED is flagged with a zero position (a
-    message carries no NaN)."""
-    imu = msgs.Imu(gyro=msgs.vec3(f.imu.gyro), accel=msgs.vec3(f.imu.accel))
-    mocap = msgs.Mocap(frame=frame, capture_stamp_ns=capture_ns)
-    for p, occ in zip(f.mocap.positions, f.mocap.occluded, strict=True):
-        mocap.leds.add(position=msgs.vec3((0.0, 0.0, 0.0) if occ else p), occluded=bool(occ))
-    contacts = msgs.ContactSwitches(closed=[bool(c) for c in f.contacts])
-    return imu, mocap, contacts
-
-
-class LoopMeter:
-    """Latency (sensors of tick k out -> command of tick k held by every board) and the real-time
-    step lateness, wall clock; `stats()` summarises them as a LoopStats message."""
-
-    KEEP = 256  # publish times of this many recent ticks (a command older than that is lost)
-
-    def __init__(self, period_s: float | None) -> None:
-        self.period_s = period_s
-        self._sent: dict[int, float] = {}
-        self.latency_s: list[float] = []
-        self.lateness_s: list[float] = []
-
-    def sent(self, k: int) -> None:
-        self._sent[k] = time.monotonic()
-        self._sent.pop(k - self.KEEP, None)
-
-    def applied(self, k: int, at: float | None = None) -> None:
-        t0 = self._sent.get(k)
-        if t0 is not None:
-            self.latency_s.append((time.monotonic() if at is None else at) - t0)
-
-    def stats(self, ticks: int, misses: int, overruns: int) -> msgs.LoopStats:
-        m = msgs.Health().loop  # LoopStats, without naming the class outside services.msgs
-        m.ticks, m.misses, m.overruns = max(ticks, 0), misses, overruns
-        m.commands = len(self.latency_s)
-        if self.latency_s:
-            a = np.asarray(self.latency_s) * 1e6
-            m.latency_p50_us, m.latency_p99_us = np.percentile(a, (50, 99))
-            m.latency_max_us = a.max()
-        if self.period_s:
-            m.period_us = self.period_s * 1e6
-            if self.lateness_s:
-                m.jitter_p99_us = float(np.percentile(np.abs(self.lateness_s), 99) * 1e6)
-        return m
+def fill_sensor_frame(
+    m: msgs.SensorFrame, f: SensorFrame, tick: int, frame: int, capture_ns: int, done: bool
+) -> msgs.SensorFrame:
+    """Write one sample into `m` (reused tick after tick: no allocation): IMU, MoCap (the
+    latest frame, number `frame` taken at `capture_ns`; re-sent every tick) and the contact
+    switches. An occluded LED is flagged with a zero position (a message carries no NaN)."""
+    m.tick, m.done = tick, done
+    g, a = m.imu.gyro, m.imu.accel
+    g.x, g.y, g.z = f.imu.gyro.tolist()
+    a.x, a.y, a.z = f.imu.accel.tolist()
+    mo = m.mocap
+    mo.frame, mo.capture_stamp_ns = frame, capture_ns
+    leds = mo.leds
+    pos, occ = f.mocap.positions.tolist(), f.mocap.occluded.tolist()
+    if len(leds) != len(pos):
+        del leds[:]
+        for _ in pos:
+            leds.add()
+    for led, p, o in zip(leds, pos, occ, strict=True):
+        lp = led.position
+        if o:
+            lp.x = lp.y = lp.z = 0.0
+        else:
+            lp.x, lp.y, lp.z = p
+        led.occluded = bool(o)
+    m.contacts.closed[:] = [bool(c) for c in f.contacts]
+    return m
 
 
 class PlantService(Service):
@@ -142,7 +121,8 @@ class PlantService(Service):
             self.idle_timeout_s = self.wait_s
         else:
             self.period_s = 1.0 / robot.wbc.rate_hz
-        self.peers = [] if ctx.single_process else list(opts.get("peers") or ["bridge"])
+        default_peers = [] if "bridge" in ctx.colocated else ["bridge"]
+        self.peers = [] if ctx.single_process else list(opts.get("peers") or default_peers)
         if opts.get("support_s") is not None:
             self.support_s = float(opts["support_s"])
         else:
@@ -153,28 +133,24 @@ class PlantService(Service):
         self.miss_streak = 0
         self.buses: dict = {}
         self.watcher: BusWatcher | None = None
-        self.meter = LoopMeter(self.period_s)
-        self._set = np.zeros(0, dtype=bool)  # real time: boards commanded since the last set
-        self._cmd_tick = self._paired = -1  # real time: newest command tick seen / measured
-        self._fresh = False  # real time: a complete command set came since the last step
+        self.jitter_s: list[float] = []  # real time: |step start - deadline|
+        self._frame = msgs.SensorFrame(period_ns=self.period_ns)
 
     def setup(self) -> None:
         r = self.robot
         self.plant = Plant(r)
         self.sensors = SensorSuite(self.plant, r.sensors, r.seed, 1.0 / r.wbc.rate_hz)
-        tag = str(id(getattr(self.bus, "hub", self.bus)))
-        can = service_can_config(r, self.ctx.options.get("can"), self.ctx.single_process, tag)
+        can = service_can_config(
+            r, self.ctx.options.get("can"), self.in_process_with("bridge"), can_tag(self),
+            self.ctx.deployment.can_udp_base_port,
+        )  # fmt: skip
         self.buses = open_buses(can)
         self.rack = BoardRack(r, can, self.plant, self.buses, defer=self.lockstep)
         self.watcher = BusWatcher(self.buses.values(), self._wake.set)
-        self.pubs = {t: self.publisher(t) for t in (K.IMU, K.MOCAP, K.CONTACTS, K.GROUND_TRUTH)}
-        self.tick_pub = self.publisher(K.TICK)
+        self.sensor_pub = self.publisher(K.SENSORS)
+        self.truth_pub = self.publisher(K.GROUND_TRUTH)
         self.dist_pub = self.publisher(K.DISTURBANCE)
         self.peer_watch = PeerWatch(self, self.peers) if self.peers else None
-        self._set = np.zeros(len(self.rack.boards), dtype=bool)
-        if not self.lockstep:  # the command's tick, for the latency only (never woken by it)
-            self.cmd_seen = BoundedQueue(self.ctx.deployment.runtime.queue_depth)
-            self.bus.subscribe(K.JOINT_COMMAND, self.cmd_seen, max_age_s=None)
         self._pending = sorted(
             self.scenario.disturbances if self.scenario else [], key=lambda d: d.t
         )
@@ -194,18 +170,12 @@ class PlantService(Service):
             return True
         c = self.rack.commanded
         if not self.lockstep:
-            self._note_commands()
-            if self._fresh or self._paired < 0:
-                self._fresh = False
-            else:
-                self.misses += 1  # the boards step on with an old command
-            self.meter.lateness_s.append(self.lateness_s)
+            self.jitter_s.append(self.lateness_s)
             self._advance()
             return True
-        if c.any() and not c.all() and not self.ctx.single_process:
+        if c.any() and not c.all() and not self.in_process_with("bridge"):
             settle(self.buses.values(), self.rack.poll, c.all, SETTLE_S)
         if c.all():
-            self.meter.applied(self.k)
             self._commanded()
             self._advance()
             return True
@@ -241,21 +211,6 @@ class PlantService(Service):
         """Real time, between steps: the boards answer at once, as firmware does."""
         self.rack.poll()
         self.watcher.rearm()
-        self._note_commands()
-
-    def _note_commands(self) -> None:
-        """Real time: has every board taken a command since the last complete set? Then that
-        set is applied now: if its tick (JointCommand on Zenoh, usually ahead of the CAN
-        frames) is new, it is measured; else it is the bridge's re-send of the last one."""
-        self._set |= self.rack.commanded
-        if not self._set.all():
-            return
-        self._set[:] = False
-        for m in self.cmd_seen.drain():
-            self._cmd_tick = max(self._cmd_tick, int(m.tick))
-        if self._cmd_tick > self._paired:  # a new command (not the bridge's re-send)
-            self.meter.applied(self._cmd_tick)
-            self._paired, self._fresh = self._cmd_tick, True
 
     def on_idle(self) -> None:
         """The bounded wait expired (in one process: the system is quiescent): a miss."""
@@ -283,16 +238,10 @@ class PlantService(Service):
         f = self.sensors.sample()
         if f.mocap.new:
             self._mocap_frame, self._mocap_ns = self._mocap_frame + 1, stamp
-        imu, mocap, contacts = sensor_msgs(f, self._mocap_frame, self._mocap_ns)
-        self.meter.sent(self.k)
-        self.pubs[K.IMU].publish(imu, stamp)
-        self.pubs[K.MOCAP].publish(mocap, stamp)
-        self.pubs[K.CONTACTS].publish(contacts, stamp)
-        self.pubs[K.GROUND_TRUTH].publish(ground_truth_msg(self.plant.ground_truth()), stamp)
         done = self.n_ticks is not None and self.k >= self.n_ticks
-        self.tick_pub.publish(
-            msgs.TickClock(tick=self.k, period_ns=self.period_ns, done=done), stamp
-        )
+        frame = fill_sensor_frame(self._frame, f, self.k, self._mocap_frame, self._mocap_ns, done)
+        self.truth_pub.publish(ground_truth_msg(self.plant.ground_truth()), stamp)
+        self.sensor_pub.publish(frame, stamp)
         self.deadline = time.monotonic() + (self.idle_timeout_s or self.wait_s)
         if done:
             trips = [b.counters.trips for b in self.rack.boards]
@@ -324,8 +273,15 @@ class PlantService(Service):
             self.dist_pub.publish(m, stamp_ns)
 
     def health(self) -> msgs.Health:
+        """The plant's own loop: ticks stepped, lockstep misses, real-time overruns and step
+        jitter (the command side of the loop is the bridge's Health.loop)."""
         h = super().health()
-        h.loop.CopyFrom(self.meter.stats(self.k, self.misses, self.overruns))
+        lp = h.loop
+        lp.ticks, lp.misses, lp.overruns = max(self.k, 0), self.misses, self.overruns
+        if self.period_s:
+            lp.period_us = self.period_s * 1e6
+            if self.jitter_s:
+                lp.jitter_p99_us = float(np.percentile(np.abs(self.jitter_s), 99) * 1e6)
         return h
 
     def teardown(self) -> None:

@@ -1,16 +1,25 @@
-# Every service on this host, Zenoh peers on loopback, no router, no multicast scouting.
-# Each service listens on its endpoint and connects to all the others (full mesh).
+# Every service on this host. The "robot" process is the design card's robot: the MuJoCo
+# plant, its emulated joint boards and the bridge, talking CAN over python-can `virtual` buses
+# (in-process); the control side is one process per service. Zenoh peers on loopback, no
+# router, no multicast scouting: each process listens on its endpoint and connects to all the
+# others (full mesh). Port 0: `wblc-hil up` picks free ports for each run, so two runs on one
+# host never collide nor hear each other (configs/deployments/pinned.yaml pins them).
 name: one-host
 prefix: wblc
 zenoh: {mode: peer, multicast_scouting: false, gossip_scouting: false, connect_timeout_ms: -1}
+processes:
+  recorder:  [recorder]
+  robot:     [plant, bridge]
+  estimator: [estimator]
+  planner:   [planner]
+  wblc:      [wblc]
 endpoints:
-  launcher:  tcp/127.0.0.1:17400
-  recorder:  tcp/127.0.0.1:17401
-  plant:     tcp/127.0.0.1:17402
-  bridge:    tcp/127.0.0.1:17403
-  estimator: tcp/127.0.0.1:17404
-  planner:   tcp/127.0.0.1:17405
-  wblc:      tcp/127.0.0.1:17406
+  launcher:  tcp/127.0.0.1:0
+  recorder:  tcp/127.0.0.1:0
+  robot:     tcp/127.0.0.1:0
+  estimator: tcp/127.0.0.1:0
+  planner:   tcp/127.0.0.1:0
+  wblc:      tcp/127.0.0.1:0
 validation:
   # A periodic stream (sensors, joint state/command, estimate) older than this, relative to the
   # newest robot time the receiver has seen, is stale: 15 ticks at 1.5 kHz.

@@ -433,12 +433,12 @@ def _timing_figure(plt, out: Path, d: RunData, stats: dict) -> str:
             axs[1, 0].plot(tt, us[:, 4], lw=0.4)
             timing["loop_latency_us"] = pct(us[:, 4])
     if not (us.size and np.any(us[:, 4] > 0)):
-        lp = d.plant_loop
+        lp = d.loop
         note = "no wblc loop latency in this log"
         if lp and lp["commands"]:
             lat = lp["latency_us"]
             note += (
-                f"\nplant (boards' view): p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, "
+                f"\nbridge (boards' view): p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, "
                 f"max {lat['max']:.0f} us over {lp['commands']} commands"
             )
         axs[1, 0].text(0.5, 0.5, note, ha="center", va="center", transform=axs[1, 0].transAxes)
@@ -451,7 +451,7 @@ def _timing_figure(plt, out: Path, d: RunData, stats: dict) -> str:
         nominal = float(np.median(dt))
         timing["sensor_period_ms"] = {k: 1e3 * v for k, v in pct(dt).items()}
         timing["sensor_gaps"] = int(np.sum(dt > 1.5 * nominal))
-    timing["plant_loop"] = d.plant_loop
+    timing["loop"] = d.loop
     stats["timing"] = timing
     axs[0, 0].set(xlabel="t [s]", ylabel="us", title="wblc compute per tick")
     _legend(axs[0, 0], fontsize=7)

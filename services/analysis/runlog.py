@@ -29,7 +29,6 @@ WANTED = {
     "wblc_hil.BaseEstimate",
     "wblc_hil.JointCommand",
     "wblc_hil.JointState",
-    "wblc_hil.WblcTiming",
     "wblc_hil.Plan",
     "wblc_hil.Health",
 }
@@ -97,7 +96,7 @@ class RunData:
     timing: Table = field(default_factory=Table)
     plans: list[PlanEvent] = field(default_factory=list)
     modes: Counter = field(default_factory=Counter)
-    plant_loop: dict | None = None
+    loop: dict | None = None  # the bridge's Health.loop, the latest
     by_truth: LandingTracker = field(default_factory=LandingTracker)
     by_estimate: LandingTracker = field(default_factory=LandingTracker)
     status: ScanStatus | None = None
@@ -156,13 +155,13 @@ def load(path: str | Path, threshold_n: float = 0.0, progress=None, n_sides: int
         elif s == "wblc_hil.JointCommand":
             d.command.add(t, q_des=m.q_des, tau_ff=m.tau_ff)
             d.modes[int(m.mode)] += 1
+            if m.HasField("timing"):
+                tm = m.timing
+                d.timing.add(
+                    t, us=(tm.total_us, tm.kin_wbc_us, tm.dyn_wbc_us, tm.qp_us, tm.loop_latency_us)
+                )
         elif s == "wblc_hil.JointState":
             d.joint.add(t, q=m.q, motor_q=m.motor_q, tau=m.tau)
-        elif s == "wblc_hil.WblcTiming":
-            d.timing.add(
-                t,
-                us=(m.total_us, m.kin_wbc_us, m.dyn_wbc_us, m.qp_us, m.loop_latency_us),
-            )
         elif s == "wblc_hil.Plan":
             d.plans.append(
                 PlanEvent(t, m.plan_id, m.phase, m.start_time_s, m.swing_side, _reference_of(m))
@@ -172,19 +171,17 @@ def load(path: str | Path, threshold_n: float = 0.0, progress=None, n_sides: int
         elif s == "wblc_hil.RobotInfo":
             d.robot = m.robot or d.robot
             d.joint_names = list(m.joint_names) or d.joint_names
-        elif s == "wblc_hil.Health" and m.service == "plant" and m.HasField("loop"):
-            lp = m.loop
-            d.plant_loop = {
-                "ticks": lp.ticks,
+        elif s == "wblc_hil.Health" and m.service == "bridge" and m.HasField("loop"):
+            lp = m.loop  # the CAN side's view of the loop (services.launch.up.loop_of)
+            d.loop = {
+                "cycles": lp.ticks,
                 "misses": lp.misses,
                 "commands": lp.commands,
-                "overruns": lp.overruns,
                 "latency_us": {
                     "p50": lp.latency_p50_us,
                     "p99": lp.latency_p99_us,
                     "max": lp.latency_max_us,
                 },
-                "jitter_p99_us": lp.jitter_p99_us,
             }
     d.status = scan.status
     return d

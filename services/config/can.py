@@ -137,9 +137,12 @@ class CanConfig(Strict):
                 ids[cid] = f"{b.joint}.{key}"
         return self
 
-    def across_processes(self) -> CanConfig:
-        """This deployment with every `virtual` bus on loopback udp_multicast instead."""
+    def across_processes(self, base_port: int | None = None) -> CanConfig:
+        """This deployment with every `virtual` bus on loopback udp_multicast instead, bus i
+        on port `base_port` + i (default cross_process.base_port)."""
         cp = self.cross_process
+        if base_port is not None:
+            cp = cp.model_copy(update={"base_port": base_port})
         buses = [
             b.model_copy(
                 update={

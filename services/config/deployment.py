@@ -1,16 +1,24 @@
-"""Deployment: where the services run and how they reach each other over Zenoh.
+"""Deployment: which services share an OS process, and how the processes reach each other.
 
-`configs/deployments/<name>.yaml`. Peer mode, no router: every service listens on its own
-explicit endpoint and connects to every other service's endpoint (a full mesh, so no
-discovery is needed and multicast scouting stays off, as ARCHITECTURE.md advises). A process
-whose name has no endpoint (a tool, a test client) listens nowhere and connects to all.
+`configs/deployments/<name>.yaml`.
+- `processes`: process name -> the services it runs, in order (e.g. the "robot" process:
+  the plant, its emulated boards and the bridge, talking CAN over in-process `virtual`
+  buses). Which services share a process is deployment, never code.
+- Zenoh peer mode, no router: every process listens on its own explicit endpoint and
+  connects to every other process's endpoint (a full mesh, so no discovery is needed and
+  multicast scouting stays off, as ARCHITECTURE.md advises). A process without an endpoint (a
+  tool, a test client) listens nowhere and connects to all.
+- Port 0 in an endpoint means "a free port, picked for each run" (`resolve_ports`, done by
+  `wblc-hil up`): two runs on one host never collide and never hear each other. A deployment
+  for several hosts pins its ports.
 """
 
 from __future__ import annotations
 
+import socket
 from pathlib import Path
 
-from pydantic import Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from wblc_hil.services.config.base import Strict
 from wblc_hil.services.config.files import (
@@ -37,7 +45,7 @@ class ZenohSection(Strict):
 
 
 class Validation(Strict):
-    """Receive-side checks of every subscription (issue 5 item 7)."""
+    """Receive-side checks of every subscription (services.runtime.validation)."""
 
     max_age_s: float = Field(
         gt=0,
@@ -51,6 +59,12 @@ class Validation(Strict):
         "advance the clock and make every later message stale",
     )
     check_sequence: bool = True
+    max_message_bytes: int = Field(
+        default=65536,
+        ge=1024,
+        description="a sample larger than this is refused ('size') before it is decoded: a "
+        "flood of huge messages costs the receiver a length test each",
+    )
     max_joint_age_s: float = Field(
         default=0.01,
         gt=0,
@@ -93,16 +107,74 @@ class Recorder(Strict):
     )
 
 
+SERVICE_NAME = r"^[A-Za-z0-9_.-]+$"
+
+
 class Deployment(Strict):
     name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
     prefix: str = Field(default="wblc", pattern=r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$")
     zenoh: ZenohSection = ZenohSection()
+    processes: dict[str, list[str]] = Field(
+        description="process name -> the services it runs, in order; `up` starts the processes "
+        "in this order (the recorder first, so it misses nothing)"
+    )
     endpoints: dict[str, str] = Field(
-        description="service name -> its listen locator, e.g. tcp/127.0.0.1:17401"
+        description="process name -> its listen locator, e.g. tcp/127.0.0.1:17401 "
+        "(port 0: a free port picked per run)"
+    )
+    can_udp_base_port: int | None = Field(
+        default=None,
+        ge=0,
+        le=65000,
+        description="processes that do not share their emulated CAN buses (plant and bridge "
+        "apart) talk loopback udp_multicast, bus i on this port + i; 0: a free block picked "
+        "per run; None: the CAN config's cross_process.base_port",
     )
     validation: Validation
     runtime: Runtime
     recorder: Recorder
+
+    @field_validator("processes")
+    @classmethod
+    def _processes(cls, v: dict[str, list[str]]) -> dict[str, list[str]]:
+        import re
+
+        seen: dict[str, str] = {}
+        for proc, names in v.items():
+            if not re.match(SERVICE_NAME, proc):
+                raise ValueError(f"process name {proc!r}: letters, digits, '_', '.', '-' only")
+            if not names:
+                raise ValueError(f"process '{proc}' runs no service")
+            for n in names:
+                if n in seen:
+                    raise ValueError(f"service '{n}' is in both '{seen[n]}' and '{proc}'")
+                seen[n] = proc
+        return v
+
+    @model_validator(mode="after")
+    def _endpoints_of_processes(self) -> Deployment:
+        unknown = sorted(set(self.endpoints) - set(self.processes) - {"launcher"})
+        if unknown:
+            raise ValueError(
+                f"endpoints: {unknown} name no process (processes: {sorted(self.processes)})"
+            )
+        return self
+
+    def process_of(self, service: str) -> str | None:
+        """The process that runs `service`, None if no process does."""
+        return next((p for p, names in self.processes.items() if service in names), None)
+
+    @property
+    def services(self) -> list[str]:
+        """Every service, in process order."""
+        return [n for names in self.processes.values() for n in names]
+
+    @property
+    def auto_ports(self) -> bool:
+        """Some endpoint (or the CAN UDP block) is picked per run."""
+        return self.can_udp_base_port == 0 or any(
+            port_of(loc) == 0 for loc in self.endpoints.values()
+        )
 
     @field_validator("endpoints")
     @classmethod
@@ -114,20 +186,108 @@ class Deployment(Strict):
                 raise ValueError(
                     f"endpoint of '{name}': {loc!r} is not a '<proto>/<address>' locator"
                 )
-            if loc in seen:
+            if loc in seen and port_of(loc) != 0:  # port 0: each gets its own free port
                 raise ValueError(f"endpoint {loc!r} used by both '{seen[loc]}' and '{name}'")
             seen[loc] = name
         return v
 
-    def listen_of(self, service: str) -> list[str]:
-        return [self.endpoints[service]] if service in self.endpoints else []
+    def listen_of(self, process: str) -> list[str]:
+        return [self.endpoints[process]] if process in self.endpoints else []
 
-    def connect_of(self, service: str) -> list[str]:
-        return [loc for name, loc in self.endpoints.items() if name != service]
+    def connect_of(self, process: str) -> list[str]:
+        return [loc for name, loc in self.endpoints.items() if name != process]
 
     def with_endpoints(self, endpoints: dict[str, str]) -> Deployment:
         """A copy with other endpoints (tests: unique ports per test)."""
         return self.model_copy(update={"endpoints": dict(endpoints)})
+
+    def with_processes(
+        self, processes: dict[str, list[str]], endpoints: dict[str, str]
+    ) -> Deployment:
+        """A copy with another process layout and its endpoints, validated."""
+        data = self.model_dump(mode="json") | {"processes": processes, "endpoints": endpoints}
+        return Deployment.model_validate(data)
+
+
+def port_of(locator: str) -> int | None:
+    """The port of a 'tcp/host:port' locator (None if it has none)."""
+    _, _, addr = locator.partition("/")
+    head, sep, port = addr.rpartition(":")
+    return int(port) if sep and port.isdigit() and head else None
+
+
+def _with_port(locator: str, port: int) -> str:
+    head, _, _ = locator.rpartition(":")
+    return f"{head}:{port}"
+
+
+class PortInUse(RuntimeError):
+    """A pinned port of the deployment is taken (another run, another program)."""
+
+
+def _free_port(kind: int, host: str = "127.0.0.1") -> tuple[socket.socket, int]:
+    s = socket.socket(socket.AF_INET, kind)
+    s.bind((host, 0))
+    return s, s.getsockname()[1]
+
+
+def _free_udp_block(n: int) -> int:
+    """A base port with n free consecutive UDP ports (bound and released together)."""
+    for _ in range(100):
+        probe, base = _free_port(socket.SOCK_DGRAM)
+        probe.close()
+        if base + n >= 65000:
+            continue
+        socks = []
+        try:
+            for i in range(n):
+                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(t)
+                t.bind(("", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for t in socks:
+                t.close()
+    raise PortInUse(f"no block of {n} free UDP ports found")
+
+
+def resolve_ports(dep: Deployment, n_can_buses: int = 0) -> Deployment:
+    """A copy with every port-0 endpoint (and a port-0 CAN UDP block) replaced by a free port
+    of this host, and every pinned TCP port checked: `PortInUse` names a taken one and what to
+    do. The ports are released when this returns; the processes bind them a moment later."""
+    held: list[socket.socket] = []
+    endpoints = dict(dep.endpoints)
+    try:
+        for name, loc in dep.endpoints.items():
+            port = port_of(loc)
+            if port is None or not loc.startswith("tcp/"):
+                continue
+            host = loc[len("tcp/") :].rpartition(":")[0] or "127.0.0.1"
+            if port == 0:
+                s, port = _free_port(socket.SOCK_STREAM, host)
+                held.append(s)
+                endpoints[name] = _with_port(loc, port)
+                continue
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            try:
+                s.bind((host, port))
+            except OSError as e:
+                s.close()
+                raise PortInUse(
+                    f"deployment '{dep.name}': port {port} of '{name}' ({loc}) is taken "
+                    f"({e.strerror}): stop what holds it (another wblc-hil run?), or set the "
+                    "port to 0 in the deployment so each run picks a free one"
+                ) from None
+            held.append(s)
+        can_port = dep.can_udp_base_port
+        if can_port == 0:
+            can_port = _free_udp_block(max(n_can_buses, 1))
+    finally:
+        for s in held:
+            s.close()
+    return dep.model_copy(update={"endpoints": endpoints, "can_udp_base_port": can_port})
 
 
 def loopback_endpoints(names: list[str], base_port: int) -> dict[str, str]:

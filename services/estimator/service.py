@@ -1,17 +1,19 @@
 """The estimator service: IMU, MoCap, contact switches and joint state in, BaseEstimate out.
 
 Lockstep contract (robot time only; no wall clock in the math):
-- For tick k the plant publishes IMU, MOCAP (every tick: the latest frame of the 500 Hz
-  MoCap, with its frame number and capture stamp) and CONTACTS, and the bridge JOINT_STATE,
-  all stamped t_k. Inputs are buffered by stamp; when all four streams of a stamp are in, that
-  tick is processed and exactly one BASE_ESTIMATE stamped t_k is published (if safe, below).
+- For tick k the plant publishes one SENSORS frame (the IMU, the latest frame of the 500 Hz
+  MoCap with its frame number and capture stamp, the contact switches) and the bridge
+  JOINT_STATE, both stamped t_k. Inputs are buffered by stamp; when both streams of a stamp
+  are in, that tick is processed and exactly one BASE_ESTIMATE stamped t_k is published (if
+  safe, below).
   Ticks are processed in stamp order; an input for a stamp already processed is counted
   `late` and dropped. Same inputs -> same outputs, whatever the arrival order of the streams:
   nothing is decided by which message came first.
 - Real time: only the newest complete tick is processed; older ones still waiting are
   dropped (`skipped`), the filter predicting over the longer step.
-- An incomplete tick is processed with what it has (a missing stream is held: the IMU sample,
-  the switch readings and the joint values; missing joints give no kinematic measurement) when
+- An incomplete tick is processed with what it has (a missing stream, or a SensorFrame without
+  one of its sensors, is held: the IMU sample, the switch readings and the joint values;
+  missing joints give no kinematic measurement) when
   a newer tick is complete, when more than `max_pending_ticks` wait, or when no tick completed
   for `input_wait_s` of wall time (lockstep: at least deployment.runtime.lockstep_wait_s, the
   plant's own bounded wait) in multi-process / the system is quiescent (single process).
@@ -36,7 +38,6 @@ contacts, and the LEDs used from the latest MoCap frame.
 from __future__ import annotations
 
 import logging
-import threading
 from collections import Counter
 
 import numpy as np
@@ -50,10 +51,18 @@ from wblc_hil.services.runtime.service import Service, ServiceContext
 
 log = logging.getLogger("wblc.estimator")
 
-IMU, MOCAP, CONTACTS, JOINTS = "imu", "mocap", "contacts", "joints"
-STREAMS = {IMU: K.IMU, MOCAP: K.MOCAP, CONTACTS: K.CONTACTS, JOINTS: K.JOINT_STATE}
-REQUIRED = frozenset(STREAMS)  # MoCap too: re-published every tick with its frame number
+SENSORS, JOINTS = "sensors", "joints"
+STREAMS = {SENSORS: K.SENSORS, JOINTS: K.JOINT_STATE}
+REQUIRED = frozenset(STREAMS)
+# What a missing stream leaves out (held values stand in), by the names of the bounds
+IMU, MOCAP, CONTACTS = "imu", "mocap", "contacts"
 _SIDE = {"right": msgs.Side.SIDE_RIGHT, "left": msgs.Side.SIDE_LEFT}
+
+
+def _part(frame: msgs.SensorFrame | None, name: str):
+    """One sensor of a SensorFrame, None if the frame is missing or came without it (a sensor
+    process that lost its IMU sends the frame with that part unset)."""
+    return getattr(frame, name) if frame is not None and frame.HasField(name) else None
 
 
 def base_estimate(b: BaseState, foot_positions: np.ndarray) -> msgs.BaseEstimate:
@@ -111,28 +120,14 @@ class EstimatorService(Service):
         self.last: msgs.BaseEstimate | None = None
 
     def setup(self) -> None:
-        self._arrived: Counter[int] = Counter()  # stamp -> messages in (receiving threads)
-        self._arrived_lock = threading.Lock()
-        self.inputs = {
-            s: self.queue(topic, wake_if=self._completes) for s, topic in STREAMS.items()
-        }
+        self.inputs = {s: self.queue(topic) for s, topic in STREAMS.items()}
         self.pub = self.publisher(K.BASE_ESTIMATE)
-
-    def _completes(self, m: Message) -> bool:
-        """Receiving thread: does `m` complete its stamp? Only then is the step woken (an
-        incomplete tick waits for a newer complete one or the idle path, as before)."""
-        stamp = m.header.stamp_ns
-        with self._arrived_lock:
-            n = self._arrived[stamp] = self._arrived[stamp] + 1
-            if n < len(STREAMS):
-                return False
-            for old in [t for t in self._arrived if t <= stamp]:
-                del self._arrived[old]
-            return True
 
     # -- input ----------------------------------------------------------------------------
     def _reject(self, stream: str, reason: str, detail: str = "") -> None:
-        self.bus.rejects.add(self.bus.keys.key(STREAMS[stream]), reason, detail)
+        topic = STREAMS.get(stream, K.SENSORS)  # imu / mocap / contacts: parts of SENSORS
+        part = "" if stream in STREAMS else f"{stream}: "
+        self.bus.rejects.add(self.bus.keys.key(topic), reason, part + detail)
 
     def _collect(self) -> None:
         for s, q in self.inputs.items():
@@ -242,12 +237,15 @@ class EstimatorService(Service):
 
     def _tick(self, stamp: int, got: dict[str, Message]) -> None:
         t = msgs.seconds(stamp)
-        for s in REQUIRED - got.keys():
-            self.counts[f"incomplete_{s}"] += 1
-        self._imu(got.get(IMU), t)
-        self._contacts(got.get(CONTACTS), t)
+        sensors = got.get(SENSORS)
+        parts = {p: _part(sensors, p) for p in (IMU, MOCAP, CONTACTS)}
+        missing = [p for p, m in parts.items() if m is None]
+        for p in missing + sorted(REQUIRED - got.keys() - {SENSORS}):
+            self.counts[f"incomplete_{p}"] += 1
+        self._imu(parts[IMU], t)
+        self._contacts(parts[CONTACTS], t)
         fresh = self._joints(got.get(JOINTS), t)
-        frame = self._mocap(got.get(MOCAP))
+        frame = self._mocap(parts[MOCAP])
         est = self.math.step(
             t, self._q, self._motor_qd, self._gyro, self._accel, self._closed, frame, fresh,
             joint_torque=self._tau,

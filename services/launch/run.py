@@ -1,8 +1,10 @@
-"""`wblc-hil run NAME --robot R [--deployment FILE]`: run one service in this process.
+"""`wblc-hil run NAME --robot R [--deployment FILE]`: run one process of the stack.
 
-NAME is a registry name (`SERVICES`) or `package.module:Class` (any `Service` subclass, e.g. a
-test service). The process opens its own Zenoh session from the deployment, holds a liveliness
-token `<prefix>/<robot>/alive/<instance>`, publishes Health, and stops cleanly on SIGINT/SIGTERM.
+NAME is a process of the deployment (`Deployment.processes`: e.g. `robot` runs the plant and
+the bridge together), or a service alone: a registry name (`SERVICES`) or
+`package.module:Class` (any `Service` subclass, e.g. a test service). The process opens one
+Zenoh session from the deployment, shared by its services; each holds a liveliness token
+`<prefix>/<robot>/alive/<instance>` and publishes Health; SIGINT/SIGTERM stop it cleanly.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import importlib
 import logging
 import sys
 
-from wblc_hil.services.runtime.service import Service, ServiceContext, StopFlag, run_service
+from wblc_hil.services.runtime.service import Service, ServiceContext, StopFlag, run_process
 from wblc_hil.services.util.cli import positive_seconds
 
 # The ONE service registry: name -> "module:Class". Workers add their service here.
@@ -24,7 +26,8 @@ SERVICES: dict[str, str] = {
     "planner": "wblc_hil.services.planner.service:PlannerService",
     "wblc": "wblc_hil.services.wbc.service:WblcService",
 }
-# Start order of `wblc-hil up` (the recorder first, so it misses nothing; it is stopped last).
+# Every service of a stack (`up --single-process` runs them in this order; `up` starts the
+# deployment's processes in its order, the recorder first so it misses nothing).
 STACK: tuple[str, ...] = ("recorder", "plant", "bridge", "estimator", "planner", "wblc")
 
 
@@ -64,7 +67,11 @@ def add_common(p: argparse.ArgumentParser) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("name", help=f"service: one of {sorted(SERVICES)} or module:Class")
+    p.add_argument(
+        "name",
+        help=f"a process of the deployment (one-host: robot, ...) or a service: one of "
+        f"{sorted(SERVICES)} or module:Class",
+    )
     p.add_argument("--instance", default=None, help="instance name (default: the service's name)")
     add_common(p)
 
@@ -80,30 +87,59 @@ def options_of(args: argparse.Namespace) -> dict:
     }
 
 
+def process_services(name: str, deployment) -> tuple[str, list[str]]:
+    """(process name, its services) for `run NAME`: a process of the deployment, or a service
+    alone (in the process the deployment gives it if it is that process's only service)."""
+    if name in deployment.processes:
+        return name, list(deployment.processes[name])
+    proc = deployment.process_of(name)
+    if proc is not None and deployment.processes[proc] == [name]:
+        return proc, [name]
+    return name, [name]
+
+
 def run(args: argparse.Namespace) -> int:
-    from wblc_hil.services.config import resolve_robot_path
-    from wblc_hil.services.config.deployment import load_deployment
+    from wblc_hil.services.config import ConfigError, resolve_robot_path
+    from wblc_hil.services.config.deployment import load_deployment, port_of
     from wblc_hil.services.runtime.keys import Keys
-    from wblc_hil.services.runtime.transport import ZenohBus
+    from wblc_hil.services.runtime.transport import ZenohBus, close_session, open_session
 
     logging.basicConfig(
         level=logging.INFO,
         stream=sys.stderr,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
-    cls = resolve(args.name)
-    instance = args.instance or cls.name
     deployment = load_deployment(args.deployment)
-    robot_name = resolve_robot_path(args.robot).stem
-    stop = StopFlag().install()
-    bus = ZenohBus(deployment, Keys(robot_name, deployment.prefix), instance)
-    try:
-        ctx = ServiceContext(
-            instance, robot_name, deployment, bus, args.mode, False, options_of(args)
+    process, names = process_services(args.name, deployment)
+    if args.instance and len(names) > 1:
+        raise SystemExit(
+            f"wblc-hil: --instance names one service; process '{process}' runs {names}"
         )
-        svc = cls(ctx)
-    except BaseException:
-        bus.close()
-        raise
-    logging.getLogger("wblc.run").info("%s (%s) up, pid-level run", instance, cls.__name__)
-    return run_service(svc, stop)
+    auto = [n for n, loc in deployment.endpoints.items() if port_of(loc) == 0]
+    if auto or deployment.can_udp_base_port == 0:
+        raise ConfigError(
+            f"deployment '{deployment.name}' picks its ports per run (port 0 for {auto or 'CAN'})"
+            ": `wblc-hil up` fills them in; to start processes one by one (several hosts), use "
+            "a deployment that pins every port"
+        )
+    classes = [resolve(n) for n in names]
+    robot_name = resolve_robot_path(args.robot).stem
+    keys = Keys(robot_name, deployment.prefix)
+    stop = StopFlag().install()
+    session = open_session(deployment, process)
+    svcs: list[Service] = []
+    try:
+        instances = [args.instance or cls.name for cls in classes]
+        for cls, instance in zip(classes, instances, strict=True):
+            bus = ZenohBus(deployment, keys, instance, session=session)
+            others = tuple(i for i in instances if i != instance)
+            ctx = ServiceContext(
+                instance, robot_name, deployment, bus, args.mode, False, options_of(args), others
+            )
+            svcs.append(cls(ctx))
+        logging.getLogger("wblc.run").info("process %s up: %s", process, ", ".join(instances))
+        return run_process(svcs, stop)
+    finally:
+        for s in svcs:
+            s.bus.close()
+        close_session(session)

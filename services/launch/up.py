@@ -1,20 +1,28 @@
-"""`wblc-hil up`: start the whole stack, one OS process per service, watch it, stop it cleanly.
+"""`wblc-hil up`: start the whole stack, one OS process per deployment process, watch it, stop
+it cleanly.
 
     wblc-hil up --robot mercury --scenario step-in-place --duration 60 --mode lockstep \
                 --log run.mcap --summary run.json
 
-- Each service runs as `python -m wblc_hil.services.cli run NAME ...`, its stdout+stderr in
-  `<logdir>/<name>.log`, in its own process group (so Ctrl-C reaches the launcher only and
+- The deployment says which services share a process (one-host: the robot process runs the
+  plant and the bridge; every control-side service has its own). Its port-0 endpoints get
+  free ports for this run (`resolve_ports`), written with the rest into `<logdir>/
+  deployment.yaml`, which every child reads: two runs on one host never collide nor hear each
+  other; a pinned port that is taken stops the start with one line.
+- Each process runs as `python -m wblc_hil.services.cli run PROCESS ...`, its stdout+stderr in
+  `<logdir>/<process>.log`, in its own process group (so Ctrl-C reaches the launcher only and
   the launcher decides the stop order) and with a parent-death signal (no orphan if the
   launcher itself is killed).
-- Health: liveliness tokens (Zenoh) and Health messages; a progress line every health period.
-  Once every token is up the launcher publishes RobotInfo: the "go" for the plant.
+- Health: liveliness tokens (Zenoh) and Health messages; one live progress line (robot time
+  of the total, ticks/s, ETA). Once every token is up the launcher publishes RobotInfo: the
+  "go" for the plant.
 - End: the plant's last Health (state "stopping": the scenario is over), a child exiting 0 (it
   finished), Ctrl-C/SIGTERM, or `--wall-timeout`. A child that dies with an error is reported
   (exit code, last log lines) and the rest keeps running (the boards' watchdog takes over),
   unless `--stop-on-death`.
-- Stop: every service but the recorder, then the recorder (so it logs the others' last words
-  and finishes the MCAP): SIGINT, then SIGTERM, then SIGKILL, with the deployment's timeouts.
+- Stop: every process but the recorder's, then the recorder (so it logs the others' last
+  words and finishes the MCAP): SIGINT, then SIGTERM, then SIGKILL, with the deployment's
+  timeouts.
 - `--single-process`: the same Service objects in this process (deterministic lockstep).
 """
 
@@ -45,7 +53,12 @@ TAIL_LINES = 20
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_common(p)
     p.add_argument("--summary", default=None, help="summary JSON output")
-    p.add_argument("--services", default=None, help=f"comma list (default: {','.join(STACK)})")
+    p.add_argument(
+        "--services",
+        default=None,
+        help=f"comma list of services (default: {','.join(STACK)}); multi-process: the "
+        "deployment's processes that run only these",
+    )
     p.add_argument("--logdir", default=None, help="per-service logs (default: <log>.d/)")
     p.add_argument("--single-process", action="store_true", help="all services in this process")
     p.add_argument("--wall-timeout", type=float, default=None, help="stop after this wall time")
@@ -75,11 +88,9 @@ def _set_pdeathsig() -> None:  # runs in the child before exec (Linux): die with
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
-def child_command(name: str, args: argparse.Namespace) -> list[str]:
+def child_command(name: str, args: argparse.Namespace, deployment_file: Path) -> list[str]:
     cmd = [sys.executable, "-m", "wblc_hil.services.cli", "run", name, "--robot", args.robot]
-    cmd += ["--mode", args.mode, "--log", args.log]
-    if args.deployment:
-        cmd += ["--deployment", str(args.deployment)]
+    cmd += ["--mode", args.mode, "--log", args.log, "--deployment", str(deployment_file)]
     if args.scenario:
         cmd += ["--scenario", str(args.scenario)]
     if args.duration is not None:
@@ -89,13 +100,13 @@ def child_command(name: str, args: argparse.Namespace) -> list[str]:
     return cmd
 
 
-def spawn(name: str, args: argparse.Namespace, logdir: Path) -> Child:
+def spawn(name: str, args: argparse.Namespace, logdir: Path, deployment_file: Path) -> Child:
     logdir.mkdir(parents=True, exist_ok=True)
-    log_path = logdir / f"{resolve(name).name}.log"
+    log_path = logdir / f"{name}.log"
     out = open(log_path, "wb")
     try:
         proc = subprocess.Popen(
-            child_command(name, args),
+            child_command(name, args, deployment_file),
             stdout=out,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -105,7 +116,7 @@ def spawn(name: str, args: argparse.Namespace, logdir: Path) -> Child:
         )
     finally:
         out.close()
-    return Child(resolve(name).name, proc, log_path)
+    return Child(name, proc, log_path)
 
 
 def stop_children(children: list[Child], timeouts: tuple[float, float]) -> None:
@@ -142,12 +153,12 @@ def report_death(c: Child, out=sys.stderr) -> dict:
 
 @dataclass
 class Watch:
-    """What the launcher learns over Zenoh (filled by callbacks: only dict updates)."""
+    """What the launcher learns over Zenoh: liveliness (callbacks: only set updates) and the
+    services' Health (drained by the launcher's own loop)."""
 
     alive: set[str] = field(default_factory=set)
     ever_alive: set[str] = field(default_factory=set)
     health: dict[str, msgs.Health] = field(default_factory=dict)
-    done: threading.Event = field(default_factory=threading.Event)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def on_live(self, name: str, up: bool) -> None:
@@ -157,22 +168,53 @@ class Watch:
                 self.ever_alive.add(name)
 
 
-class _HealthSink:
-    """Health of every service; the plant's last one ("stopping") ends the run. (Not the tick
-    clock: a message per tick to the launcher would only load the loop.)"""
+class Progress:
+    """One live progress line: robot time of the total, ticks/s, ETA (a new line every 10 % when
+    stderr is not a terminal). The legend is printed once."""
 
-    def __init__(self, w: Watch, clock: str = "plant") -> None:
-        self.w, self.clock = w, clock
+    def __init__(self, total_ticks: int | None, rate_hz: float, quiet: bool, out=sys.stderr):
+        self.total, self.rate, self.quiet, self.out = total_ticks, rate_hz, quiet, out
+        self.tty = out.isatty()
+        self._t0: float | None = None
+        self._last_decile = -1
+        self._width = 0
 
-    def put(self, m: msgs.Health) -> None:
-        with self.w.lock:
-            self.w.health[m.service] = m
-        if m.service == self.clock and m.state == "stopping":
-            self.w.done.set()
+    def show(self, ticks: int, rejected: int, errors: int, lost: list[str]) -> None:
+        if self.quiet:
+            return
+        now = time.monotonic()
+        if self._t0 is None:
+            self._t0 = now
+            legend = "robot time / total, ticks per wall second, time left; rejected inputs"
+            print(f"[up] progress: {legend} and step errors, summed over services", file=self.out)
+        wall = now - self._t0
+        tps = ticks / wall if wall > 0 else 0.0
+        t = ticks / self.rate
+        if self.total:
+            frac = min(ticks / self.total, 1.0)
+            eta = (self.total - ticks) / tps if tps > 0 else float("inf")
+            head = f"{t:7.2f} / {self.total / self.rate:.2f} s {100 * frac:5.1f} %"
+            tail = f"ETA {eta:5.0f} s" if eta != float("inf") else "ETA    ? s"
+            decile = int(10 * frac)
+        else:
+            head, tail, decile = f"{t:7.2f} s", "", self._last_decile + 1
+        line = f"[up] {head} | {tps:6.0f} ticks/s | {tail} | rejected {rejected} errors {errors}"
+        if lost:
+            line += " | LOST " + ",".join(lost)
+        if self.tty:
+            print("\r" + line.ljust(self._width), end="", file=self.out, flush=True)
+            self._width = len(line)
+        elif decile > self._last_decile or lost:
+            print(line, file=self.out, flush=True)
+        self._last_decile = max(self._last_decile, decile)
+
+    def end(self) -> None:
+        if self.tty and self._width and not self.quiet:
+            print(file=self.out, flush=True)
 
 
 def run(args: argparse.Namespace) -> int:
-    from wblc_hil.services.config import resolve_robot_path
+    from wblc_hil.services.config import ConfigError, resolve_robot_path
     from wblc_hil.services.config.deployment import load_deployment
     from wblc_hil.services.runtime.service import StopFlag
 
@@ -185,6 +227,10 @@ def run(args: argparse.Namespace) -> int:
         from wblc_hil.services.config.scenario import load_scenario
 
         load_scenario(args.scenario, args.duration).check_robot(robot_name)
+    if not args.single_process:
+        missing = sorted(set(names) - set(deployment.services))
+        if missing and not args.services:
+            raise ConfigError(f"deployment '{deployment.name}': no process runs {missing}")
     stop = StopFlag().install()
     if args.single_process:
         result = _run_single(names, args, deployment, robot_name, stop)
@@ -215,33 +261,74 @@ def _run_single(names, args, deployment, robot_name, stop) -> dict:
     return {"health": health, "deaths": [], "exit_codes": {}, "wall_s": wall, "run_s": wall}
 
 
+def run_deployment(deployment, robot, args) -> tuple:
+    """The deployment of this run: free ports for its port-0 endpoints (and CAN UDP block),
+    pinned ones checked. PortInUse (one line) if a pinned port is taken."""
+    from wblc_hil.bridge.config import can_config_for
+    from wblc_hil.services.config.deployment import resolve_ports
+
+    n_buses = 0
+    if deployment.can_udp_base_port == 0 and robot is not None:
+        n_buses = len(can_config_for(robot, args.can).buses)
+    return resolve_ports(deployment, n_buses)
+
+
 def _run_multi(names, args, deployment, robot_name, stop) -> dict:
+    import yaml
+
+    from wblc_hil.services.config import ConfigError
+    from wblc_hil.services.config.deployment import PortInUse
     from wblc_hil.services.runtime.keys import Keys
     from wblc_hil.services.runtime.service import robot_info
     from wblc_hil.services.runtime.transport import ZenohBus
 
     rt = deployment.runtime
+    cfg = _robot_or_none(args.robot)
+    try:
+        deployment = run_deployment(deployment, cfg, args)
+    except PortInUse as e:
+        raise ConfigError(str(e)) from None
+    processes = {p: svcs for p, svcs in deployment.processes.items() if set(svcs) <= set(names)}
     logdir = Path(args.logdir) if args.logdir else Path(str(args.log) + ".d")
+    logdir.mkdir(parents=True, exist_ok=True)
+    dep_file = logdir / "deployment.yaml"
+    dep_file.write_text(yaml.safe_dump(deployment.model_dump(mode="json"), sort_keys=False))
     watch = Watch()
-    bus = ZenohBus(deployment, Keys(robot_name, deployment.prefix), "launcher")
+    bus = ZenohBus(deployment, Keys(robot_name, deployment.prefix), "launcher", process="launcher")
     children: list[Child] = []
     deaths: list[dict] = []
     t0 = time.monotonic()
     t_go: float | None = None
     run_s: float | None = None  # from the go to the end (no start-up, no shutdown)
+    total = None
+    if cfg is not None:
+        from wblc_hil.services.config.scenario import load_scenario
+
+        duration = args.duration
+        if duration is None and args.scenario:
+            duration = load_scenario(args.scenario).duration_s
+        total = round(duration * cfg.wbc.rate_hz) if duration else None
+    progress = Progress(total, cfg.wbc.rate_hz if cfg else 1.0, args.quiet)
 
     def say(msg: str) -> None:
         if not args.quiet:
+            progress.end()
             print(f"[up {time.monotonic() - t0:7.1f}s] {msg}", file=sys.stderr, flush=True)
 
     try:
         bus.watch_liveliness(watch.on_live)
-        bus.subscribe(K.HEALTH_ANY, _HealthSink(watch))
+        health_sub = bus.subscribe(K.HEALTH_ANY, depth=1024)
         go = bus.publisher(K.ROBOT_INFO)
-        for n in names:
-            children.append(spawn(n, args, logdir))
-            say(f"started {children[-1].name} (pid {children[-1].proc.pid})")
-        expected = {c.name for c in children}
+        say("endpoints: " + ", ".join(f"{p} {loc}" for p, loc in deployment.endpoints.items()))
+        for proc in processes:
+            children.append(spawn(proc, args, logdir, dep_file))
+            say(f"started {proc} (pid {children[-1].proc.pid}): {', '.join(processes[proc])}")
+        expected = {n for svcs in processes.values() for n in svcs}
+
+        def take_health() -> None:
+            for m in health_sub.drain():
+                with watch.lock:
+                    watch.health[m.service] = m
 
         def check_deaths() -> bool:
             """Report new deaths; True if a child finished normally (exit 0)."""
@@ -271,15 +358,17 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
             missing = expected - watch.alive
         if missing and not deaths and not stop.is_set():
             say(f"startup timeout: no liveliness from {sorted(missing)}")
-            deaths.extend(report_death(c) for c in children if c.name in missing)
+            lost_procs = {p for p, svcs in processes.items() if set(svcs) & missing}
+            deaths.extend(report_death(c) for c in children if c.name in lost_procs)
         if not deaths and not stop.is_set():
             say(f"all alive: {sorted(expected)}; go")
-            info = robot_info(robot_name, args.mode, _robot_or_none(args.robot))
+            info = robot_info(robot_name, args.mode, cfg)
             go.publish(info, 0)
             t_go = time.monotonic()
-            # 2. run until the end
+            # 2. run until the end: the process that finishes (the plant's, at the scenario's
+            # end) exits 0; nothing a service says on Zenoh stops the stack
             next_progress = time.monotonic() + rt.health_period_s
-            while not stop.is_set() and not watch.done.is_set():
+            while not stop.is_set():
                 if check_deaths():
                     break
                 if deaths and args.stop_on_death:
@@ -290,15 +379,19 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
                 if time.monotonic() >= next_progress:
                     next_progress = time.monotonic() + rt.health_period_s
                     go.publish(robot_info(robot_name, args.mode), 0)  # late joiners get the go
-                    with watch.lock:
-                        lost = watch.ever_alive & expected - watch.alive
-                        parts = [
-                            f"{h.service}:{h.ticks}t/{h.errors}e/{h.rejected}r"
-                            for h in watch.health.values()
-                        ]
-                    say(
-                        ("lost: " + ",".join(sorted(lost)) + " | " if lost else "")
-                        + " ".join(parts)
+                    take_health()
+                    running = {
+                        n for c in children if c.proc.poll() is None for n in processes[c.name]
+                    }
+                    with watch.lock:  # a token gone while its process runs: hung, cut off
+                        lost = sorted(watch.ever_alive & expected & running - watch.alive)
+                        hs = list(watch.health.values())
+                    plant = watch.health.get("plant")
+                    progress.show(
+                        plant.ticks if plant else 0,
+                        sum(h.rejected for h in hs),
+                        sum(h.errors for h in hs),
+                        lost,
                     )
                 time.sleep(0.05)
         if t_go is not None:
@@ -320,6 +413,8 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
                 c.reported = True
             else:
                 deaths.append(report_death(c))
+        with contextlib.suppress(Exception):
+            take_health()
         bus.close()
     say("stopped")
     with watch.lock:
@@ -330,6 +425,8 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
         "exit_codes": {c.name: c.proc.returncode for c in children},
         "wall_s": time.monotonic() - t0,
         "run_s": run_s,
+        "endpoints": dict(deployment.endpoints),
+        "processes": {p: list(v) for p, v in processes.items()},
     }
 
 
@@ -367,18 +464,29 @@ def summarize(d, fall) -> dict:
     return out
 
 
-def loop_of(plant: msgs.Health | None) -> dict:
-    """The summary's `loop` from the plant's LoopStats (Health.loop): what the boards saw."""
-    if plant is None:
+def loop_of(health: dict, mode: str) -> dict:
+    """The summary's `loop` from Health.loop: the bridge's CAN cycles (commands that every board
+    acknowledged, their latency, cycles without a new command) and the plant's own ticks
+    (lockstep misses: bounded waits that expired; real-time overruns and step jitter)."""
+    plant, bridge = health.get("plant"), health.get("bridge")
+    if plant is None and bridge is None:
         return {}
-    lp = plant.loop
-    lat = {"p50": None, "p99": None, "max": None}
-    if lp.commands:
-        lat = {"p50": lp.latency_p50_us, "p99": lp.latency_p99_us, "max": lp.latency_max_us}
-    out = {"misses": lp.misses, "overruns": lp.overruns, "commands": lp.commands}
-    out["latency_us"] = lat
-    if lp.period_us:
-        out["jitter_p99_us"] = lp.jitter_p99_us
+    out: dict = {}
+    if plant is not None:
+        lp = plant.loop
+        out |= {"plant_ticks": lp.ticks, "overruns": lp.overruns}
+        if mode == "lockstep":
+            out["misses"] = lp.misses
+        if lp.period_us:
+            out["jitter_p99_us"] = lp.jitter_p99_us
+    if bridge is not None:
+        lb = bridge.loop
+        lat = {"p50": None, "p99": None, "max": None}
+        if lb.commands:
+            lat = {"p50": lb.latency_p50_us, "p99": lb.latency_p99_us, "max": lb.latency_max_us}
+        out |= {"cycles": lb.ticks, "commands": lb.commands, "latency_us": lat}
+        if mode != "lockstep":
+            out["misses"] = lb.misses
     return out
 
 
@@ -400,6 +508,9 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
         "deaths": result["deaths"],
         "exit_codes": result["exit_codes"],
     }
+    if "endpoints" in result:
+        summary["processes"] = result["processes"]
+        summary["endpoints"] = result["endpoints"]
     log = Path(args.log)
     if log.exists() and args.scenario:
         from wblc_hil.services.config.scenario import load_scenario
@@ -412,7 +523,7 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
         thr = cfg.body.leg.foot.switch_threshold_n if cfg else 0.0
         d = load(log, thr, n_sides=len(cfg.sides) if cfg else 2)
         summary.update(summarize(d, sc.fall))
-        summary["loop"].update(loop_of(result["health"].get("plant")))
+        summary["loop"].update(loop_of(result["health"], args.mode))
         if sc.expect is not None and cfg is not None:
             summary["checks"] = as_json(evaluate(sc, d, sc.support_release_time(cfg)))
             summary["checks_ok"] = not summary["fell"] and all(

@@ -49,12 +49,16 @@ class PlannerService(Service):
         self.scenario: Scenario | None = ctx.scenario
         self._target_index = -1  # scenario targets applied so far
         self.plans_published = 0
+        self.skipped = 0  # real time: estimates superseded before they were planned on
+        self.lockstep = ctx.mode == "lockstep"
+        self._tick_msg = msgs.TickClock(period_ns=self.period_ns)
 
     def setup(self) -> None:
         self.estimates = self.queue(K.BASE_ESTIMATE)
         self.user = self.latest(K.USER_COMMAND)
         self.pub_plan = self.publisher(K.PLAN)
-        self.pub_tick = self.publisher(K.PLANNER_TICK)
+        if self.lockstep:
+            self.pub_tick = self.publisher(K.PLANNER_TICK)
 
     def _apply_targets(self, t: float, com_xy: np.ndarray) -> None:
         if self.scenario is not None:
@@ -81,6 +85,15 @@ class PlannerService(Service):
             self.sm.set_target(target)
 
     def step(self) -> bool:
+        if not self.lockstep:  # real time: the newest estimate only (the others are stale)
+            est = None
+            for est in self.estimates.drain():  # noqa: B007 (the last one is kept)
+                self.skipped += 1
+            if est is None:
+                return False
+            self.skipped -= 1
+            self.plan_one(est)
+            return True
         worked = False
         for est in self.estimates.drain():
             self.plan_one(est)
@@ -108,9 +121,7 @@ class PlannerService(Service):
             # the path is judged against (Fig. 9b, `wblc-hil review`); the wblc ignores it
             self.pub_plan.publish(plan_to_msg(replace(plan, reference=self.sm.target)), stamp)
             self.plans_published += 1
-        self.pub_tick.publish(
-            msgs.TickClock(
-                tick=stamp // self.period_ns, period_ns=self.period_ns, plan_id=plan.seq
-            ),
-            stamp,
-        )
+        if self.lockstep:  # the wblc waits for it; real time sends no lockstep-only traffic
+            m = self._tick_msg
+            m.tick, m.plan_id = stamp // self.period_ns, plan.seq
+            self.pub_tick.publish(m, stamp)

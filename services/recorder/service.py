@@ -1,15 +1,18 @@
 """Recorder service: every message under `<prefix>/<robot>/**` into one MCAP file.
 
 Each Zenoh key becomes an MCAP channel whose schema is the protobuf FileDescriptorSet of the
-message's type tag, so the file decodes in Foxglove and with `services.runtime.mcap_io` alone. The
-bytes written are the bytes received. Chunks are small and zstd-compressed, and the file is
-flushed after every batch: a crash loses at most the open chunk. MCAP log time is ROBOT time
-(header.stamp_ns), so Foxglove's timeline is sim time.
+message's type tag, so the file decodes in Foxglove and with `services.runtime.mcap_io` alone.
+The bytes written are the bytes received, not decoded: MCAP log time is ROBOT time
+(header.stamp_ns, so Foxglove's timeline is sim time), read from the message's Header alone
+(`header_stamp`: every stamped message carries it as field 1, which protobuf writes first).
+Chunks are small and zstd-compressed, and the file is flushed after every batch: a crash loses
+at most the open chunk.
 
-From GroundTruth and Plan it also derives, at `recorder.viz_rate_hz` of robot time,
+At `recorder.viz_rate_hz` of robot time it also derives, from the GroundTruth it then decodes,
 Foxglove FrameTransforms (world -> base, CoM, feet) and a SceneUpdate (base box, CoM and foot
-spheres, every TVR footstep target and the current swing trajectory), for the 3D panel.
-Messages whose type tag is unknown or whose bytes do not decode are counted and dropped.
+spheres), and from every Plan the TVR footstep target and the current swing trajectory, for
+the 3D panel. A message whose type tag is unknown or whose header does not parse is counted and
+dropped.
 """
 
 from __future__ import annotations
@@ -214,6 +217,32 @@ def _log_time(msg: Message) -> int:
     return 0
 
 
+_HEADER_TAG = 0x0A  # field 1, length-delimited: a stamped message's Header, written first
+
+
+def header_stamp(payload: bytes) -> int | None:
+    """The robot time of a stamped message from its leading Header alone (None if the bytes
+    do not start with a Header that parses and carries a sequence number)."""
+    if len(payload) < 2 or payload[0] != _HEADER_TAG:
+        return None
+    n, shift, i = 0, 0, 1
+    while i < len(payload) and i < 6:  # varint length of the Header (small)
+        b = payload[i]
+        n |= (b & 0x7F) << shift
+        i += 1
+        if not b & 0x80:
+            break
+        shift += 7
+    else:
+        return None
+    h = msgs.Header()
+    try:
+        h.ParseFromString(payload[i : i + n])
+    except (DecodeError, ValueError):
+        return None
+    return h.stamp_ns if h.seq else None
+
+
 class RecorderService(Service):
     """The MCAP recorder (math-free): options['log'] is the output path."""
 
@@ -269,16 +298,28 @@ class RecorderService(Service):
         except KeyError:
             self.bus.rejects.add(key, "schema", f"unknown type tag {tag!r}")
             return
-        msg = msg_type()
-        try:
-            msg.ParseFromString(payload)
-        except (DecodeError, ValueError) as e:
-            self.bus.rejects.add(key, "decode", str(e))
-            return
-        t = _log_time(msg)
+        stamped = msg_type in msgs.STAMPED
+        msg = None
+        t = header_stamp(payload) if stamped else None
+        if t is None:  # an unstamped (foxglove) type, or a header that does not parse
+            msg = msg_type()
+            try:
+                msg.ParseFromString(payload)
+            except (DecodeError, ValueError) as e:
+                self.bus.rejects.add(key, "decode", str(e))
+                return
+            if stamped:
+                self.bus.rejects.add(key, "schema", "missing header or seq 0")
+                return
+            t = _log_time(msg)
         assert self._sink is not None
         self._sink.write(key, msg_type, payload, t)
-        if isinstance(msg, msgs.GroundTruth) and t >= self._next_viz_ns:
+        if msg_type is msgs.GroundTruth and t >= self._next_viz_ns:
+            try:
+                msg = msgs.GroundTruth.FromString(payload)
+            except DecodeError as e:
+                self.bus.rejects.add(key, "decode", f"recorded, not drawn: {e}")
+                return
             self._next_viz_ns = t + self._viz_period_ns
             tf = frame_transforms(msg, self._sides)
             self._sink.write(
@@ -288,10 +329,11 @@ class RecorderService(Service):
             self._sink.write(
                 self.ctx.keys.key(K.VIZ_SCENE), msgs.SceneUpdate, sc.SerializeToString(), t
             )
-        elif isinstance(msg, msgs.Plan):
+        elif msg_type is msgs.Plan:
             try:
+                msg = msgs.Plan.FromString(payload)
                 sc = plan_scene(msg)
-            except ValueError as e:  # a malformed swing polynomial: still recorded, not drawn
+            except (DecodeError, ValueError) as e:  # malformed: still recorded, not drawn
                 self.bus.rejects.add(key, "schema", f"plan not drawable: {e}")
                 return
             self._sink.write(

@@ -34,36 +34,28 @@ class Topic:
         return self.msg.DESCRIPTOR.full_name
 
 
-# The control loop (ARCHITECTURE.md data flow).
-JOINT_COMMAND = Topic("joint/command", msgs.JointCommand, periodic=True)
-JOINT_STATE = Topic("joint/state", msgs.JointState, periodic=True)
-IMU = Topic("sensors/imu", msgs.Imu, periodic=True)
-MOCAP = Topic("sensors/mocap", msgs.Mocap, periodic=True)
-CONTACTS = Topic("sensors/contacts", msgs.ContactSwitches, periodic=True)
+# The control loop (ARCHITECTURE.md data flow): the messages of every tick.
+SENSORS = Topic("sensors/frame", msgs.SensorFrame, periodic=True)
 GROUND_TRUTH = Topic("truth/ground", msgs.GroundTruth, periodic=True)
+JOINT_STATE = Topic("joint/state", msgs.JointState, periodic=True)
 BASE_ESTIMATE = Topic("estimate/base", msgs.BaseEstimate, periodic=True)
-PLAN = Topic("plan", msgs.Plan, periodic=False)
-WBLC_TIMING = Topic("timing/wblc", msgs.WblcTiming, periodic=True)
-TICK = Topic("clock/tick", msgs.TickClock, periodic=True)
-# Lockstep: the planner has consumed the estimate of this tick (and published any new plan).
+JOINT_COMMAND = Topic("joint/command", msgs.JointCommand, periodic=True)
+# Lockstep only: the planner has consumed the estimate of this tick (and published any new plan).
 PLANNER_TICK = Topic("clock/planner", msgs.TickClock, periodic=True)
 # Events and metadata.
+PLAN = Topic("plan", msgs.Plan, periodic=False)
 DISTURBANCE = Topic("disturbance", msgs.Disturbance, periodic=False)
 USER_COMMAND = Topic("user/command", msgs.UserCommand, periodic=False)
 ROBOT_INFO = Topic("info/robot", msgs.RobotInfo, periodic=False)
 
 TOPICS: tuple[Topic, ...] = (
-    JOINT_COMMAND,
-    JOINT_STATE,
-    IMU,
-    MOCAP,
-    CONTACTS,
+    SENSORS,
     GROUND_TRUTH,
+    JOINT_STATE,
     BASE_ESTIMATE,
-    PLAN,
-    WBLC_TIMING,
-    TICK,
+    JOINT_COMMAND,
     PLANNER_TICK,
+    PLAN,
     DISTURBANCE,
     USER_COMMAND,
     ROBOT_INFO,

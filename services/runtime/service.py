@@ -1,12 +1,18 @@
-"""The `Service` base class every process of the stack is built on, and its two runners.
+"""The `Service` base class every process of the stack is built on, and its runners.
 
 A service is a thin shell around core math: it declares typed publishers and subscriptions
-(topics from services.runtime.keys), reacts in `step()` when input arrived (or every `period_s` in
-real time), and counts ticks, errors, misses and rejected messages. The runtime publishes its
-Health, holds its liveliness token and shuts it down cleanly.
+(topics from services.runtime.keys), reacts in `step()` when input arrived (or every
+`period_s` in real time), and counts ticks, errors, misses and rejected messages. The runtime
+publishes its Health, holds its liveliness token and shuts it down cleanly.
 
-- `run_service(svc, stop)`: one service in this process over its own bus (multi-process mode).
-- `run_in_process(services, stop)`: several services, one thread, a `LocalBus` each on a shared
+- `run_process(services, stop)`: the services of one OS process (multi-process mode), in one
+  thread, on one Zenoh session. Which services share a process is the deployment's choice
+  (`Deployment.processes`): the robot process runs the plant and the bridge, whose CAN frames
+  then cross python-can `virtual` buses in this same thread. Each service is stepped when its
+  input arrived, in the process's order, until none is left; a periodic service (real time:
+  the plant) is stepped at its wall-clock deadline, and serves input in between (`on_input`).
+- `run_service(svc, stop)`: one service alone in its process.
+- `run_in_process(services, stop)`: every service, one thread, a `LocalBus` each on a shared
   `LocalHub`, stepped in a fixed order until quiescent: deterministic (single-process mode).
   "No input arrived within the bounded wait" is `on_idle()` in both: after `idle_timeout_s` of
   wall time in a process, or when the whole in-process system is quiescent.
@@ -34,11 +40,10 @@ from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.keys import Keys, Topic
 from wblc_hil.services.runtime.transport import (
     _DEFAULT,
-    BoundedQueue,
     Bus,
-    LatestSlot,
     LocalBus,
     LocalHub,
+    Subscription,
 )
 
 log = logging.getLogger("wblc.runtime")
@@ -46,6 +51,33 @@ log = logging.getLogger("wblc.runtime")
 EXIT_OK = 0
 EXIT_SETUP_FAILED = 3
 EXIT_STEP_FAILED = 4
+
+
+class WakeFlag:
+    """A service's "input arrived" flag. Setting it (from any thread: a Zenoh callback, a CAN
+    hook) also wakes the loop of the process the service runs in, if it has one."""
+
+    __slots__ = ("_flag", "_loop")
+
+    def __init__(self) -> None:
+        self._flag = False
+        self._loop: threading.Event | None = None
+
+    def attach(self, loop: threading.Event) -> None:
+        self._loop = loop
+
+    def set(self) -> None:
+        self._flag = True
+        loop = self._loop
+        if loop is not None:
+            loop.set()
+
+    def is_set(self) -> bool:
+        return self._flag
+
+    def clear(self) -> None:
+        # cleared before the step drains its inputs: a sample that lands meanwhile sets it again
+        self._flag = False
 
 
 @dataclass
@@ -59,6 +91,7 @@ class ServiceContext:
     mode: str = "lockstep"  # "lockstep" | "realtime"
     single_process: bool = False
     options: dict[str, Any] = field(default_factory=dict)  # CLI/launcher extras (log path, ...)
+    colocated: tuple[str, ...] = ()  # the other services of this OS process (deployment)
     _robot: Any = None
     _scenario: Any = None
 
@@ -106,22 +139,27 @@ class Service:
         self.lateness_s = 0.0  # real time: how late the latest periodic step started
         self.last_error = ""
         self.state = "starting"
-        self._wake = threading.Event()
+        self._wake = WakeFlag()
         self._done = False
+        self._go = False
         self._t0 = time.monotonic()
-        self._queues: list[tuple[str, BoundedQueue]] = []  # their overflow goes into Health
-        self._info: LatestSlot[msgs.RobotInfo] = LatestSlot(self._wake.set)
-        self.bus.subscribe(K.ROBOT_INFO, self._info)
+        self._queues: list[tuple[str, Subscription]] = []  # their overflow goes into Health
+        self._info: Subscription[msgs.RobotInfo] = self.bus.subscribe(
+            K.ROBOT_INFO, latest=True, wake=self._wake.set
+        )
+
+    def in_process_with(self, service: str) -> bool:
+        """`service` runs in this OS process (single-process mode, or the deployment put it
+        here): e.g. the plant's boards and the bridge then share `virtual` CAN buses."""
+        return self.ctx.single_process or service in self.ctx.colocated
 
     # -- declaration helpers (call from setup) ------------------------------------------------
     def publisher(self, topic: Topic):
         return self.bus.publisher(topic)
 
-    def latest(self, topic: Topic, *, max_age_s: float | None = _DEFAULT) -> LatestSlot:
-        """Newest-value slot for `topic`; its arrival wakes `step()`."""
-        slot: LatestSlot = LatestSlot(self._wake.set)
-        self.bus.subscribe(topic, slot, max_age_s=max_age_s)
-        return slot
+    def latest(self, topic: Topic, *, max_age_s: float | None = _DEFAULT) -> Subscription:
+        """Newest-value subscription for `topic` (`take()`, `peek()`); arrival wakes `step()`."""
+        return self.bus.subscribe(topic, latest=True, wake=self._wake.set, max_age_s=max_age_s)
 
     def queue(
         self,
@@ -129,19 +167,17 @@ class Service:
         depth: int | None = None,
         *,
         max_age_s: float | None = _DEFAULT,
-        wake_if: Callable[[Any], bool] | None = None,
-    ) -> BoundedQueue:
-        """Bounded FIFO for `topic` (oldest dropped and counted when full); wakes `step()`, or,
-        with `wake_if`, only for a message it accepts (called in the receiving thread: cheap,
-        never blocking). A wake-up costs far more than the test, so a service that needs all
-        of several inputs wakes once they are in, not at each."""
-        depth = depth or self.ctx.deployment.runtime.queue_depth
-        q: BoundedQueue = BoundedQueue(depth, self._wake.set, wake_if)
-        self.bus.subscribe(topic, q, max_age_s=max_age_s)
+        wake: bool = True,
+    ) -> Subscription:
+        """Bounded FIFO subscription for `topic` (`drain()`; oldest dropped and counted when
+        full); each arrival wakes `step()` unless `wake` is False."""
+        q = self.bus.subscribe(
+            topic, depth=depth, wake=self._wake.set if wake else None, max_age_s=max_age_s
+        )
         self.count_overflow(self.ctx.keys.key(topic), q)
         return q
 
-    def count_overflow(self, key: str, q: BoundedQueue) -> None:
+    def count_overflow(self, key: str, q) -> None:
         """Report `q`'s dropped messages in Health (reason "overflow", under `key`)."""
         self._queues.append((key, q))
 
@@ -167,7 +203,9 @@ class Service:
     @property
     def go(self) -> bool:
         """True once the launcher (or in-process runner) has announced the stack is up."""
-        return self._info.peek() is not None
+        if not self._go:
+            self._go = self._info.peek() is not None
+        return self._go
 
     @property
     def info(self) -> msgs.RobotInfo | None:
@@ -296,67 +334,110 @@ class StopFlag:
 
 
 def run_service(svc: Service, stop: StopFlag) -> int:
-    """Run one service until `stop` or `svc.finish()`; returns the process exit code.
-    The bus is closed on every path, so the process never hangs at exit."""
-    stop.on_set(svc._wake.set)
-    rt = svc.ctx.deployment.runtime
-    svc.bus.lossless = svc.ctx.mode == "lockstep"  # publishers wait rather than drop
+    """One service alone in this process (see run_process)."""
+    return run_process([svc], stop)
+
+
+def run_process(svcs: Sequence[Service], stop: StopFlag) -> int:
+    """Run the services of one OS process until `stop` or one of them calls `finish()`;
+    returns the process exit code. One thread: input wakes the loop (a WakeFlag per service
+    on one Event); a periodic service is stepped at its deadline. The buses are closed on
+    every path, so the process never hangs at exit."""
+    loop = threading.Event()
+    stop.on_set(loop.set)
+    for s in svcs:
+        s._wake.attach(loop)
+        s.bus.lossless = s.ctx.mode == "lockstep"  # publishers wait rather than drop
+    started: list[Service] = []
     try:
         try:
-            svc.setup()
+            for s in svcs:
+                started.append(s)
+                s.setup()
         except Exception as e:
-            log.error("%s: setup failed: %s\n%s", svc.ctx.name, e, traceback.format_exc())
+            log.error("%s: setup failed: %s\n%s", s.ctx.name, e, traceback.format_exc())
             return EXIT_SETUP_FAILED
-        stepper = _Stepper(svc, lambda: _robot_stamp(svc))
-        svc.bus.declare_token(svc.ctx.name)
-        svc.state = "running"
-        stepper.publish_health()
-        next_health = time.monotonic() + rt.health_period_s
-        last_input = time.monotonic()
-        next_period = time.monotonic() + (svc.period_s or 0.0)
-        while not stop.is_set() and not svc.done:
-            now = time.monotonic()
-            if svc.period_s is not None:
-                # real time: until the next deadline, serve input as it comes (on_input), then
-                # step whether or not input came. Sleep, and spin only the last SPIN_S.
-                while (delay := next_period - time.monotonic()) > SPIN_S and not stop.is_set():
-                    if svc._wake.wait(delay - SPIN_S):
-                        svc._wake.clear()
-                        stepper.guarded(svc._safe_input)
-                _spin_until(next_period)
-                svc.lateness_s = time.monotonic() - next_period
-                next_period += svc.period_s
-                if next_period < time.monotonic() - svc.period_s:
-                    svc.overruns += 1  # overran a whole period: skip ahead, count it
-                    next_period = time.monotonic() + svc.period_s
-                svc._wake.clear()
-                stepper.guarded(svc._safe_step)
-            else:
-                timeout = next_health - now
-                if svc.idle_timeout_s is not None:
-                    timeout = min(timeout, last_input + svc.idle_timeout_s - now)
-                if svc._wake.wait(max(timeout, 0.0)):
-                    svc._wake.clear()
-                    last_input = time.monotonic()
-                    stepper.guarded(svc._safe_step)
-                elif svc.idle_timeout_s is not None and (
-                    time.monotonic() - last_input >= svc.idle_timeout_s
-                ):
-                    last_input = time.monotonic()
-                    stepper.guarded(svc._safe_idle)
-            if time.monotonic() >= next_health:
-                stepper.publish_health()
-                next_health = time.monotonic() + rt.health_period_s
-        svc.state = "stopping"
-        stepper.publish_health()
+        steppers = [_Stepper(s, lambda s=s: _robot_stamp(s)) for s in svcs]
+        for s, st in zip(svcs, steppers, strict=True):
+            s.bus.declare_token(s.ctx.name)
+            s.state = "running"
+            st.publish_health()
+        _loop(svcs, steppers, stop, loop, svcs[0].ctx.deployment.runtime.health_period_s)
+        for s, st in zip(svcs, steppers, strict=True):
+            s.state = "stopping"
+            st.publish_health()
         return EXIT_OK
     except Exception as e:
-        log.error("%s: stopped by repeated failures: %s", svc.ctx.name, e)
+        log.error("%s: stopped by repeated failures: %s", ",".join(s.ctx.name for s in svcs), e)
         return EXIT_STEP_FAILED
     finally:
-        with contextlib.suppress(Exception):
-            svc.teardown()
-        svc.bus.close()
+        for s in reversed(started):
+            with contextlib.suppress(Exception):
+                s.teardown()
+        for s in svcs:
+            s.bus.close()
+
+
+MAX_ROUNDS = 64  # input rounds per loop turn: co-located services wake each other (CAN ping-pong)
+
+
+def _loop(svcs, steppers, stop: StopFlag, loop: threading.Event, health_period_s: float) -> None:
+    pairs = list(zip(svcs, steppers, strict=True))
+    periodic = [(s, st) for s, st in pairs if s.period_s is not None]
+    now = time.monotonic()
+    last_input = {id(s): now for s in svcs}
+    next_period = {id(s): now + s.period_s for s, _ in periodic}
+    next_health = now + health_period_s
+    clock = time.monotonic
+    while not stop.is_set() and not any(s.done for s in svcs):
+        loop.clear()
+        for _ in range(MAX_ROUNDS):  # serve input until no service is flagged
+            served = False
+            for s, st in pairs:
+                if s._wake.is_set():
+                    s._wake.clear()
+                    served = True
+                    if s.period_s is not None:
+                        st.guarded(s._safe_input)
+                    else:
+                        last_input[id(s)] = clock()
+                        st.guarded(s._safe_step)
+            if not served:
+                break
+        now = clock()
+        for s, st in periodic:  # real time: a step at each deadline, input or not
+            due = next_period[id(s)]
+            if now >= due - SPIN_S:
+                _spin_until(due)
+                s.lateness_s = clock() - due
+                due += s.period_s
+                if due < clock() - s.period_s:
+                    s.overruns += 1  # overran a whole period: skip ahead, count it
+                    due = clock() + s.period_s
+                next_period[id(s)] = due
+                s._wake.clear()
+                st.guarded(s._safe_step)
+        now = clock()
+        for s, st in pairs:
+            idle = s.idle_timeout_s
+            if idle is not None and now - last_input[id(s)] >= idle:
+                last_input[id(s)] = now
+                st.guarded(s._safe_idle)
+        if now >= next_health:
+            for _, st in pairs:
+                st.publish_health()
+            next_health = now + health_period_s
+        if any(s._wake.is_set() for s in svcs) or any(s.done for s in svcs):
+            continue
+        wake_at = next_health
+        for s, _ in periodic:
+            wake_at = min(wake_at, next_period[id(s)] - SPIN_S)
+        for s in svcs:
+            if s.idle_timeout_s is not None:
+                wake_at = min(wake_at, last_input[id(s)] + s.idle_timeout_s)
+        delay = wake_at - clock()
+        if delay > 0:
+            loop.wait(delay)
 
 
 SPIN_S = 1.5e-4  # real time: a sleep overshoots by tens of us; spin the rest to the deadline

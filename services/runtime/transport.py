@@ -1,16 +1,16 @@
 """Typed, validated pub/sub over Zenoh (or an in-process bus with the same interface).
 
-- `open_session(deployment, service)`: a Zenoh peer session with multicast scouting off and the
-  deployment's explicit listen/connect locators.
-- `ZenohBus` / `LocalBus`: `publisher(topic)`, `subscribe(topic, sink)`, `subscribe_raw(...)`,
-  `declare_token(service)`, `watch_liveliness(cb)`, `close()`. `LocalBus` delivers the same
-  serialized bytes synchronously to in-process subscribers, through the same validation, so a
+- `open_session(deployment, process)`: a Zenoh peer session with multicast scouting off and
+  the deployment's explicit listen/connect locators; one per OS process, shared by the
+  services the process runs (Zenoh delivers between them in the publishing call).
+- `ZenohBus` / `LocalBus`: one per service: `publisher(topic)`, `subscribe(topic, ...)`,
+  `subscribe_raw(...)`, `declare_token(service)`, `watch_liveliness(cb)`, `close()`.
+  `LocalBus` delivers the same serialized bytes synchronously to in-process subscribers, so a
   single-process run sees exactly what a multi-process run sees.
-- `Validator`: receive-side checks. A message with a wrong type tag or undecodable payload, a
-  missing header, a NaN/inf anywhere, a stale robot time (periodic topics) or a non-increasing
-  sequence is rejected and counted in `Rejects`, never handed on.
-- Sinks (`LatestSlot`, `BoundedQueue`) are what subscriber callbacks fill: they never block and
-  never call Zenoh; a `wake` callback lets the service loop react at once.
+- A `Subscription` holds the raw samples of one topic. The receiving thread (Zenoh's) only
+  checks the size and appends the bytes; decoding and every other check (`Validator`) run
+  when the service takes them, in its own loop: a flood or a slow decode never holds the
+  GIL in a callback, and what is rejected is counted in the service's `Rejects`.
 """
 
 from __future__ import annotations
@@ -38,72 +38,117 @@ from wblc_hil.services.runtime.validation import (
 
 log = logging.getLogger("wblc.transport")
 
-
 M = TypeVar("M", bound=Message)
+RawCallback = Callable[[str, str, bytes], None]  # (key, encoding, payload)
+
 
 # ---------------------------------------------------------------------------------------------
-# Sinks: what subscriber callbacks fill. Never block, never call Zenoh.
+# Subscriptions: what the receiving side fills. Never block, never call Zenoh.
 
 
-class LatestSlot(Generic[M]):
-    """Holds the newest accepted message; `take()` returns it once, `peek()` keeps it."""
+class Subscription(Generic[M]):
+    """The raw samples of one topic, checked and decoded when the service takes them.
 
-    def __init__(self, wake: Callable[[], None] | None = None) -> None:
-        self._lock = threading.Lock()
-        self._msg: M | None = None
-        self._new = False
-        self._wake = wake
-        self.received = 0
-
-    def put(self, msg: M) -> None:
-        with self._lock:
-            self._msg, self._new = msg, True
-            self.received += 1
-        if self._wake:
-            self._wake()
-
-    def take(self) -> M | None:
-        """The newest message if it arrived since the last take, else None."""
-        with self._lock:
-            if not self._new:
-                return None
-            self._new = False
-            return self._msg
-
-    def peek(self) -> M | None:
-        with self._lock:
-            return self._msg
-
-
-class BoundedQueue(Generic[M]):
-    """FIFO of at most `depth` messages; when full the OLDEST is dropped and counted. `wake` is
-    called after each put, or only for the messages `wake_if` accepts."""
+    FIFO of at most `depth` samples (`drain()`); when full the OLDEST is dropped and counted
+    (`dropped`, reported in Health as "overflow"). `latest=True`: only the newest sample is
+    kept (`take()`, `peek()`); the ones it replaced are `superseded`, by design not an error.
+    A payload over `max_bytes` is refused ("size") before anything else is done with it.
+    `wake` is called after each accepted sample (it must not block).
+    """
 
     def __init__(
         self,
+        validator: Validator,
         depth: int,
         wake: Callable[[], None] | None = None,
-        wake_if: Callable[[M], bool] | None = None,
+        *,
+        latest: bool = False,
+        max_bytes: int | None = None,
     ) -> None:
-        self._q: collections.deque[M] = collections.deque(maxlen=depth)
-        self._lock = threading.Lock()
+        self.validator = validator
+        self._raw: collections.deque[tuple[str, str, bytes]] = collections.deque(
+            maxlen=1 if latest else depth
+        )
         self._wake = wake
-        self._wake_if = wake_if
+        self.latest = latest
+        self.max_bytes = max_bytes
+        self.received = 0
+        self.dropped = 0
+        self.superseded = 0
+        self._last: M | None = None
+        self._unread = False  # peek() saw a message that no take() returned yet
+
+    def offer(self, key: str, encoding: str, payload: bytes) -> None:
+        """A sample arrived (the receiving thread)."""
+        if self.max_bytes is not None and len(payload) > self.max_bytes:
+            self.validator.rejects.add(key, "size", f"{len(payload)} > {self.max_bytes} bytes")
+            return
+        raw = self._raw
+        if len(raw) == raw.maxlen:
+            if self.latest:
+                self.superseded += 1
+            else:
+                self.dropped += 1
+        raw.append((key, encoding, payload))
+        self.received += 1
+        if self._wake is not None:
+            self._wake()
+
+    def drain(self) -> Iterator[M]:
+        """Every waiting sample that passes the checks, oldest first."""
+        raw, accept = self._raw, self.validator.accept
+        while raw:
+            try:
+                key, encoding, payload = raw.popleft()
+            except IndexError:  # emptied meanwhile
+                return
+            m = accept(key, encoding, payload)
+            if m is not None:
+                self._last = m
+                yield m
+
+    def take(self) -> M | None:
+        """The newest sample if one arrived since the last take and passes the checks."""
+        got = self._last if self._unread else None
+        for m in self.drain():
+            got = m
+        self._unread = False
+        return got
+
+    def peek(self) -> M | None:
+        """The newest accepted message, taken or not (a later `take` still returns it once)."""
+        for _ in self.drain():
+            self._unread = True
+        return self._last
+
+    def __len__(self) -> int:
+        return len(self._raw)
+
+
+class BoundedQueue(Generic[M]):
+    """A plain FIFO of at most `depth` items (oldest dropped and counted when full), for data
+    that is not a validated topic (the recorder's raw samples, a test's own queue)."""
+
+    def __init__(self, depth: int, wake: Callable[[], None] | None = None) -> None:
+        self._q: collections.deque[M] = collections.deque(maxlen=depth)
+        self._wake = wake
         self.dropped = 0
         self.received = 0
 
-    def put(self, msg: M) -> None:
-        with self._lock:
-            if len(self._q) == self._q.maxlen:
-                self.dropped += 1
-            self._q.append(msg)
-            self.received += 1
-        if self._wake and (self._wake_if is None or self._wake_if(msg)):
+    def put(self, item: M) -> None:
+        q = self._q
+        if len(q) == q.maxlen:
+            self.dropped += 1
+        q.append(item)
+        self.received += 1
+        if self._wake is not None:
             self._wake()
 
     def get(self) -> M | None:
-        with self._lock:
-            return self._q.popleft() if self._q else None
+        try:
+            return self._q.popleft()
+        except IndexError:
+            return None
 
     def drain(self) -> Iterator[M]:
         while (m := self.get()) is not None:
@@ -111,13 +156,6 @@ class BoundedQueue(Generic[M]):
 
     def __len__(self) -> int:
         return len(self._q)
-
-
-class Sink(Protocol):
-    def put(self, msg: Any) -> None: ...
-
-
-RawCallback = Callable[[str, str, bytes], None]  # (key, encoding, payload)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -136,11 +174,12 @@ class TypedPublisher(Generic[M]):
     def __init__(self, topic: Topic, key: str, source: str, put: Callable[[bytes], None]):
         self.topic, self.key, self.source = topic, key, source
         self._put = put
+        self._type = topic.msg
         self.seq = 0
         self.session = new_session()
 
     def publish(self, msg: M, stamp_ns: int) -> None:
-        if not isinstance(msg, self.topic.msg):
+        if type(msg) is not self._type:
             raise TypeError(f"{self.key} carries {self.topic.type_name}, got {type(msg).__name__}")
         self.seq += 1
         h = msg.header
@@ -154,12 +193,23 @@ class Bus(Protocol):
     clock: RobotClock
 
     def publisher(self, topic: Topic) -> TypedPublisher: ...
-    def subscribe(self, topic: Topic, sink: Sink, *, max_age_s: float | None = ...) -> None: ...
+    def subscribe(
+        self,
+        topic: Topic,
+        *,
+        depth: int = ...,
+        latest: bool = ...,
+        wake: Callable[[], None] | None = ...,
+        max_age_s: float | None = ...,
+    ) -> Subscription: ...
     def subscribe_raw(self, key_expr: str, callback: RawCallback) -> None: ...
     def put_raw(self, topic: Topic, payload: bytes) -> None: ...
     def declare_token(self, service: str) -> None: ...
     def watch_liveliness(self, callback: Callable[[str, bool], None]) -> None: ...
     def close(self) -> None: ...
+
+
+_DEFAULT: Any = object()
 
 
 class _BusBase:
@@ -172,16 +222,21 @@ class _BusBase:
         self.lossless = False  # ZenohBus: publishers declared from now on wait, never drop
         self._closed = False
 
-    def _validator(self, topic: Topic, max_age_s: float | object | None) -> Validator:
+    def _subscription(
+        self, topic: Topic, depth: int | None, latest: bool, wake, max_age_s
+    ) -> Subscription:
+        v = self.deployment.validation
         if max_age_s is _DEFAULT:
-            max_age_s = self.deployment.validation.max_age_s if topic.periodic else None
-        return Validator(
+            max_age_s = v.max_age_s if topic.periodic else None
+        validator = Validator(
             topic,
             self.rejects,
             self.clock,
             None if max_age_s is None else round(max_age_s * 1e9),
-            self.deployment.validation.check_sequence,
+            v.check_sequence,
         )
+        depth = depth or self.deployment.runtime.queue_depth
+        return Subscription(validator, depth, wake, latest=latest, max_bytes=v.max_message_bytes)
 
     def __enter__(self):
         return self
@@ -190,11 +245,8 @@ class _BusBase:
         self.close()
 
 
-_DEFAULT: Any = object()
-
-
-def zenoh_config(deployment: Deployment, service: str):
-    """zenoh.Config for one service: peer, explicit locators, scouting as configured."""
+def zenoh_config(deployment: Deployment, process: str):
+    """zenoh.Config for one process: peer, explicit locators, scouting as configured."""
     import zenoh
 
     z = deployment.zenoh
@@ -202,11 +254,11 @@ def zenoh_config(deployment: Deployment, service: str):
     c.insert_json5("mode", json.dumps(z.mode))
     c.insert_json5("scouting/multicast/enabled", json.dumps(z.multicast_scouting))
     c.insert_json5("scouting/gossip/enabled", json.dumps(z.gossip_scouting))
-    c.insert_json5("listen/endpoints", json.dumps(deployment.listen_of(service)))
-    c.insert_json5("connect/endpoints", json.dumps(deployment.connect_of(service)))
+    c.insert_json5("listen/endpoints", json.dumps(deployment.listen_of(process)))
+    c.insert_json5("connect/endpoints", json.dumps(deployment.connect_of(process)))
     c.insert_json5("connect/timeout_ms", json.dumps(z.connect_timeout_ms))
     c.insert_json5("connect/exit_on_failure", "false")
-    # A burst of express messages (the plant's sensors of one tick) takes one batch each: room
+    # A burst of express messages (the robot's messages of one tick) takes one batch each: room
     # for more than zenoh's default 2 before a starved TX thread makes them drop (after 1 ms).
     c.insert_json5("transport/link/tx/queue/size/real_time", str(TX_QUEUE_BATCHES))
     return c
@@ -217,11 +269,11 @@ _OPEN_SESSIONS: set[Any] = set()
 _OPEN_LOCK = threading.Lock()
 
 
-def open_session(deployment: Deployment, service: str):
-    """Open a Zenoh session for `service`; it is also closed at interpreter exit."""
+def open_session(deployment: Deployment, process: str):
+    """Open the Zenoh session of one process; it is also closed at interpreter exit."""
     import zenoh
 
-    s = zenoh.open(zenoh_config(deployment, service))
+    s = zenoh.open(zenoh_config(deployment, process))
     with _OPEN_LOCK:
         _OPEN_SESSIONS.add(s)
     return s
@@ -243,17 +295,27 @@ def _close_all_sessions() -> None:  # a process that never closed its session ca
 
 
 class ZenohBus(_BusBase):
-    """The bus over a Zenoh session (one per process). `lossless` (lockstep): a publisher whose
-    queue is full waits instead of dropping (zenoh's BLOCK congestion control), so nothing is
-    lost however starved the machine; real time keeps DROP (a late sample is not waited for)."""
+    """One service's bus over a Zenoh session (its own, or its process's, shared).
+
+    `lossless` (lockstep): a publisher whose queue is full waits instead of dropping (zenoh's
+    BLOCK congestion control), so nothing is lost however starved the machine; real time keeps
+    DROP (a late sample is not waited for)."""
 
     def __init__(
-        self, deployment: Deployment, keys: Keys, service: str, session=None, lossless=False
+        self,
+        deployment: Deployment,
+        keys: Keys,
+        service: str,
+        session=None,
+        lossless=False,
+        process: str | None = None,
     ):
         super().__init__(keys, service, deployment)
-        self.lossless = lossless  # run_service sets it from the mode (lockstep: True)
+        self.lossless = lossless  # the runner sets it from the mode (lockstep: True)
         self._own_session = session is None
-        self.session = session if session is not None else open_session(deployment, service)
+        if session is None:
+            session = open_session(deployment, process or service)
+        self.session = session
         self._entities: list[Any] = []
 
     def publisher(self, topic: Topic) -> TypedPublisher:
@@ -271,34 +333,44 @@ class ZenohBus(_BusBase):
             ),
         )
         self._entities.append(pub)
-        return TypedPublisher(
-            topic, key, self.source, lambda b: None if self._closed else pub.put(b)
-        )
+        put = pub.put
+
+        def send(payload: bytes) -> None:
+            if not self._closed:
+                put(payload)
+
+        return TypedPublisher(topic, key, self.source, send)
 
     def put_raw(self, topic: Topic, payload: bytes) -> None:
         """Publish bytes under a topic's key and type tag, unchecked (tests of bad input)."""
-        import zenoh
-
-        self.session.put(
-            self.keys.key(topic), payload, encoding=zenoh.Encoding(encoding_of(topic.msg))
-        )
+        self.put_raw_encoded(topic, payload, encoding_of(topic.msg))
 
     def put_raw_encoded(self, topic: Topic, payload: bytes, encoding: str) -> None:
         import zenoh
 
         self.session.put(self.keys.key(topic), payload, encoding=zenoh.Encoding(encoding))
 
-    def subscribe(self, topic: Topic, sink: Sink, *, max_age_s: float | None = _DEFAULT) -> None:
-        v = self._validator(topic, max_age_s)
+    def subscribe(
+        self,
+        topic: Topic,
+        *,
+        depth: int | None = None,
+        latest: bool = False,
+        wake: Callable[[], None] | None = None,
+        max_age_s: float | None = _DEFAULT,
+    ) -> Subscription:
+        sub = self._subscription(topic, depth, latest, wake, max_age_s)
+        key = self.keys.key(topic)
+        offer = sub.offer
+        exact = "*" not in key
 
         def on_sample(sample) -> None:
-            if self._closed:
-                return
-            msg = v.accept(str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes())
-            if msg is not None:
-                sink.put(msg)
+            if not self._closed:
+                k = key if exact else str(sample.key_expr)
+                offer(k, str(sample.encoding), sample.payload.to_bytes())
 
-        self._entities.append(self.session.declare_subscriber(self.keys.key(topic), on_sample))
+        self._entities.append(self.session.declare_subscriber(key, on_sample))
+        return sub
 
     def subscribe_raw(self, key_expr: str, callback: RawCallback) -> None:
         def on_sample(sample) -> None:
@@ -364,12 +436,12 @@ class LocalHub:
         self.puts = 0  # messages delivered so far (a runner's "did anything move?")
 
     def put(self, key: str, encoding: str, payload: bytes) -> None:
-        with self._lock:
-            self.puts += 1
-            route = self._routes.get(key)
-            if route is None:  # matching is costly: once per key until subscriptions change
+        route = self._routes.get(key)
+        if route is None:  # matching is costly: once per key until subscriptions change
+            with self._lock:
                 route = [cb for pattern, cb in self._subs if _key_matches(pattern, key)]
                 self._routes[key] = route
+        self.puts += 1
         for cb in route:
             cb(key, encoding, payload)
 
@@ -377,13 +449,13 @@ class LocalHub:
         entry = (pattern, cb)
         with self._lock:
             self._subs.append(entry)
-            self._routes.clear()
+            self._routes = {}
         return lambda: self._remove(entry)
 
     def _remove(self, entry) -> None:
         with self._lock, contextlib.suppress(ValueError):
             self._subs.remove(entry)
-            self._routes.clear()
+            self._routes = {}
 
     def token(self, name: str, alive: bool) -> None:
         with self._lock:
@@ -413,9 +485,13 @@ class LocalBus(_BusBase):
 
     def publisher(self, topic: Topic) -> TypedPublisher:
         key, enc = self.keys.key(topic), encoding_of(topic.msg)
-        return TypedPublisher(
-            topic, key, self.source, lambda b: None if self._closed else self.hub.put(key, enc, b)
-        )
+        put = self.hub.put
+
+        def send(payload: bytes) -> None:
+            if not self._closed:
+                put(key, enc, payload)
+
+        return TypedPublisher(topic, key, self.source, send)
 
     def put_raw(self, topic: Topic, payload: bytes) -> None:
         self.hub.put(self.keys.key(topic), encoding_of(topic.msg), payload)
@@ -423,14 +499,24 @@ class LocalBus(_BusBase):
     def put_raw_encoded(self, topic: Topic, payload: bytes, encoding: str) -> None:
         self.hub.put(self.keys.key(topic), encoding, payload)
 
-    def subscribe(self, topic: Topic, sink: Sink, *, max_age_s: float | None = _DEFAULT) -> None:
-        v = self._validator(topic, max_age_s)
+    def subscribe(
+        self,
+        topic: Topic,
+        *,
+        depth: int | None = None,
+        latest: bool = False,
+        wake: Callable[[], None] | None = None,
+        max_age_s: float | None = _DEFAULT,
+    ) -> Subscription:
+        sub = self._subscription(topic, depth, latest, wake, max_age_s)
+        offer = sub.offer
 
         def on_raw(key: str, encoding: str, payload: bytes) -> None:
-            if not self._closed and (msg := v.accept(key, encoding, payload)) is not None:
-                sink.put(msg)
+            if not self._closed:
+                offer(key, encoding, payload)
 
         self._undo.append(self.hub.subscribe(self.keys.key(topic), on_raw))
+        return sub
 
     def subscribe_raw(self, key_expr: str, callback: RawCallback) -> None:
         self._undo.append(self.hub.subscribe(key_expr, callback))

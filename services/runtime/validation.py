@@ -9,6 +9,7 @@ import collections
 import logging
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -63,6 +64,12 @@ def _is_repeated(f) -> bool:
 
 def first_nonfinite(msg: Message, path: str = "") -> str | None:
     """Dotted path of the first NaN/inf float in `msg` (recursively), or None if all finite."""
+    if _all_finite(msg):
+        return None
+    return _first_nonfinite(msg, path)
+
+
+def _first_nonfinite(msg: Message, path: str) -> str | None:
     floats, subs = _float_fields(msg.DESCRIPTOR)
     for f in floats:
         v = getattr(msg, f.name)
@@ -75,14 +82,58 @@ def first_nonfinite(msg: Message, path: str = "") -> str | None:
     for f in subs:
         if _is_repeated(f):
             for i, sub in enumerate(getattr(msg, f.name)):
-                bad = first_nonfinite(sub, f"{path}{f.name}[{i}].")
+                bad = _first_nonfinite(sub, f"{path}{f.name}[{i}].")
                 if bad:
                     return bad
         elif msg.HasField(f.name):
-            bad = first_nonfinite(getattr(msg, f.name), f"{path}{f.name}.")
+            bad = _first_nonfinite(getattr(msg, f.name), f"{path}{f.name}.")
             if bad:
                 return bad
     return None
+
+
+def _all_finite(msg: Message) -> bool:
+    """Fast test that every float of `msg` is finite: a repeated field is summed in C (a sum is
+    finite if every term is; a NaN or inf makes it not finite). False can also mean a finite sum
+    overflowed: `first_nonfinite` then scans exactly, so the result is exact either way."""
+    return _checker(msg.DESCRIPTOR)(msg)
+
+
+_CHECKERS: dict[str, Callable[[Message], bool]] = {}
+
+
+def _checker(desc) -> Callable[[Message], bool]:
+    """A per-type finiteness test, built once from the descriptor (unset submessages read as
+    their all-zero defaults, which are finite)."""
+    chk = _CHECKERS.get(desc.full_name)
+    if chk is not None:
+        return chk
+    _CHECKERS[desc.full_name] = lambda m: _CHECKERS[desc.full_name](m)  # recursive types
+    floats, subs = _float_fields(desc)
+    one = tuple(f.name for f in floats if not _is_repeated(f))
+    rep = tuple(f.name for f in floats if _is_repeated(f))
+    one_m = tuple((f.name, _checker(f.message_type)) for f in subs if not _is_repeated(f))
+    rep_m = tuple((f.name, _checker(f.message_type)) for f in subs if _is_repeated(f))
+    isfinite = math.isfinite
+
+    def check(m: Message) -> bool:
+        for name in one:
+            if not isfinite(getattr(m, name)):
+                return False
+        for name in rep:
+            if not isfinite(sum(getattr(m, name))):
+                return False
+        for name, sub in one_m:
+            if not sub(getattr(m, name)):
+                return False
+        for name, sub in rep_m:
+            for item in getattr(m, name):
+                if not sub(item):
+                    return False
+        return True
+
+    _CHECKERS[desc.full_name] = check
+    return check
 
 
 class Rejects:
@@ -154,7 +205,8 @@ class RobotClock:
 
 @dataclass
 class Validator:
-    """Receive-side checks for one subscription (issue 5 item 7)."""
+    """Receive-side checks of one subscription. Called by the one thread that consumes the
+    subscription (the service's loop), so it keeps its state without a lock."""
 
     topic: Topic
     rejects: Rejects
@@ -165,60 +217,67 @@ class Validator:
     def __post_init__(self) -> None:
         # (key, source) -> (seq, stamp, session) of the last accepted message
         self._last: dict[tuple[str, str], tuple[int, int, int]] = {}
-        self._lock = threading.Lock()
         self.restarts = 0  # sources seen again under a new session
+        self._tag = self.topic.type_name
+        self._msg = self.topic.msg
+        self._stamped = "header" in self._msg.DESCRIPTOR.fields_by_name
+        self._periodic_clock = self.clock if self.topic.periodic else None
 
     def accept(self, key: str, encoding: str, payload: bytes) -> Message | None:
         """The decoded message if it passes every check, else None (and the reject is counted)."""
-        tag = type_of_encoding(encoding)
-        if tag != self.topic.type_name:
-            self.rejects.add(key, "schema", f"type tag {tag!r}, expected {self.topic.type_name}")
+        if not encoding.endswith(self._tag) or type_of_encoding(encoding) != self._tag:
+            tag = type_of_encoding(encoding)
+            self.rejects.add(key, "schema", f"type tag {tag!r}, expected {self._tag}")
             return None
-        msg = self.topic.msg()
+        msg = self._msg()
         try:
             msg.ParseFromString(payload)
         except (DecodeError, ValueError) as e:
             self.rejects.add(key, "decode", str(e))
             return None
-        if "header" in msg.DESCRIPTOR.fields_by_name and (
-            not msg.HasField("header") or msg.header.seq == 0
-        ):
-            self.rejects.add(key, "schema", "missing header or seq 0")
-            return None
-        bad = first_nonfinite(msg)
-        if bad:
-            self.rejects.add(key, "nonfinite", bad)
-            return None
-        if "header" not in msg.DESCRIPTOR.fields_by_name:
+        if not self._stamped:
+            bad = first_nonfinite(msg)
+            if bad:
+                self.rejects.add(key, "nonfinite", bad)
+                return None
             return msg  # foxglove types: schema + finiteness only
         h = msg.header
-        if self.topic.periodic and self.clock is not None:
-            if not self.clock.admit(h.stamp_ns, h.source):
-                now = self.clock.now_ns()
-                self.rejects.add(key, "future", f"stamp {h.stamp_ns} ns, clock {now} ns")
+        if not msg.HasField("header") or h.seq == 0:
+            self.rejects.add(key, "schema", "missing header or seq 0")
+            return None
+        if not _all_finite(msg):
+            bad = _first_nonfinite(msg, "")
+            if bad:
+                self.rejects.add(key, "nonfinite", bad)
                 return None
+        stamp = h.stamp_ns
+        clock = self._periodic_clock
+        if clock is not None and not clock.admit(stamp, h.source):
+            self.rejects.add(key, "future", f"stamp {stamp} ns, clock {clock.now_ns()} ns")
+            return None
         if self.max_age_ns is not None and self.clock is not None:
             now = self.clock.now_ns()
-            if now is not None and now - h.stamp_ns > self.max_age_ns:
-                self.rejects.add(key, "stale", f"stamp {h.stamp_ns} ns, clock {now} ns")
+            if now is not None and now - stamp > self.max_age_ns:
+                self.rejects.add(key, "stale", f"stamp {stamp} ns, clock {now} ns")
                 return None
         if self.check_sequence:
-            with self._lock:
-                last = self._last.get((key, h.source))
-                if last is not None and h.session != last[2] and h.stamp_ns > last[1]:
+            src = (key, h.source)
+            last = self._last.get(src)
+            if last is not None:
+                if h.session != last[2] and stamp > last[1]:
                     # the source was restarted (a new session counts seq from 1 again) and
                     # robot time moved on: its messages are new, not replays
                     self.restarts += 1
                     log.warning(
                         "%s from %s: a new session (%d -> %d) at stamp %d; seq restarts",
-                        key, h.source, last[2], h.session, h.stamp_ns,
+                        key, h.source, last[2], h.session, stamp,
                     )  # fmt: skip
-                elif last is not None and (h.seq <= last[0] or h.stamp_ns < last[1]):
+                elif h.seq <= last[0] or stamp < last[1]:
                     self.rejects.add(
-                        key, "sequence", f"seq {h.seq} stamp {h.stamp_ns} after {last[0]} {last[1]}"
+                        key, "sequence", f"seq {h.seq} stamp {stamp} after {last[0]} {last[1]}"
                     )
                     return None
-                self._last[(key, h.source)] = (h.seq, h.stamp_ns, h.session)
-        if self.topic.periodic and self.clock is not None:
-            self.clock.observe(h.stamp_ns)
+            self._last[src] = (h.seq, stamp, h.session)
+        if clock is not None:
+            clock.observe(stamp)
         return msg

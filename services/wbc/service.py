@@ -1,5 +1,5 @@
 """The wblc process: every tick, sample the current plan and run KinWBC + DynWBC
-(services.wbc.walking.WalkingController), publish joint commands and the timing.
+(services.wbc.walking.WalkingController), publish the joint command (with its timing).
 
 Tick k needs the bridge's JointState(k), the estimator's BaseEstimate(k) and, in lockstep,
 the planner's `clock/planner`(k) with the plan it names: then exactly one JointCommand(k)
@@ -98,14 +98,16 @@ class WblcService(Service):
         self.sent: Counter[int] = Counter()  # commands by CommandMode
         self.last_tick = -1
         self.last_mode = msgs.CommandMode.COMMAND_SAFE_HOLD
+        self._cmd_msg = msgs.JointCommand()
+        self._cmd_msg.kd.extend(self.kd.tolist())
 
     def setup(self) -> None:
         self.states = self.queue(K.JOINT_STATE)
         self.estimates = self.queue(K.BASE_ESTIMATE)
         self.plan_q = self.queue(K.PLAN)
-        self.planner_ticks = self.queue(K.PLANNER_TICK)
+        if self.lockstep:  # real time runs on the newest plan, never waiting for the planner
+            self.planner_ticks = self.queue(K.PLANNER_TICK)
         self.pub_cmd = self.publisher(K.JOINT_COMMAND)
-        self.pub_timing = self.publisher(K.WBLC_TIMING)
 
     # -- input bookkeeping --------------------------------------------------------------------
     def _take_inputs(self) -> None:
@@ -130,8 +132,9 @@ class WblcService(Service):
                 self._states[js.tick] = js
         for est in self.estimates.drain():
             self._estimates[self._tick_of(est.header.stamp_ns)] = est
-        for pt in self.planner_ticks.drain():
-            self._planner_ticks[pt.tick] = pt.plan_id
+        if self.lockstep:
+            for pt in self.planner_ticks.drain():
+                self._planner_ticks[pt.tick] = pt.plan_id
 
     def _tick_of(self, stamp_ns: int) -> int:
         return msgs.tick_of(stamp_ns, self.period_ns)
@@ -232,28 +235,25 @@ class WblcService(Service):
                 self._hold_q = None
             else:
                 cmd, mode = self._hold(js, "controller failed"), msgs.CommandMode.COMMAND_SAFE_HOLD
-        self._publish(k, js, cmd, mode, est.header.stamp_ns)
-        self._publish_timing(k, timing, (time.perf_counter() - t0) * 1e6)
+        self._publish(k, js, cmd, mode, est.header.stamp_ns, timing, t0)
 
-    def _publish(self, k, js, cmd, mode, sensor_stamp_ns: int) -> None:
+    def _publish(self, k, js, cmd, mode, sensor_stamp_ns: int, timing=None, t0=None) -> None:
+        """One JointCommand, written into the same message object every tick (no allocation),
+        with what computing it took."""
         q_des, qd_des, tau_ff, kp = cmd
-        m = msgs.JointCommand(tick=k, mode=mode, sensor_stamp_ns=sensor_stamp_ns)
-        m.q_des.extend(q_des)
-        m.qd_des.extend(qd_des)
-        m.kp.extend(kp)
-        m.kd.extend(self.kd)
-        m.tau_ff.extend(tau_ff)
+        m = self._cmd_msg
+        m.tick, m.mode, m.sensor_stamp_ns = k, mode, sensor_stamp_ns
+        m.q_des[:] = q_des.tolist()
+        m.qd_des[:] = qd_des.tolist()
+        m.kp[:] = kp.tolist()
+        m.tau_ff[:] = tau_ff.tolist()
+        tm = m.timing
+        timing = timing or {}
+        tm.model_update_us = timing.get("model_us", 0.0)
+        tm.kin_wbc_us = timing.get("kinwbc_us", 0.0)
+        tm.dyn_wbc_us = timing.get("dynwbc_us", 0.0)
+        tm.qp_us = timing.get("dynwbc_solve_us", 0.0)
+        tm.total_us = 0.0 if t0 is None else (time.perf_counter() - t0) * 1e6
         self.pub_cmd.publish(m, js.header.stamp_ns)
         self.last_tick, self.last_mode = k, mode
         self.sent[mode] += 1
-
-    def _publish_timing(self, k: int, timing: dict[str, float], total_us: float) -> None:
-        m = msgs.WblcTiming(
-            tick=k,
-            total_us=total_us,
-            model_update_us=timing.get("model_us", 0.0),
-            kin_wbc_us=timing.get("kinwbc_us", 0.0),
-            dyn_wbc_us=timing.get("dynwbc_us", 0.0),
-            qp_us=timing.get("dynwbc_solve_us", 0.0),
-        )
-        self.pub_timing.publish(m, k * self.period_ns)

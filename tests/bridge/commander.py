@@ -1,12 +1,13 @@
 """Test-only command source for the plant and bridge services (not part of the product).
 
-`Commander` plays the wblc in lockstep: for tick k it waits for TICK(k) and JOINT_STATE(k),
+`Commander` plays the wblc in lockstep: for tick k it waits for the plant's SensorFrame(k) and
+JOINT_STATE(k),
 then sends JOINT_COMMAND(k): the initial posture plus a small sine, the actuator gains, and a
 feedforward that depends on the measured spring torque (so the trajectory runs through the
 whole CAN loop). It records every JointState and GroundTruth; option `record` saves them
 (npz) at teardown. Option `silent_from` / `silent_until`: ticks without any command (a dead
 controller, then a standby taking over). Option `die_at`: the process kills itself (SIGKILL, no
-teardown) on TICK(die_at), before commanding it: a controller crash at an exact tick. It
+teardown) on SensorFrame(die_at), before commanding it: a controller crash at an exact tick. It
 finishes once the done tick's JointState and GroundTruth are both in, or after idle_timeout_s.
 """
 
@@ -48,7 +49,7 @@ class Commander(Service):
         self.done_tick: int | None = None
 
     def setup(self) -> None:
-        self.tick_q = self.queue(K.TICK, 100_000)
+        self.tick_q = self.queue(K.SENSORS, 100_000)
         self.state_q = self.queue(K.JOINT_STATE, 100_000)
         if self.ctx.options.get("truth", True):
             self.truth_q = self.queue(K.GROUND_TRUTH, 100_000)

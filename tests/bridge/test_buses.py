@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -53,6 +54,8 @@ def test_up_forwards_can_to_every_service():
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     args = parser.parse_args(["--robot", "mercury", "--can", "real.yaml"])
-    cmd = child_command("bridge", args)
+    cmd = child_command("robot", args, Path("run/deployment.yaml"))
     assert cmd[cmd.index("--can") + 1] == "real.yaml"
-    assert "--can" not in child_command("bridge", parser.parse_args(["--robot", "mercury"]))
+    assert cmd[cmd.index("--deployment") + 1] == "run/deployment.yaml"  # this run's ports
+    plain = parser.parse_args(["--robot", "mercury"])
+    assert "--can" not in child_command("robot", plain, Path("d.yaml"))

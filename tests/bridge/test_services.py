@@ -21,7 +21,7 @@ from wblc_hil.services.config.deployment import load_deployment
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.keys import Keys
 from wblc_hil.services.runtime.service import robot_info, run_in_process
-from wblc_hil.services.runtime.transport import BoundedQueue, ZenohBus
+from wblc_hil.services.runtime.transport import ZenohBus
 
 HELD = {"support_s": 1e6}  # the base held by the bring-up support: the legs swing in the air
 NAMES = ("launcher", "plant", "bridge", "commander")
@@ -47,8 +47,9 @@ def run_single(duration: float, lockstep_wait_s: float | None = None, **commande
 
 def run_multi(tmp_path, mercury, duration, lockstep_wait_s=0.5, commander=None, mode="lockstep"):
     """Plant, bridge and commander as three processes; this test is the launcher."""
-    dep = load_deployment().with_endpoints(
-        {n: f"tcp/127.0.0.1:{p}" for n, p in zip(NAMES, free_ports(len(NAMES)), strict=True)}
+    dep = load_deployment().with_processes(
+        {n: [n] for n in SPECS},
+        {n: f"tcp/127.0.0.1:{p}" for n, p in zip(NAMES, free_ports(len(NAMES)), strict=True)},
     )
     rt = dep.runtime.model_copy(update={"lockstep_wait_s": lockstep_wait_s})
     dep = dep.model_copy(update={"runtime": rt})
@@ -79,9 +80,8 @@ def run_multi(tmp_path, mercury, duration, lockstep_wait_s=0.5, commander=None, 
     ticks, states = [], []
     try:
         bus.watch_liveliness(lambda n, up: (alive.add if up else alive.discard)(n))
-        tick_q, state_q = BoundedQueue(1_000_000), BoundedQueue(1_000_000)
-        bus.subscribe(K.TICK, tick_q, max_age_s=None)
-        bus.subscribe(K.JOINT_STATE, state_q, max_age_s=None)
+        tick_q = bus.subscribe(K.SENSORS, depth=1_000_000, max_age_s=None)
+        state_q = bus.subscribe(K.JOINT_STATE, depth=1_000_000, max_age_s=None)
         go = bus.publisher(K.ROBOT_INFO)
         end = time.monotonic() + 30
         while not set(SPECS) <= alive:

@@ -48,8 +48,8 @@ def _stand_with(monkeypatch) -> tuple[dict, list[msgs.JointCommand]]:
     sent: list[msgs.JointCommand] = []
     publish = W.WblcService._publish
 
-    def record(self, k, js, cmd, mode, stamp):
-        publish(self, k, js, cmd, mode, stamp)
+    def record(self, k, js, cmd, mode, stamp, *timing):
+        publish(self, k, js, cmd, mode, stamp, *timing)
         sent.append((mode, np.array(cmd[0]), np.array(cmd[3])))
 
     monkeypatch.setattr(W.WblcService, "_publish", record)
@@ -107,7 +107,7 @@ def _realtime_wblc():
     from wblc_hil.services.runtime import keys as K
     from wblc_hil.services.runtime.keys import Keys
     from wblc_hil.services.runtime.service import ServiceContext
-    from wblc_hil.services.runtime.transport import BoundedQueue, LocalBus, LocalHub
+    from wblc_hil.services.runtime.transport import LocalBus, LocalHub
     from wblc_hil.services.wbc.service import WblcService
 
     dep, hub = load_deployment(None), LocalHub()
@@ -117,8 +117,7 @@ def _realtime_wblc():
     )
     svc.setup()
     other = LocalBus(hub, dep, keys, "stack")
-    cmds: BoundedQueue = BoundedQueue(1000)
-    other.subscribe(K.JOINT_COMMAND, cmds, max_age_s=None)
+    cmds = other.subscribe(K.JOINT_COMMAND, depth=1000, max_age_s=None)
     return svc, other, cmds
 
 
@@ -148,8 +147,9 @@ def test_realtime_dead_estimator_gets_a_hold_before_the_watchdog():
 
 
 def test_realtime_tick_naming_a_plan_not_received_holds_instead_of_failing():
-    """Real time: clock/planner names plan 1, which never arrived (lost, or rejected): the
-    wblc holds ('no plan') every tick; it used to raise KeyError each tick until it died."""
+    """Real time: no plan ever arrived (lost, or rejected), though the planner's lockstep clock
+    names one: the wblc holds ('no plan') every tick; it used to raise KeyError each tick
+    until it died."""
     from wblc_hil.services.runtime import keys as K
 
     svc, other, cmds = _realtime_wblc()

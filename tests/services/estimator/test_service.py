@@ -1,6 +1,8 @@
-"""EstimatorService in single-process mode (services.runtime.service.run_in_process) against a fake
-robot that replays recorded plant sensor frames in lockstep: IMU, MOCAP, CONTACTS and
-JOINT_STATE stamped t_k for tick k, then a (bounded) wait for BASE_ESTIMATE t_k."""
+"""EstimatorService in single-process mode (services.runtime.service.run_in_process) against a
+fake robot that replays recorded plant sensor frames in lockstep: SENSORS (IMU, MoCap, contact
+switches) and JOINT_STATE stamped t_k for tick k, then a (bounded) wait for BASE_ESTIMATE t_k.
+A test drops a stream ("joints", "sensors") or one sensor of the frame ("imu", "mocap",
+"contacts": the frame goes out without it)."""
 
 from __future__ import annotations
 
@@ -21,7 +23,8 @@ from wblc_hil.services.runtime.service import Service, ServiceContext, run_in_pr
 
 CFG = load_robot("mercury")
 PERIOD_NS = round(1e9 / CFG.wbc.rate_hz)
-STREAM_ORDER = ("imu", "mocap", "contacts", "joints")
+STREAM_ORDER = ("sensors", "joints")
+PARTS = ("imu", "mocap", "contacts")
 
 
 @functools.lru_cache(maxsize=1)
@@ -52,27 +55,30 @@ def mocap_frames() -> list[tuple[int, int]]:
 
 def sensor_messages(k: int, frame) -> dict[str, msgs.Message]:
     """What the plant and the bridge publish for tick k (as firmware_sim.service: the latest
-    MoCap frame every tick, with its number and capture stamp; occluded LEDs flagged, value 0)."""
-    imu = msgs.Imu()
+    MoCap frame every tick, with its number and capture stamp; occluded LEDs flagged, value 0).
+    `out["imu"]` etc. are the SensorFrame's parts (a test mutates them in place)."""
+    sensors = msgs.SensorFrame(tick=k, period_ns=PERIOD_NS)
+    imu = sensors.imu
     _vec3(imu.gyro, frame.imu.gyro)
     _vec3(imu.accel, frame.imu.accel)
     n, capture_ns = mocap_frames()[k]
-    mocap = msgs.Mocap(frame=n, capture_stamp_ns=capture_ns)
+    mocap = sensors.mocap
+    mocap.frame, mocap.capture_stamp_ns = n, capture_ns
     for p, occ in zip(frame.mocap.positions, frame.mocap.occluded, strict=True):
         led = mocap.leds.add(occluded=bool(occ))
         _vec3(led.position, np.zeros(3) if occ else p)
-    contacts = msgs.ContactSwitches(closed=[bool(c) for c in frame.contacts])
+    contacts = sensors.contacts
+    contacts.closed.extend(bool(c) for c in frame.contacts)
     e = frame.encoders
     n = len(e.q_joint)
     joints = msgs.JointState(tick=k, q=e.q_joint, qd=e.qd_motor, motor_q=e.q_motor,
                              motor_qd=e.qd_motor, tau=np.zeros(n), fresh=[True] * n,
                              age_s=np.zeros(n), fault=[0] * n)  # fmt: skip
-    out = {"imu": imu, "mocap": mocap, "contacts": contacts, "joints": joints}
-    return {s: m for s, m in out.items() if m is not None}
+    return {"sensors": sensors, "imu": imu, "mocap": mocap, "contacts": contacts, "joints": joints}
 
 
 Mutate = Callable[[int, dict[str, msgs.Message]], dict[str, msgs.Message]]
-TOPIC = {"imu": K.IMU, "mocap": K.MOCAP, "contacts": K.CONTACTS, "joints": K.JOINT_STATE}
+TOPIC = {"sensors": K.SENSORS, "joints": K.JOINT_STATE}
 
 
 class FakeRobot(Service):
@@ -102,6 +108,9 @@ class FakeRobot(Service):
             out = self.mutate(self.k, out)
         stamp = self.k * PERIOD_NS
         self.bus.clock.observe(stamp)
+        for part in PARTS:  # a part the test dropped goes out unset
+            if part not in out and "sensors" in out:
+                out["sensors"].ClearField(part)
         for s in self.order:
             if s in out:
                 self.pubs[s].publish(out[s], stamp)
@@ -177,14 +186,13 @@ def test_lockstep_one_estimate_per_tick_tracks_truth():
 def test_same_inputs_same_outputs_whatever_the_arrival_order():
     n = 300
     _, a = run(n)
-    _, b = run(n, order=("joints", "imu", "mocap", "contacts"))  # joints first
-    _, c = run(n, order=("contacts", "joints", "imu", "mocap"))  # MoCap last
-    assert sorted(a.estimates) == sorted(b.estimates) == sorted(c.estimates) == list(range(n))
+    _, b = run(n, order=("joints", "sensors"))  # joints first
+    assert sorted(a.estimates) == sorted(b.estimates) == list(range(n))
     for k in range(n):
-        x, y, z = a.estimates[k], b.estimates[k], c.estimates[k]
-        for m in (x, y, z):
+        x, y = a.estimates[k], b.estimates[k]
+        for m in (x, y):
             m.header.Clear()
-        assert x.SerializeToString() == y.SerializeToString() == z.SerializeToString(), k
+        assert x.SerializeToString() == y.SerializeToString(), k
 
 
 def _drop(windows: dict[str, tuple[int, int]]) -> Mutate:

@@ -8,35 +8,49 @@ import time
 
 import pytest
 
-from wblc_hil.firmware_sim.service import LoopMeter
+from wblc_hil.bridge.service import LoopMeter
 from wblc_hil.services import msgs
-from wblc_hil.services.launch.up import Watch, _HealthSink, loop_of
+from wblc_hil.services.launch.up import Progress, loop_of
 from wblc_hil.services.util.cli import positive_seconds
 
 
 def test_loop_meter_and_summary():
-    m = LoopMeter(period_s=None)
+    m = LoopMeter()
     for k in range(100):
-        m.sent(k)
-        m.applied(k, time.monotonic() + 1e-3 * (k == 99))  # one slow command
-    m.applied(500)  # never sent: not measured
-    h = msgs.Health(service="plant")
-    h.loop.CopyFrom(m.stats(ticks=100, misses=2, overruns=0))
-    loop = loop_of(h)
-    assert loop["misses"] == 2 and loop["commands"] == 100
+        m.state_out(k)
+        if k == 99:
+            time.sleep(1e-3)  # one slow command
+        m.held(k)
+        m.cycles += 1
+    m.held(500)  # never sent: not measured
+    m.misses = 2
+    bridge = msgs.Health(service="bridge")
+    bridge.loop.CopyFrom(m.stats())
+    plant = msgs.Health(service="plant")
+    plant.loop.ticks, plant.loop.overruns, plant.loop.period_us = 100, 1, 666.7
+    loop = loop_of({"bridge": bridge, "plant": plant}, "realtime")
+    assert loop["misses"] == 2 and loop["commands"] == 100 and loop["cycles"] == 100
+    assert loop["overruns"] == 1 and loop["plant_ticks"] == 100
     lat = loop["latency_us"]
     assert 0 <= lat["p50"] < 1e3 <= lat["max"] and lat["p50"] <= lat["p99"] <= lat["max"]
-    assert loop_of(msgs.Health(service="plant"))["latency_us"]["p50"] is None  # no commands
+    empty = loop_of({"bridge": msgs.Health(service="bridge")}, "realtime")
+    assert empty["latency_us"]["p50"] is None  # no commands
+    plant.loop.misses = 7  # lockstep: the plant's bounded waits that expired
+    assert loop_of({"bridge": bridge, "plant": plant}, "lockstep")["misses"] == 7
 
 
-def test_the_plants_last_health_ends_the_run():
-    w = Watch()
-    sink = _HealthSink(w)
-    sink.put(msgs.Health(service="wblc", state="stopping"))
-    sink.put(msgs.Health(service="plant", state="running"))
-    assert not w.done.is_set()
-    sink.put(msgs.Health(service="plant", state="stopping"))
-    assert w.done.is_set() and set(w.health) == {"wblc", "plant"}
+def test_progress_line_has_total_rate_and_eta():
+    import io
+
+    out = io.StringIO()
+    p = Progress(total_ticks=3000, rate_hz=1500.0, quiet=False, out=out)
+    p.show(0, 0, 0, [])
+    time.sleep(0.01)
+    p.show(1500, 3, 0, [])
+    text = out.getvalue().splitlines()
+    assert text[0].startswith("[up] progress:")  # the legend, once
+    assert "1.00 / 2.00 s" in text[-1] and "50.0 %" in text[-1] and "ETA" in text[-1]
+    assert "rejected 3" in text[-1] and sum("progress:" in t for t in text) == 1
 
 
 def test_duration_must_be_a_finite_positive_number():

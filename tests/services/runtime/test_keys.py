@@ -43,5 +43,5 @@ def test_bad_chunks_rejected(bad):
 
 
 def test_periodic_vs_event():
-    assert K.JOINT_STATE.periodic and K.IMU.periodic
+    assert K.JOINT_STATE.periodic and K.SENSORS.periodic
     assert not K.PLAN.periodic and not K.USER_COMMAND.periodic  # events never go stale

@@ -19,7 +19,6 @@ from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.keys import Keys
 from wblc_hil.services.runtime.transport import (
     BoundedQueue,
-    LatestSlot,
     LocalBus,
     LocalHub,
     ZenohBus,
@@ -84,8 +83,7 @@ def _connected(a, b) -> None:
     """Zenoh peers need a moment to link and to learn the receiver's subscriptions: publish a
     probe until it lands. Call it AFTER the receiver's other subscriptions: declarations
     arrive in order, so those are known to the sender too."""
-    probe: LatestSlot = LatestSlot()
-    b.subscribe(K.USER_COMMAND, probe)
+    probe = b.subscribe(K.USER_COMMAND, latest=True, max_age_s=None)
     pub = a.publisher(K.USER_COMMAND)
     assert wait_for(lambda: (pub.publish(msgs.UserCommand(), 0), probe.peek() is not None)[1])
 
@@ -103,8 +101,7 @@ def test_zenoh_config_keys():
 
 def test_typed_round_trip_and_stamping(pair):
     a, b = pair
-    q: BoundedQueue = BoundedQueue(100)
-    b.subscribe(K.JOINT_COMMAND, q)
+    q = b.subscribe(K.JOINT_COMMAND, depth=100)
     _connected(a, b)
     pub = a.publisher(K.JOINT_COMMAND)
     sent = []
@@ -122,21 +119,21 @@ def test_typed_round_trip_and_stamping(pair):
     assert got == sent
     assert b.rejects.total == 0
     with pytest.raises(TypeError):
-        pub.publish(msgs.Imu(), 0)
+        pub.publish(msgs.RobotInfo(), 0)
 
 
 def _bad_inputs(a, b):
     """Publish one of each kind of bad message to joint/command; return the receiver queue."""
-    q: BoundedQueue = BoundedQueue(100)
-    b.subscribe(K.JOINT_COMMAND, q)
+    q = b.subscribe(K.JOINT_COMMAND, depth=100)
     _connected(a, b)
     good = a.publisher(K.JOINT_COMMAND)
     good.publish(msgs.JointCommand(tick=1), 10_000_000)  # accepted; sets receiver clock
     assert wait_for(lambda: len(q) == 1)
-    # wrong schema: an Imu under the joint-command key (type tag says Imu)
-    imu = msgs.Imu()
-    imu.header.seq = 1
-    a.put_raw_encoded(K.JOINT_COMMAND, imu.SerializeToString(), "application/protobuf;wblc_hil.Imu")
+    # wrong schema: a RobotInfo under the joint-command key (type tag says RobotInfo)
+    info = msgs.RobotInfo()
+    info.header.seq = 1
+    tag = "application/protobuf;wblc_hil.RobotInfo"
+    a.put_raw_encoded(K.JOINT_COMMAND, info.SerializeToString(), tag)
     # no type tag at all
     a.put_raw_encoded(K.JOINT_COMMAND, b"\x08\x01", "application/octet-stream")
     # right tag, garbage bytes
@@ -166,7 +163,7 @@ def _bad_inputs(a, b):
 def test_bad_messages_rejected_and_counted(pair):
     a, b = pair
     q = _bad_inputs(a, b)
-    assert wait_for(lambda: b.rejects.total >= 8 and len(q) >= 3)
+    assert wait_for(lambda: q.received >= 11)  # every sample in; checked as they are taken
     ticks = [m.tick for m in q.drain()]
     assert ticks == [1, 6, 8]
     assert b.rejects.by_reason() == {
@@ -184,8 +181,7 @@ def test_a_restarted_publisher_is_accepted_a_replay_is_not(pair):
     messages are new (robot time moved on) and accepted; an old-session message with an old
     seq is still a replay."""
     a, b = pair
-    q: BoundedQueue = BoundedQueue(100)
-    b.subscribe(K.JOINT_COMMAND, q)
+    q = b.subscribe(K.JOINT_COMMAND, depth=100)
     _connected(a, b)
     first = a.publisher(K.JOINT_COMMAND)
     for k in range(1, 4):
@@ -200,7 +196,7 @@ def test_a_restarted_publisher_is_accepted_a_replay_is_not(pair):
     h = replay.header
     h.stamp_ns, h.seq, h.source, h.session = 6_000_000, 1, "a", again.session
     a.put_raw(K.JOINT_COMMAND, replay.SerializeToString())
-    assert wait_for(lambda: b.rejects.total == 1)
+    assert wait_for(lambda: q.received == 6)
     assert [m.tick for m in q.drain()] == [1, 2, 3, 4, 5]
     assert b.rejects.by_reason() == {"sequence": 1}
 
@@ -213,8 +209,7 @@ def test_one_future_stamp_does_not_blind_the_receiver():
     messages have no order to script the confirmation with."""
     dep, hub = load_deployment(), LocalHub()
     a, b, c = (LocalBus(hub, dep, KEYS, n) for n in ("a", "b", "c"))
-    q: BoundedQueue = BoundedQueue(100)
-    b.subscribe(K.JOINT_COMMAND, q)
+    q = b.subscribe(K.JOINT_COMMAND, depth=100)
     pub = a.publisher(K.JOINT_COMMAND)
     pub.publish(msgs.JointCommand(tick=1), 1_000_000)
     pub.publish(msgs.JointCommand(tick=99), 1_700_000_000_000_000_000)  # time.time_ns()
@@ -235,13 +230,12 @@ def test_one_future_stamp_does_not_blind_the_receiver():
 
 def test_events_never_stale(pair):
     a, b = pair
-    slot: LatestSlot = LatestSlot()
-    b.subscribe(K.PLAN, slot)
-    js: BoundedQueue = BoundedQueue(4)
-    b.subscribe(K.JOINT_STATE, js)
+    slot = b.subscribe(K.PLAN, latest=True)
+    js = b.subscribe(K.JOINT_STATE, depth=4)
     _connected(a, b)
     a.publisher(K.JOINT_STATE).publish(msgs.JointState(tick=1), 5_000_000_000)  # clock -> 5 s
     assert wait_for(lambda: len(js) == 1)
+    assert [m.tick for m in js.drain()] == [1]  # taken: the receiver's clock is now 5 s
     a.publisher(K.PLAN).publish(msgs.Plan(plan_id=1), 1_000_000_000)  # 4 s old plan: still valid
     assert wait_for(lambda: slot.peek() is not None)
     assert slot.take().plan_id == 1 and slot.take() is None
@@ -258,24 +252,34 @@ def test_liveliness_tokens(pair):
     assert wait_for(lambda: ("svc-a", False) in seen)
 
 
-def test_sinks_are_bounded_and_latest():
+def test_subscriptions_are_bounded_and_latest(pair):
+    """A full FIFO drops its oldest sample (counted); a latest-only one keeps the newest
+    (the others superseded, not errors); a payload over the size limit is refused before it
+    is decoded; every accepted sample wakes the service."""
+    a, b = pair
+    woke: list[int] = []
+    fifo = b.subscribe(K.DISTURBANCE, depth=3, wake=lambda: woke.append(1))
+    newest = b.subscribe(K.PLAN, latest=True)
+    _connected(a, b)
+    dist, plan = a.publisher(K.DISTURBANCE), a.publisher(K.PLAN)
+    for i in range(5):
+        dist.publish(msgs.Disturbance(id=i), 0)
+        plan.publish(msgs.Plan(plan_id=i), 0)
+    assert wait_for(lambda: fifo.received == 5 and newest.received == 5)
+    assert [m.id for m in fifo.drain()] == [2, 3, 4] and fifo.dropped == 2
+    assert newest.take().plan_id == 4 and newest.take() is None and newest.superseded == 4
+    assert newest.peek().plan_id == 4 and len(woke) == 5
+    limit = b.deployment.validation.max_message_bytes
+    a.put_raw(K.DISTURBANCE, b"\x00" * (limit + 1))
+    assert wait_for(lambda: b.rejects.by_reason().get("size") == 1)
+    assert fifo.received == 5  # refused on arrival, never queued nor decoded
+
+
+def test_bounded_queue_drops_the_oldest():
     q: BoundedQueue = BoundedQueue(3)
     for i in range(5):
         q.put(i)
     assert list(q.drain()) == [2, 3, 4] and q.dropped == 2
-    woke = []
-    s: LatestSlot = LatestSlot(lambda: woke.append(1))
-    s.put("x")
-    s.put("y")
-    assert s.take() == "y" and s.take() is None and s.peek() == "y" and len(woke) == 2
-
-
-def test_queue_wakes_only_for_what_wake_if_accepts():
-    woke = []
-    q: BoundedQueue = BoundedQueue(8, lambda: woke.append(1), wake_if=lambda m: m % 4 == 3)
-    for i in range(8):
-        q.put(i)
-    assert len(woke) == 2 and list(q.drain()) == list(range(8))  # every message kept
 
 
 def test_first_nonfinite_paths():
