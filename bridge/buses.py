@@ -124,18 +124,21 @@ class _FrameQueue:
     """A virtual bus's receive queue with `queue.Queue`'s put/get interface (what python-can's
     VirtualBus calls on its peers' queues) on a deque: one frame costs an append and a pop, not
     a lock and a condition each (18 frames a tick at 1.5 kHz). Bounded: `put` on a full queue
-    raises queue.Full at once (a sender never blocks the control loop: it counts a drop)."""
+    raises queue.Full at once (a sender never blocks the control loop: it counts a drop). Only a
+    blocking `get` (a Notifier, a test peer) waits, on an event a `put` sets just then."""
 
     def __init__(self, maxsize: int = 0) -> None:
         self._q: collections.deque[can.Message] = collections.deque()
         self.maxsize = maxsize
-        self._ready = threading.Event()  # only for a blocking get (a Notifier, a test peer)
+        self._ready = threading.Event()
+        self._waiters = 0
 
     def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
         if self.maxsize and len(self._q) >= self.maxsize:
             raise queue.Full
         self._q.append(item)
-        self._ready.set()
+        if self._waiters:
+            self._ready.set()
 
     def get(self, block: bool = True, timeout: float | None = None) -> can.Message:
         try:
@@ -145,15 +148,19 @@ class _FrameQueue:
         if not block or timeout == 0:
             raise queue.Empty
         end = None if timeout is None else time.monotonic() + timeout
-        while True:
-            self._ready.clear()
-            try:
-                return self._q.popleft()
-            except IndexError:
-                pass
-            left = None if end is None else end - time.monotonic()
-            if (left is not None and left <= 0) or not self._ready.wait(left):
-                raise queue.Empty
+        self._waiters += 1
+        try:
+            while True:
+                self._ready.clear()
+                try:  # after clear: a put from now on sets the event again
+                    return self._q.popleft()
+                except IndexError:
+                    pass
+                left = None if end is None else end - time.monotonic()
+                if (left is not None and left <= 0) or not self._ready.wait(left):
+                    raise queue.Empty
+        finally:
+            self._waiters -= 1
 
     def qsize(self) -> int:
         return len(self._q)
@@ -387,6 +394,13 @@ def drain_buses(
     loop, and the frames behind the error are still queued for the next call."""
     n = 0
     for name, bus in buses.items():
+        q = bus.queue._q if type(bus) is WakingVirtualBus and bus._filters is None else None
+        if q is not None:  # an in-process bus: its frames are in a deque, no recv per frame
+            bus._check_if_open()
+            while q and n < max_frames:
+                n += 1
+                handle(name, bus, q.popleft())
+            continue
         while n < max_frames:
             try:
                 msg = bus.recv(timeout=0)

@@ -33,6 +33,7 @@ from wblc_hil.bridge.protocol import (
     Command,
     FrameError,
     Mode,
+    Status,
     decode_reply,
     decode_sea,
     encode_command,
@@ -40,6 +41,13 @@ from wblc_hil.bridge.protocol import (
 )
 from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.config.can import CanConfig
+
+# Joint-state fault bits the bridge adds to the boards' own (bridge.protocol.Fault, the low
+# byte): they are about the CAN link, not in any frame.
+NO_ANSWER = 0x100  # the board did not answer this tick (its other bits are its last ones)
+MODE_LOST = 0x200  # the board left motor mode without an EXIT from this bridge (latched
+# until it confirms motor mode after the next ENTER)
+_MOTOR_MODE = int(Status.MOTOR_MODE)
 
 
 def motor_setpoint(q_joint_des: np.ndarray, tau_ff: np.ndarray, k_s: np.ndarray) -> np.ndarray:
@@ -86,7 +94,9 @@ class BridgeCounters:
     tx_dropped: int = 0  # bus refused a frame (queue full, bus error)
     after_window: int = 0  # answers in order but after their tick closed: kept, aged a tick
     resyncs: int = 0  # SEA counter re-aligned to a board (a lost command frame)
-    not_for_us: int = 0
+    foreign: int = 0  # frames this bridge did not ask for: another master's commands, frames
+    # from ids no board has, answers to frames someone else sent (counter ahead of ours)
+    mode_lost: int = 0  # a board left motor mode without an EXIT from this bridge
     rejected_command: dict[str, int] = field(default_factory=dict)  # from the command API
     rejected_frame: dict[str, int] = field(default_factory=dict)  # from the bus
 
@@ -126,6 +136,9 @@ class Bridge:
         self._offset = np.zeros(n, dtype=np.int64)  # board counter - frames sent (lost frames)
         self._seen: list[int | None] = [None] * n  # a mismatched counter seen this tick
         self._closed = False  # the current tick's state was handed out (finish/collect)
+        self._armed = np.zeros(n, dtype=bool)  # the board confirmed motor mode after our ENTER
+        self._lost = np.zeros(n, dtype=bool)  # it left motor mode since (MODE_LOST reported)
+        self._entering = np.zeros(n, dtype=bool)  # we sent ENTER, no confirmation yet
         self.state = JointState(
             tick=0,
             fresh=np.zeros(n, dtype=bool),
@@ -144,11 +157,13 @@ class Bridge:
         """Enter motor mode on every board (collect() then gathers their answers)."""
         self._new_tick()
         for i in range(len(self.joints)):
-            self._send(i, mode_frame(Mode.ENTER))
+            if self._send(i, mode_frame(Mode.ENTER)):
+                self._entering[i] = True
 
     def stop(self) -> None:
         """Leave motor mode on every board."""
         self._new_tick()
+        self._armed[:] = self._entering[:] = False  # leaving motor mode is asked now
         for i in range(len(self.joints)):
             self._send(i, mode_frame(Mode.EXIT))
 
@@ -258,15 +273,15 @@ class Bridge:
                     raise FrameError("length", f"reply of {len(data)} bytes")
                 i = self._reply_of.get((bus, data[0]))
                 if i is None:
-                    raise FrameError("unknown_id", f"reply from unknown board id {data[0]}")
+                    raise FrameError("foreign", f"reply from unknown board id {data[0]}")
                 self._on_reply(i, decode_reply(data, self.ranges[i], self.boards[i].reply_len))
             elif (bus, arb) in self._sea_of:
                 i = self._sea_of[(bus, arb)]
                 self._on_sea(i, decode_sea(data, self.ranges[i]))
             elif (bus, arb) in self._cmd_ids:
-                c.not_for_us += 1  # another host's command on a shared bus
+                c.foreign += 1  # a command this bridge did not send: it is the only master
             else:
-                raise FrameError("unknown_id", f"frame id {arb:#x} on bus {bus}")
+                raise FrameError("foreign", f"frame id {arb:#x} on bus {bus}")
         except FrameError as e:
             c._bump(c.rejected_frame, e.reason)
 
@@ -284,8 +299,13 @@ class Bridge:
         if reply is None or not self._awaiting[i]:
             self.counters.late += 1
             return
-        if sea.counter != (self._n_sent[i] + self._offset[i]) & 0xFF:
-            self.counters.late += 1
+        expected = (self._n_sent[i] + self._offset[i]) & 0xFF
+        if sea.counter != expected:
+            ahead = (sea.counter - expected) & 0xFF
+            if 0 < ahead < 128:  # the board answered more frames than this bridge sent
+                self.counters.foreign += 1
+            else:
+                self.counters.late += 1
             self._seen[i] = sea.counter
             return
         self._accept(i, reply, sea)
@@ -296,6 +316,14 @@ class Bridge:
         if sea is not None:
             s.q_joint[i], s.tau_spring[i] = sea.q_joint, sea.tau_spring
             s.faults[i], s.status[i] = sea.faults, sea.status
+            in_mode = bool(sea.status & _MOTOR_MODE)
+            if in_mode and self._entering[i]:
+                self._armed[i], self._entering[i], self._lost[i] = True, False, False
+            elif not in_mode and self._armed[i]:
+                s.faults[i] |= MODE_LOST
+                if not self._lost[i]:
+                    self.counters.mode_lost += 1
+                self._lost[i] = True
         elif reply.error is not None:
             s.faults[i] = reply.error
         s.fresh[i] = True
@@ -341,8 +369,9 @@ class Bridge:
         self.counters.stale += int((~self.state.fresh).sum())
         self._closed = True
         s = self.state
+        faults = s.faults.copy()
+        faults[~s.fresh] |= NO_ANSWER
         return JointState(
             s.tick, s.fresh.copy(), s.age.copy(), s.q_motor.copy(), s.qd_motor.copy(),
-            s.tau_motor.copy(), s.q_joint.copy(), s.tau_spring.copy(), s.faults.copy(),
-            s.status.copy(),
+            s.tau_motor.copy(), s.q_joint.copy(), s.tau_spring.copy(), faults, s.status.copy(),
         )  # fmt: skip

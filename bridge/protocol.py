@@ -132,11 +132,19 @@ class SeaState:
 
 def encode_command(c: Command, r: FieldRanges) -> bytes:
     """Pack an MIT command (FrameError on NaN, out-of-range, or a mode-frame collision)."""
-    p = float_to_uint(_checked("p_des", c.p, r.p), *r.p, 16)
-    v = float_to_uint(_checked("v_des", c.v, r.v), *r.v, 12)
-    kp = float_to_uint(_checked("kp", c.kp, r.kp), *r.kp, 12)
-    kd = float_to_uint(_checked("kd", c.kd, r.kd), *r.kd, 12)
-    t = float_to_uint(_checked("t_ff", c.t, r.t), *r.t, 12)
+    (plo, phi), (vlo, vhi), (kplo, kphi), (kdlo, kdhi), (tlo, thi) = r.p, r.v, r.kp, r.kd, r.t
+    x = (c.p, c.v, c.kp, c.kd, c.t)
+    if not (
+        plo <= x[0] <= phi and vlo <= x[1] <= vhi and kplo <= x[2] <= kphi
+        and kdlo <= x[3] <= kdhi and tlo <= x[4] <= thi
+    ):  # fmt: skip
+        for name, xi, ri in zip(_COMMAND_FIELDS, x, (r.p, r.v, r.kp, r.kd, r.t), strict=True):
+            _checked(name, xi, ri)  # NaN fails every comparison: this names the field
+    p = float_to_uint(x[0], plo, phi, 16)
+    v = float_to_uint(x[1], vlo, vhi, 12)
+    kp = float_to_uint(x[2], kplo, kphi, 12)
+    kd = float_to_uint(x[3], kdlo, kdhi, 12)
+    t = float_to_uint(x[4], tlo, thi, 12)
     data = bytes(
         (
             p >> 8,
@@ -149,9 +157,16 @@ def encode_command(c: Command, r: FieldRanges) -> bytes:
             t & 0xFF,
         )
     )
-    if data[:7] == MODE_PREFIX and data[7] in (Mode.ENTER, Mode.EXIT, Mode.ZERO):
+    if data[7] in _MODE_BYTES and data[:7] == MODE_PREFIX:
         raise FrameError("range", "command with every field at its maximum reads as a mode frame")
     return data
+
+
+_MODES = {int(m): m for m in Mode}
+_MODE_BYTES = frozenset(_MODES)
+
+
+_COMMAND_FIELDS = ("p_des", "v_des", "kp", "kd", "t_ff")
 
 
 def mode_frame(mode: Mode) -> bytes:
@@ -160,8 +175,8 @@ def mode_frame(mode: Mode) -> bytes:
 
 def decode_mode(data: bytes) -> Mode | None:
     """The mode of a mode frame, or None for an ordinary command."""
-    if len(data) == COMMAND_LEN and data[:7] == MODE_PREFIX and data[7] in (0xFC, 0xFD, 0xFE):
-        return Mode(data[7])
+    if len(data) == COMMAND_LEN and data[:7] == MODE_PREFIX:
+        return _MODES.get(data[7])
     return None
 
 

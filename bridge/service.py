@@ -43,6 +43,7 @@ motor_qd, tau = spring torque (SEA frame; plain MIT: the applied torque), fresh,
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 
@@ -54,29 +55,36 @@ from wblc_hil.bridge.gateway import Bridge, JointCommand, JointState
 from wblc_hil.services import msgs
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.service import Service, ServiceContext
+from wblc_hil.services.runtime.stages import CAN, timed
 
 log = logging.getLogger("wblc.bridge")
 _FIELDS = ("q_des", "qd_des", "kp", "kd", "tau_ff")
 SETTLE_S = 5e-4  # multi-process: the rest of a tick's answers are this close behind
 
 
-def joint_state_msg(s: JointState, tick: int, age_s: np.ndarray) -> msgs.JointState:
-    """The message of one tick's state (NaN of never-answered joints sent as 0)."""
-    q = np.where(np.isfinite(s.q_joint), s.q_joint, s.q_motor)
-    tau = np.where(np.isfinite(s.tau_spring), s.tau_spring, s.tau_motor)
+def _finite(xs: list[float], fallback: list[float] | None = None) -> list[float]:
+    """NaN/inf -> the fallback's value (if finite) or 0.0: a message carries no NaN."""
+    isf = math.isfinite
+    if fallback is None:
+        return [x if isf(x) else 0.0 for x in xs]
+    return [x if isf(x) else (y if isf(y) else 0.0) for x, y in zip(xs, fallback, strict=True)]
 
-    def clean(a):
-        return np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0).tolist()
 
-    m = msgs.JointState(tick=tick)
-    m.q.extend(clean(q))
-    m.qd.extend(clean(s.qd_motor))
-    m.motor_q.extend(clean(s.q_motor))
-    m.motor_qd.extend(clean(s.qd_motor))
-    m.tau.extend(clean(tau))
-    m.fresh.extend(s.fresh.tolist())
-    m.age_s.extend(np.asarray(age_s, dtype=float).tolist())
-    m.fault.extend(int(f) for f in s.faults)
+def joint_state_msg(
+    s: JointState, tick: int, age_s: np.ndarray, m: msgs.JointState | None = None
+) -> msgs.JointState:
+    """The message of one tick's state (NaN of never-answered joints sent as 0), written into
+    `m` if given (one message reused tick after tick: no allocation)."""
+    m = msgs.JointState() if m is None else m
+    q_m, qd_m = s.q_motor.tolist(), s.qd_motor.tolist()
+    m.tick = tick
+    m.q[:] = _finite(s.q_joint.tolist(), q_m)
+    m.qd[:] = m.motor_qd[:] = _finite(qd_m)
+    m.motor_q[:] = _finite(q_m)
+    m.tau[:] = _finite(s.tau_spring.tolist(), s.tau_motor.tolist())
+    m.fresh[:] = s.fresh.tolist()
+    m.age_s[:] = np.asarray(age_s, dtype=float).tolist()
+    m.fault[:] = s.faults.tolist()
     return m
 
 
@@ -164,9 +172,13 @@ class BridgeService(Service):
         self._next: tuple[JointCommand, int] | None = None  # real time: held for the next cycle
         self._inflight = -1  # tick of the command the awaited answers acknowledge (-1: none)
         self.superseded = 0
+        self.controller: tuple[tuple[str, int], int] | None = None  # (source, session), epoch
+        self._bound_tick = -1  # joint-state tick of the bound controller's last command
+        self.bindings = 0
         self.deadline = 0.0
         self.fresh_tick = np.full(len(self.robot.joint_names), -1, dtype=np.int64)
         self.meter = LoopMeter()
+        self._state_msg = msgs.JointState()
 
     def setup(self) -> None:
         r, opts = self.robot, self.ctx.options
@@ -207,12 +219,12 @@ class BridgeService(Service):
             if self.peer_watch is not None and not self.peer_watch.ready():
                 return False
             self.started = True
-            gw.start()
+            timed(CAN, gw.start)
             self._await(0)
-        gw.poll()
+        timed(CAN, gw.poll)
         if self.pending is not None and gw.waiting and not self.in_process_with("plant"):
             if gw.state.fresh.any():  # the rest of the answers are in flight
-                settle(self.buses.values(), gw.poll, lambda: not gw.waiting, SETTLE_S)
+                timed(CAN, settle, self.buses.values(), gw.poll, lambda: not gw.waiting, SETTLE_S)
         self.watcher.rearm()
         if self.pending is not None and not gw.waiting:
             worked |= self._publish(gw.finish_tick())
@@ -243,12 +255,18 @@ class BridgeService(Service):
             self._publish(self.gw.finish_tick())
 
     def _checked(self, m: msgs.JointCommand) -> JointCommand | None:
-        """The command as arrays if its lengths and tick are acceptable, else None (counted)."""
+        """The command as arrays if its lengths, tick and controller are acceptable, else None
+        (counted)."""
         n = len(self.gw.joints)
         tick = int(m.tick)
         bad = [f for f in _FIELDS if len(getattr(m, f)) != n]
         if bad:
             self._reject("length", f"tick {tick}: {bad} must have {n} values")
+            return None
+        if tick > self.state_tick:  # a command answers a joint state: none is out for it yet
+            self._reject("future_tick", f"tick {tick}, joint state at {self.state_tick}")
+            return None
+        if not self._from_controller(m):
             return None
         newest = max(self.served, self._next[1] if self._next else -1)
         if tick <= newest or (self.lockstep and tick < self.state_tick):
@@ -257,6 +275,41 @@ class BridgeService(Service):
             )
             return None
         return JointCommand(*(np.asarray(getattr(m, f), dtype=float) for f in _FIELDS))
+
+    def _from_controller(self, m: msgs.JointCommand) -> bool:
+        """Commands come from one controller session (source and session of the Header): the
+        first one binds the bridge; another is `foreign`, unless it claims a higher epoch
+        after the bound one has been silent runtime.failover_ticks (a standby taking over).
+        An older epoch never commands again."""
+        h = m.header
+        who, epoch = (h.source, h.session), int(m.epoch)
+        b = self.controller
+        if b is None:
+            self._bind(who, epoch, "first command")
+            return True
+        if who == b[0] and epoch >= b[1]:
+            self.controller = (who, epoch)
+            self._bound_tick = self.state_tick
+            return True
+        silent = self.state_tick - self._bound_tick
+        if epoch > b[1] and silent >= self.ctx.deployment.runtime.failover_ticks:
+            self._bind(who, epoch, f"takes over from {b[0][0]} (epoch {b[1]}) after {silent} "
+                       "silent ticks")  # fmt: skip
+            return True
+        self._reject(
+            "foreign",
+            f"{h.source} (session {h.session}, epoch {epoch}, tick {m.tick}): bound to "
+            f"{b[0][0]} (session {b[0][1]}, epoch {b[1]}), silent {silent} ticks",
+        )
+        return False
+
+    def _bind(self, who: tuple[str, int], epoch: int, why: str) -> None:
+        self.controller = (who, epoch)
+        self._bound_tick = self.state_tick
+        self.event("WARNING" if self.bindings else "INFO",
+                   f"commands from {who[0]} (session {who[1]}, epoch {epoch}) at joint state "
+                   f"tick {self.state_tick}: {why}", what=f"bind {who}")  # fmt: skip
+        self.bindings += 1
 
     def _on_command(self, m: msgs.JointCommand) -> bool:
         """Lockstep: send at once; the answers come after the plant's step (tick k+1)."""
@@ -279,7 +332,7 @@ class BridgeService(Service):
 
     def _send(self, cmd: JointCommand, tick: int, state_tick: int) -> bool:
         before = dict(self.gw.counters.rejected_command)
-        sent = self.gw.send(cmd, atomic=True)
+        sent = timed(CAN, self.gw.send, cmd, True)
         if not sent.any():
             reasons = {
                 k for k, v in self.gw.counters.rejected_command.items() if v != before.get(k, 0)
@@ -308,13 +361,13 @@ class BridgeService(Service):
             if self._send(cmd, k, tick):
                 return True
         if self._last is None:  # no command yet: ENTER again (the boards answer mode frames)
-            self.gw.start()
+            timed(CAN, self.gw.start)
             self._inflight = -1
             self._await(tick)
             return True
         self.meter.misses += 1
         if self.plant_tick - self._last[1] <= self.resend_ticks:
-            if self.gw.send(self._last[0], atomic=True).any():
+            if timed(CAN, self.gw.send, self._last[0], True).any():
                 self._inflight = -1
                 self._await(tick)
                 return True
@@ -339,7 +392,10 @@ class BridgeService(Service):
         self.bus.clock.observe(stamp)
         self.fresh_tick[s.fresh] = tick
         age = np.where(self.fresh_tick >= 0, (tick - self.fresh_tick) * self.dt, -1.0)
-        self.state_pub.publish(joint_state_msg(s, tick, age), stamp)
+        m = joint_state_msg(s, tick, age, self._state_msg)
+        if self.controller is not None:
+            m.controller, m.epoch = self.controller[0][0], self.controller[1]
+        self.state_pub.publish(m, stamp)
         self.meter.cycles += 1
         self.meter.state_out(tick)
         return True
@@ -357,6 +413,8 @@ class BridgeService(Service):
             c = self.gw.counters
             counts = {**c.rejected_frame, "tx_dropped": c.tx_dropped, "late": c.late}
             counts |= {"stale": c.stale, "after_window": c.after_window, "resync": c.resyncs}
+            counts["foreign"] = c.rejected_frame.get("foreign", 0) + c.foreign
+            counts["mode_lost"] = c.mode_lost
             for reason, n in sorted(counts.items()):
                 if n:
                     h.rejects.add(key="can", reason=reason, count=n)

@@ -52,6 +52,9 @@ from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.config.can import Board, CanConfig, FieldRanges, Firmware
 
 _TIME_EPS = 1e-9  # sim times are sums of timesteps: compare them with this slack
+# The bits as plain ints: IntFlag arithmetic costs ~5 us per operation, 18 frames a tick.
+_BAD_FRAME, _WATCHDOG, _ENCODER = int(Fault.BAD_FRAME), int(Fault.WATCHDOG), int(Fault.ENCODER)
+_SATURATED, _MOTOR_MODE, _ZEROED = int(Fault.SATURATED), int(Status.MOTOR_MODE), int(Status.ZEROED)
 
 
 class MotorPlant(Protocol):
@@ -125,7 +128,7 @@ class JointBoard:
         (`answer=False`: none now, the caller sends `replies()` later, see BoardRack)."""
         if len(data) != COMMAND_LEN:
             self.counters.reject("length")
-            self.faults |= Fault.BAD_FRAME
+            self.faults |= _BAD_FRAME
             return []
         mode = decode_mode(data)
         if mode is not None:
@@ -152,7 +155,7 @@ class JointBoard:
         if mode is Mode.ENTER:
             self.motor_mode = True
             self.tripped = False
-            self.faults &= ~(Fault.WATCHDOG | Fault.ENCODER)
+            self.faults &= ~(_WATCHDOG | _ENCODER)
             self.command = Command(0.0, 0.0, 0.0, 0.0, 0.0)
             self.t_last = t
         elif mode is Mode.EXIT:
@@ -170,7 +173,7 @@ class JointBoard:
         ok = math.isfinite(self.q_m_raw) and math.isfinite(self.qd_m)
         p = self.q_m_raw - self.zero_offset if ok else 0.0
         v = self.qd_m if ok else 0.0
-        faults = self.faults | (Fault.SATURATED if self.saturated else 0)
+        faults = self.faults | (_SATURATED if self.saturated else 0)
         out = [
             (
                 self.master_id,
@@ -183,13 +186,11 @@ class JointBoard:
             okj = ok and math.isfinite(self.q_j)
             q_j = self.q_j if okj else 0.0
             tau_s = self.k_s * (self.q_m_raw - self.q_j) if okj else 0.0
-            status = (Status.MOTOR_MODE if self.motor_mode else 0) | (
-                Status.ZEROED if self.zeroed else 0
-            )
+            status = (_MOTOR_MODE if self.motor_mode else 0) | (_ZEROED if self.zeroed else 0)
             out.append(
                 (self.cfg.sea_id, encode_sea(q_j, tau_s, status, faults, self.counter, self.ranges))
             )
-        self.faults &= ~Fault.BAD_FRAME  # reported once
+        self.faults &= ~_BAD_FRAME  # reported once
         return out
 
     # --- control loop ------------------------------------------------------------------------
@@ -208,14 +209,14 @@ class JointBoard:
         # from it, and a placeholder must not go out as a reading
         joint_ok = self.cfg.sea_id is None or math.isfinite(self.q_j)
         if not (math.isfinite(self.q_m_raw) and math.isfinite(self.qd_m) and joint_ok):
-            self.faults |= Fault.ENCODER
-        if self.faults & Fault.ENCODER:
+            self.faults |= _ENCODER
+        if self.faults & _ENCODER:
             self.tau = 0.0
             return 0.0
         if not self.tripped and t - self.t_last >= self.fw.watchdog_s - _TIME_EPS:
             self.tripped = True
             self.t_trip = t
-            self.faults |= Fault.WATCHDOG
+            self.faults |= _WATCHDOG
             self.counters.trips += 1
         if self.tripped:
             tau = -self.fw.watchdog_kd * self.qd_m if self.fw.watchdog_mode == "damp" else 0.0

@@ -45,6 +45,7 @@ from wblc_hil.firmware_sim.sensors import SensorFrame, SensorSuite
 from wblc_hil.services import msgs
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.service import Service, ServiceContext
+from wblc_hil.services.runtime.stages import CAN, timed
 
 log = logging.getLogger("wblc.plant")
 
@@ -159,7 +160,7 @@ class PlantService(Service):
 
     # --- loop ----------------------------------------------------------------------------
     def step(self) -> bool:
-        self.rack.poll()  # the boards are powered before `go`: mode frames are answered
+        timed(CAN, self.rack.poll)  # the boards are powered before `go`: mode frames answered
         self.watcher.rearm()
         if not self.go:
             return False
@@ -174,7 +175,7 @@ class PlantService(Service):
             self._advance()
             return True
         if c.any() and not c.all() and not self.in_process_with("bridge"):
-            settle(self.buses.values(), self.rack.poll, c.all, SETTLE_S)
+            timed(CAN, settle, self.buses.values(), self.rack.poll, c.all, SETTLE_S)
         if c.all():
             self._commanded()
             self._advance()
@@ -209,7 +210,7 @@ class PlantService(Service):
 
     def on_input(self) -> None:
         """Real time, between steps: the boards answer at once, as firmware does."""
-        self.rack.poll()
+        timed(CAN, self.rack.poll)
         self.watcher.rearm()
 
     def on_idle(self) -> None:
@@ -223,7 +224,7 @@ class PlantService(Service):
     def _advance(self) -> None:
         """Step the plant (boards at every substep) from t_k to t_{k+1}; answer; publish."""
         self.rack.step(self.robot.substeps)
-        self.rack.flush_replies()
+        timed(CAN, self.rack.flush_replies)
         self.rack.new_tick()
         if self.support_s and self.plant.time >= self.support_s - 1e-9:
             self.plant.set_support(False)

@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("wblc_hil.services.bench", "benchmarks: plant, can, wblc, stack"),
     "run": ("wblc_hil.services.launch.run", "run one service in this process"),
     "up": ("wblc_hil.services.launch.up", "start the whole stack, one process per service"),
+    "deploy": ("wblc_hil.services.launch.deploy", "deployment keys: `deploy keys DIR`"),
     "review": (
         "wblc_hil.services.analysis.review",
         "figures and numbers from a recorded run (MCAP)",

@@ -14,12 +14,16 @@ processes:
   planner:   [planner]
   wblc:      [wblc]
 endpoints:
-  launcher:  tcp/127.0.0.1:0
-  recorder:  tcp/127.0.0.1:0
-  robot:     tcp/127.0.0.1:0
-  estimator: tcp/127.0.0.1:0
-  planner:   tcp/127.0.0.1:0
-  wblc:      tcp/127.0.0.1:0
+  launcher:  tls/127.0.0.1:0
+  recorder:  tls/127.0.0.1:0
+  robot:     tls/127.0.0.1:0
+  estimator: tls/127.0.0.1:0
+  planner:   tls/127.0.0.1:0
+  wblc:      tls/127.0.0.1:0
+# Mutual TLS, one certificate per process, and the access-control list (who may put what:
+# services/runtime/security.py); `up` makes fresh keys for each run. For debugging only:
+# `security: {mode: off}` with tcp/ endpoints (every process then logs that it is unprotected).
+security: {mode: mtls, keys: auto}
 validation:
   # A periodic stream (sensors, joint state/command, estimate) older than this, relative to the
   # newest robot time the receiver has seen, is stale: 15 ticks at 1.5 kHz.

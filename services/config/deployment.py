@@ -90,10 +90,34 @@ class Runtime(Strict):
         description="lockstep: the bounded wait once the controller is presumed dead (the "
         "boards' watchdog then acts within seconds of wall time)",
     )
+    failover_ticks: int = Field(
+        default=8,
+        ge=1,
+        description="the bridge takes commands from a new controller (a higher epoch) only "
+        "once the one it is bound to has been silent this many ticks: a credential that leaks "
+        "cannot take the joints from a live controller (8 ticks: 5.3 ms at 1.5 kHz, well "
+        "inside the boards' 25 ms watchdog)",
+    )
     startup_timeout_s: float = Field(gt=0, description="launcher: every token must appear by then")
     stop_timeouts_s: tuple[float, float] = Field(
         description="launcher: SIGINT->SIGTERM and SIGTERM->SIGKILL grace periods"
     )
+
+
+class Security(Strict):
+    """Zenoh security (services.runtime.security): mutual TLS, one certificate per process,
+    and the access-control list. `off` is for debugging only, and every process says so."""
+
+    mode: str = Field(default="mtls", pattern=r"^(mtls|off)$")
+    keys: str = Field(
+        default="auto",
+        description="'auto': `up` makes fresh keys for each run, in <logdir>/keys; else a "
+        "directory made by `wblc-hil deploy keys` (one subdirectory per process)",
+    )
+
+    @property
+    def on(self) -> bool:
+        return self.mode != "off"
 
 
 class Recorder(Strict):
@@ -130,6 +154,7 @@ class Deployment(Strict):
         "apart) talk loopback udp_multicast, bus i on this port + i; 0: a free block picked "
         "per run; None: the CAN config's cross_process.base_port",
     )
+    security: Security = Security()
     validation: Validation
     runtime: Runtime
     recorder: Recorder
@@ -157,6 +182,13 @@ class Deployment(Strict):
         if unknown:
             raise ValueError(
                 f"endpoints: {unknown} name no process (processes: {sorted(self.processes)})"
+            )
+        want = "tls" if self.security.on else "tcp"
+        wrong = sorted(n for n, loc in self.endpoints.items() if not loc.startswith(want + "/"))
+        if wrong:
+            raise ValueError(
+                f"security.mode {self.security.mode}: the endpoints of {wrong} must be "
+                f"'{want}/...' locators"
             )
         return self
 
@@ -200,6 +232,11 @@ class Deployment(Strict):
     def with_endpoints(self, endpoints: dict[str, str]) -> Deployment:
         """A copy with other endpoints (tests: unique ports per test)."""
         return self.model_copy(update={"endpoints": dict(endpoints)})
+
+    def insecure(self) -> Deployment:
+        """A copy with security off and tcp/ endpoints (tests of other things, debugging)."""
+        endpoints = {n: "tcp/" + loc.partition("/")[2] for n, loc in self.endpoints.items()}
+        return self.model_copy(update={"security": Security(mode="off"), "endpoints": endpoints})
 
     def with_processes(
         self, processes: dict[str, list[str]], endpoints: dict[str, str]
@@ -262,9 +299,10 @@ def resolve_ports(dep: Deployment, n_can_buses: int = 0) -> Deployment:
     try:
         for name, loc in dep.endpoints.items():
             port = port_of(loc)
-            if port is None or not loc.startswith("tcp/"):
+            proto, _, addr = loc.partition("/")
+            if port is None or proto not in ("tcp", "tls"):
                 continue
-            host = loc[len("tcp/") :].rpartition(":")[0] or "127.0.0.1"
+            host = addr.rpartition(":")[0] or "127.0.0.1"
             if port == 0:
                 s, port = _free_port(socket.SOCK_STREAM, host)
                 held.append(s)

@@ -13,6 +13,7 @@ import argparse
 import importlib
 import logging
 import sys
+from pathlib import Path
 
 from wblc_hil.services.runtime.service import Service, ServiceContext, StopFlag, run_process
 from wblc_hil.services.util.cli import positive_seconds
@@ -73,6 +74,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         f"{sorted(SERVICES)} or module:Class",
     )
     p.add_argument("--instance", default=None, help="instance name (default: the service's name)")
+    p.add_argument(
+        "--identity",
+        default=None,
+        help="this process's key directory (ca.pem, cert.pem, key.pem), when the deployment "
+        "has security on (`wblc-hil deploy keys DIR` makes DIR/<process>/)",
+    )
     add_common(p)
 
 
@@ -126,7 +133,10 @@ def run(args: argparse.Namespace) -> int:
     robot_name = resolve_robot_path(args.robot).stem
     keys = Keys(robot_name, deployment.prefix)
     stop = StopFlag().install()
-    session = open_session(deployment, process)
+    identity = Path(args.identity) if args.identity else None
+    if deployment.security.on and identity is None and deployment.security.keys != "auto":
+        identity = Path(deployment.security.keys) / process
+    session = open_session(deployment, process, identity)
     svcs: list[Service] = []
     try:
         instances = [args.instance or cls.name for cls in classes]

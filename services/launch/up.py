@@ -88,9 +88,13 @@ def _set_pdeathsig() -> None:  # runs in the child before exec (Linux): die with
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
-def child_command(name: str, args: argparse.Namespace, deployment_file: Path) -> list[str]:
+def child_command(
+    name: str, args: argparse.Namespace, deployment_file: Path, identity: Path | None = None
+) -> list[str]:
     cmd = [sys.executable, "-m", "wblc_hil.services.cli", "run", name, "--robot", args.robot]
     cmd += ["--mode", args.mode, "--log", args.log, "--deployment", str(deployment_file)]
+    if identity is not None:
+        cmd += ["--identity", str(identity)]
     if args.scenario:
         cmd += ["--scenario", str(args.scenario)]
     if args.duration is not None:
@@ -100,13 +104,19 @@ def child_command(name: str, args: argparse.Namespace, deployment_file: Path) ->
     return cmd
 
 
-def spawn(name: str, args: argparse.Namespace, logdir: Path, deployment_file: Path) -> Child:
+def spawn(
+    name: str,
+    args: argparse.Namespace,
+    logdir: Path,
+    deployment_file: Path,
+    identity: Path | None = None,
+) -> Child:
     logdir.mkdir(parents=True, exist_ok=True)
     log_path = logdir / f"{name}.log"
     out = open(log_path, "wb")
     try:
         proc = subprocess.Popen(
-            child_command(name, args, deployment_file),
+            child_command(name, args, deployment_file, identity),
             stdout=out,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -261,6 +271,25 @@ def _run_single(names, args, deployment, robot_name, stop) -> dict:
     return {"health": health, "deaths": [], "exit_codes": {}, "wall_s": wall, "run_s": wall}
 
 
+def run_keys(deployment, processes: dict, logdir: Path) -> Path | None:
+    """The key directory of this run: fresh keys in <logdir>/keys ('auto': the CA key is never
+    written), or the deployment's own, each process's identity checked. None: security off."""
+    from wblc_hil.services.runtime.security import identities_of, identity_files, make_keys
+
+    sec = deployment.security
+    if not sec.on:
+        what = "no authentication, no access control: any local process can command the joints"
+        print(f"[up] SECURITY OFF (deployment '{deployment.name}'): {what}", file=sys.stderr)
+        return None
+    names = identities_of(processes)
+    if sec.keys == "auto":
+        return make_keys(logdir / "keys", names, keep_ca_key=False)
+    keys = Path(sec.keys)
+    for n in names:
+        identity_files(keys / n)
+    return keys
+
+
 def run_deployment(deployment, robot, args) -> tuple:
     """The deployment of this run: free ports for its port-0 endpoints (and CAN UDP block),
     pinned ones checked. PortInUse (one line) if a pinned port is taken."""
@@ -293,8 +322,16 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
     logdir.mkdir(parents=True, exist_ok=True)
     dep_file = logdir / "deployment.yaml"
     dep_file.write_text(yaml.safe_dump(deployment.model_dump(mode="json"), sort_keys=False))
+    keys_dir = run_keys(deployment, processes, logdir)
+    ident = (lambda p: keys_dir / p) if keys_dir is not None else (lambda p: None)
     watch = Watch()
-    bus = ZenohBus(deployment, Keys(robot_name, deployment.prefix), "launcher", process="launcher")
+    bus = ZenohBus(
+        deployment,
+        Keys(robot_name, deployment.prefix),
+        "launcher",
+        process="launcher",
+        identity=ident("launcher"),
+    )
     children: list[Child] = []
     deaths: list[dict] = []
     t0 = time.monotonic()
@@ -321,7 +358,7 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
         go = bus.publisher(K.ROBOT_INFO)
         say("endpoints: " + ", ".join(f"{p} {loc}" for p, loc in deployment.endpoints.items()))
         for proc in processes:
-            children.append(spawn(proc, args, logdir, dep_file))
+            children.append(spawn(proc, args, logdir, dep_file, ident(proc)))
             say(f"started {proc} (pid {children[-1].proc.pid}): {', '.join(processes[proc])}")
         expected = {n for svcs in processes.values() for n in svcs}
 

@@ -33,6 +33,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from wblc_hil.services import msgs
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.service import Service, ServiceContext
+from wblc_hil.services.runtime.stages import RECORD, STAGES, clock
 from wblc_hil.services.runtime.transport import BoundedQueue
 from wblc_hil.services.runtime.validation import type_of_encoding
 
@@ -280,9 +281,11 @@ class RecorderService(Service):
 
     def step(self) -> bool:
         n = 0
+        t0 = clock()
         for key, encoding, payload in self._inbox.drain():
             self._record(key, encoding, payload)
             n += 1
+        STAGES.now[RECORD] += clock() - t0
         if n and self._sink:
             self._sink.flush()
         return n > 0

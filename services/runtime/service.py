@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import signal
 import threading
@@ -38,6 +39,7 @@ from wblc_hil.services import msgs
 from wblc_hil.services.config.deployment import Deployment
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.keys import Keys, Topic
+from wblc_hil.services.runtime.stages import STAGES, charge
 from wblc_hil.services.runtime.transport import (
     _DEFAULT,
     Bus,
@@ -67,6 +69,8 @@ class WakeFlag:
         self._loop = loop
 
     def set(self) -> None:
+        if self._flag:  # already flagged: the loop checks the flags after it clears its event
+            return
         self._flag = True
         loop = self._loop
         if loop is not None:
@@ -147,6 +151,17 @@ class Service:
         self._info: Subscription[msgs.RobotInfo] = self.bus.subscribe(
             K.ROBOT_INFO, latest=True, wake=self._wake.set
         )
+        self._event_times: dict[str, tuple[float, int]] = {}
+        self._reported: dict[tuple[str, str], int] = {}
+        self._log_pub = None
+        with contextlib.suppress(Exception):  # a test bus without a log topic: logging only
+            self._log_pub = self._raw_log_publisher()
+
+    def _raw_log_publisher(self):
+        """Log messages carry no Header (a Foxglove schema): published as bytes on log/<name>."""
+        topic = K.log(self.ctx.name)
+        put = self.bus.put_raw
+        return lambda m: put(topic, m.SerializeToString())
 
     def in_process_with(self, service: str) -> bool:
         """`service` runs in this OS process (single-process mode, or the deployment put it
@@ -180,6 +195,39 @@ class Service:
     def count_overflow(self, key: str, q) -> None:
         """Report `q`'s dropped messages in Health (reason "overflow", under `key`)."""
         self._queues.append((key, q))
+
+    # -- events (Foxglove Log on log/<name>) --------------------------------------------------
+    def event(self, level: str, text: str, what: str | None = None) -> None:
+        """Publish one event on `log/<name>` (recorded in the MCAP as a Foxglove Log) and log it.
+        `what` names its kind for the rate limit: one per kind per EVENT_PERIOD_S of wall time;
+        the ones held back are counted into the next."""
+        what = what or text
+        now = time.monotonic()
+        last, held = self._event_times.get(what, (-math.inf, 0))
+        if now - last < EVENT_PERIOD_S:
+            self._event_times[what] = (last, held + 1)
+            return
+        self._event_times[what] = (now, 0)
+        if held:
+            text += f" (and {held} more since the last)"
+        getattr(log, level.lower(), log.info)("%s: %s", self.ctx.name, text)
+        if self._log_pub is None:
+            return
+        stamp = self.bus.clock.now_ns() or 0
+        m = msgs.Log(level=LOG_LEVELS[level], message=text, name=self.ctx.name)
+        m.timestamp.seconds, m.timestamp.nanos = divmod(stamp, 1_000_000_000)
+        with contextlib.suppress(Exception):
+            self._log_pub(m)
+
+    def report_rejects(self) -> None:
+        """Refusals since the last report, one event per (key, reason), with the latest detail."""
+        for key, reason, n in self.bus.rejects.items():
+            before = self._reported.get((key, reason), 0)
+            if n > before:
+                self._reported[(key, reason)] = n
+                detail = self.bus.rejects.detail(key, reason)
+                self.event("WARNING", f"refused {n - before} on {key} ({reason}): {detail}",
+                           what=f"reject {key} {reason}")  # fmt: skip
 
     # -- lifecycle overridables ---------------------------------------------------------------
     def setup(self) -> None:
@@ -239,6 +287,9 @@ class Service:
         )
         for key, reason, n in self.bus.rejects.items():
             h.rejects.add(key=key, reason=reason, count=n)
+        for name, us in STAGES.of(self.ctx.name).items():
+            h.stages.add(name=name, us=us)
+        h.steps = STAGES.calls.get(self.ctx.name, 0)
         for key, q in self._queues:
             if q.dropped:
                 h.rejects.add(key=key, reason="overflow", count=q.dropped)
@@ -282,16 +333,19 @@ class _Stepper:
     def __init__(self, svc: Service, robot_stamp: Callable[[], int]):
         self.svc = svc
         self.pub = svc.bus.publisher(K.health(svc.ctx.name))
+        self.name = svc.ctx.name
         self.robot_stamp = robot_stamp
         self.consecutive = 0
 
     def publish_health(self) -> None:
         with contextlib.suppress(Exception):
             self.pub.publish(self.svc.health(), self.robot_stamp())
+        with contextlib.suppress(Exception):
+            self.svc.report_rejects()
 
     def guarded(self, fn: Callable[[], None]) -> None:
         try:
-            fn()
+            charge(self.name, fn)
             self.consecutive = 0
         except Exception:
             self.consecutive += 1
@@ -440,6 +494,8 @@ def _loop(svcs, steppers, stop: StopFlag, loop: threading.Event, health_period_s
             loop.wait(delay)
 
 
+EVENT_PERIOD_S = 1.0  # at most one event of a kind per second (a flood of refusals, ...)
+LOG_LEVELS = {"DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "FATAL": 5}
 SPIN_S = 1.5e-4  # real time: a sleep overshoots by tens of us; spin the rest to the deadline
 
 

@@ -23,12 +23,14 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any, Generic, Protocol, TypeVar
 
 from google.protobuf.message import Message
 
 from wblc_hil.services.config.deployment import Deployment
 from wblc_hil.services.runtime.keys import Keys, Topic
+from wblc_hil.services.runtime.stages import DECODE, ENCODE, SEND, STAGES, clock
 from wblc_hil.services.runtime.validation import (
     Rejects,
     RobotClock,
@@ -102,7 +104,9 @@ class Subscription(Generic[M]):
                 key, encoding, payload = raw.popleft()
             except IndexError:  # emptied meanwhile
                 return
+            t0 = clock()
             m = accept(key, encoding, payload)
+            STAGES.now[DECODE] += clock() - t0
             if m is not None:
                 self._last = m
                 yield m
@@ -184,7 +188,13 @@ class TypedPublisher(Generic[M]):
         self.seq += 1
         h = msg.header
         h.stamp_ns, h.seq, h.source, h.session = int(stamp_ns), self.seq, self.source, self.session
-        self._put(msg.SerializeToString())
+        t0 = clock()
+        data = msg.SerializeToString()
+        t1 = clock()
+        self._put(data)
+        row = STAGES.now
+        row[ENCODE] += t1 - t0
+        row[SEND] += clock() - t1
 
 
 class Bus(Protocol):
@@ -245,9 +255,13 @@ class _BusBase:
         self.close()
 
 
-def zenoh_config(deployment: Deployment, process: str):
-    """zenoh.Config for one process: peer, explicit locators, scouting as configured."""
+def zenoh_config(deployment: Deployment, process: str, identity: Path | None = None):
+    """zenoh.Config for one process: peer, explicit locators, scouting as configured; with
+    security on, mTLS with the process's own certificate (`identity`: its directory) and the
+    deployment's access-control list (services.runtime.security)."""
     import zenoh
+
+    from wblc_hil.services.runtime.security import SecurityError, acl_config, tls_config
 
     z = deployment.zenoh
     c = zenoh.Config()
@@ -261,7 +275,27 @@ def zenoh_config(deployment: Deployment, process: str):
     # A burst of express messages (the robot's messages of one tick) takes one batch each: room
     # for more than zenoh's default 2 before a starved TX thread makes them drop (after 1 ms).
     c.insert_json5("transport/link/tx/queue/size/real_time", str(TX_QUEUE_BATCHES))
+    if deployment.security.on:
+        if identity is None:
+            raise SecurityError(
+                f"process '{process}': deployment '{deployment.name}' has security on (mTLS) "
+                "and needs this process's identity (--identity DIR, made by `wblc-hil deploy "
+                "keys` or by `wblc-hil up`)"
+            )
+        c.insert_json5("transport/link/tls", json.dumps(tls_config(Path(identity))))
+        acl = acl_config(deployment.prefix, deployment.processes)
+        c.insert_json5("access_control", json.dumps(acl))
+    else:
+        _warn_insecure(deployment, process)
     return c
+
+
+def _warn_insecure(deployment: Deployment, process: str) -> None:
+    log.warning(
+        "SECURITY OFF (deployment '%s', process '%s'): no authentication, no access control; "
+        "any process that reaches these endpoints can command the joints",
+        deployment.name, process,
+    )  # fmt: skip
 
 
 TX_QUEUE_BATCHES = 16  # zenoh's maximum
@@ -269,11 +303,11 @@ _OPEN_SESSIONS: set[Any] = set()
 _OPEN_LOCK = threading.Lock()
 
 
-def open_session(deployment: Deployment, process: str):
+def open_session(deployment: Deployment, process: str, identity: Path | None = None):
     """Open the Zenoh session of one process; it is also closed at interpreter exit."""
     import zenoh
 
-    s = zenoh.open(zenoh_config(deployment, process))
+    s = zenoh.open(zenoh_config(deployment, process, identity))
     with _OPEN_LOCK:
         _OPEN_SESSIONS.add(s)
     return s
@@ -309,12 +343,13 @@ class ZenohBus(_BusBase):
         session=None,
         lossless=False,
         process: str | None = None,
+        identity: Path | None = None,
     ):
         super().__init__(keys, service, deployment)
         self.lossless = lossless  # the runner sets it from the mode (lockstep: True)
         self._own_session = session is None
         if session is None:
-            session = open_session(deployment, process or service)
+            session = open_session(deployment, process or service, identity)
         self.session = session
         self._entities: list[Any] = []
 

@@ -103,37 +103,61 @@ _CHECKERS: dict[str, Callable[[Message], bool]] = {}
 
 
 def _checker(desc) -> Callable[[Message], bool]:
-    """A per-type finiteness test, built once from the descriptor (unset submessages read as
-    their all-zero defaults, which are finite)."""
+    """A per-type finiteness test, built once from the descriptor as one generated function:
+    the scalar floats of the message and of its singular submessages are summed in one
+    expression, each repeated float field with sum(), repeated submessages in a loop (unset
+    submessages read as their all-zero defaults, which are finite). One function call per
+    message instead of one per field: a GroundTruth has 40 floats in 12 submessages."""
     chk = _CHECKERS.get(desc.full_name)
-    if chk is not None:
-        return chk
-    _CHECKERS[desc.full_name] = lambda m: _CHECKERS[desc.full_name](m)  # recursive types
+    if chk is None:
+        lines = ["def check(m):"]
+        _emit(desc, "m", lines, 1, [0])
+        lines.append("    return True")
+        env: dict = {"isfinite": math.isfinite}
+        exec("\n".join(lines), env)  # the source is built from a protobuf descriptor only
+        chk = _CHECKERS[desc.full_name] = env["check"]
+    return chk
+
+
+def _scalar_terms(desc, expr: str, depth: int) -> list[str]:
+    """Expressions of every scalar float reachable through singular submessages."""
+    if depth > 8:
+        raise ValueError(f"{desc.full_name}: nesting too deep for the finiteness check")
     floats, subs = _float_fields(desc)
-    one = tuple(f.name for f in floats if not _is_repeated(f))
-    rep = tuple(f.name for f in floats if _is_repeated(f))
-    one_m = tuple((f.name, _checker(f.message_type)) for f in subs if not _is_repeated(f))
-    rep_m = tuple((f.name, _checker(f.message_type)) for f in subs if _is_repeated(f))
-    isfinite = math.isfinite
+    out = [f"{expr}.{f.name}" for f in floats if not _is_repeated(f)]
+    for f in subs:
+        if not _is_repeated(f):
+            out += _scalar_terms(f.message_type, f"{expr}.{f.name}", depth + 1)
+    return out
 
-    def check(m: Message) -> bool:
-        for name in one:
-            if not isfinite(getattr(m, name)):
-                return False
-        for name in rep:
-            if not isfinite(sum(getattr(m, name))):
-                return False
-        for name, sub in one_m:
-            if not sub(getattr(m, name)):
-                return False
-        for name, sub in rep_m:
-            for item in getattr(m, name):
-                if not sub(item):
-                    return False
-        return True
 
-    _CHECKERS[desc.full_name] = check
-    return check
+def _emit(desc, expr: str, lines: list[str], indent: int, counter: list[int]) -> None:
+    pad = "    " * indent
+    terms = _scalar_terms(desc, expr, 0)
+    if terms:
+        lines.append(f"{pad}if not isfinite({' + '.join(terms)}):")
+        lines.append(f"{pad}    return False")
+    todo = [(desc, expr)]
+    while todo:  # repeated fields, here and in singular submessages
+        d, e = todo.pop()
+        floats, subs = _float_fields(d)
+        for f in floats:
+            if _is_repeated(f):
+                lines.append(f"{pad}if not isfinite(sum({e}.{f.name})):")
+                lines.append(f"{pad}    return False")
+        for f in subs:
+            if _is_repeated(f) and _has_floats(f.message_type):
+                counter[0] += 1
+                var = f"x{counter[0]}"
+                lines.append(f"{pad}for {var} in {e}.{f.name}:")
+                _emit(f.message_type, var, lines, indent + 1, counter)
+            elif not _is_repeated(f):
+                todo.append((f.message_type, f"{e}.{f.name}"))
+
+
+def _has_floats(desc, depth: int = 0) -> bool:
+    floats, subs = _float_fields(desc)
+    return bool(floats) or (depth < 8 and any(_has_floats(f.message_type, depth + 1) for f in subs))
 
 
 class Rejects:
@@ -142,12 +166,19 @@ class Rejects:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._counts: collections.Counter[tuple[str, str]] = collections.Counter()
+        self._details: dict[tuple[str, str], str] = {}
         self.last: str = ""
 
     def add(self, key: str, reason: str, detail: str = "") -> None:
         with self._lock:
             self._counts[(key, reason)] += 1
+            self._details[(key, reason)] = detail
             self.last = f"{key}: {reason}{': ' + detail if detail else ''}"
+
+    def detail(self, key: str, reason: str) -> str:
+        """The latest detail given for (key, reason)."""
+        with self._lock:
+            return self._details.get((key, reason), "")
 
     @property
     def total(self) -> int:
@@ -220,7 +251,8 @@ class Validator:
         self.restarts = 0  # sources seen again under a new session
         self._tag = self.topic.type_name
         self._msg = self.topic.msg
-        self._stamped = "header" in self._msg.DESCRIPTOR.fields_by_name
+        self._desc = self._msg.DESCRIPTOR
+        self._stamped = "header" in self._desc.fields_by_name
         self._periodic_clock = self.clock if self.topic.periodic else None
 
     def accept(self, key: str, encoding: str, payload: bytes) -> Message | None:

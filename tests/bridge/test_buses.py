@@ -42,7 +42,7 @@ def _socketcan_section(tmp_path) -> str:
 def test_can_option_reaches_the_bridge(tmp_path):
     """`wblc-hil run bridge --can FILE` opens FILE's buses: here absent socketcan devices, so
     setup fails (exit 3) and the log names the bus; nothing runs on the emulated buses."""
-    dep_path = free_port_deployment(tmp_path)
+    dep_path = free_port_deployment(tmp_path, security=False)
     cmd = [sys.executable, "-m", "wblc_hil.services.cli", "run", "bridge", "--robot", "mercury"]
     cmd += ["--deployment", str(dep_path), "--can", _socketcan_section(tmp_path)]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)

@@ -157,7 +157,7 @@ def test_bad_frames_are_rejected_and_counted(rig):
     ]
     for m in bad:
         br.handle(bus0, m)
-    assert br.counters.rejected_frame == {"length": 2, "unknown_id": 2, "reserved": 1, "flags": 2}
+    assert br.counters.rejected_frame == {"length": 2, "foreign": 2, "reserved": 1, "flags": 2}
     assert np.array_equal(br.state.q_motor, s0.q_motor) and br.counters.late == 0
 
 

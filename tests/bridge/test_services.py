@@ -47,9 +47,13 @@ def run_single(duration: float, lockstep_wait_s: float | None = None, **commande
 
 def run_multi(tmp_path, mercury, duration, lockstep_wait_s=0.5, commander=None, mode="lockstep"):
     """Plant, bridge and commander as three processes; this test is the launcher."""
-    dep = load_deployment().with_processes(
-        {n: [n] for n in SPECS},
-        {n: f"tcp/127.0.0.1:{p}" for n, p in zip(NAMES, free_ports(len(NAMES)), strict=True)},
+    dep = (
+        load_deployment()
+        .insecure()
+        .with_processes(
+            {n: [n] for n in SPECS},
+            {n: f"tcp/127.0.0.1:{p}" for n, p in zip(NAMES, free_ports(len(NAMES)), strict=True)},
+        )
     )
     rt = dep.runtime.model_copy(update={"lockstep_wait_s": lockstep_wait_s})
     dep = dep.model_copy(update={"runtime": rt})

@@ -52,6 +52,6 @@ def test_bridge_health_reports_the_can_side():
             peer.send(can.Message(arbitration_id=0x1, data=b"\x01", is_extended_id=True))
             svc.gw.poll()
         got = {r.reason: r.count for r in svc.health().rejects if r.key == "can"}
-        assert got == {"flags": 1, "unknown_id": 1}, got
+        assert got == {"flags": 1, "foreign": 1}, got
     finally:
         svc.teardown()

@@ -13,7 +13,6 @@ import pytest
 import yaml
 
 from wblc_hil.services import msgs
-from wblc_hil.services.config import CONFIG_DIR
 from wblc_hil.services.config.deployment import load_deployment, loopback_endpoints
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.keys import Keys
@@ -40,16 +39,19 @@ def free_ports(n: int) -> list[int]:
     return ports
 
 
-def free_port_deployment(tmp: Path) -> Path:
-    """one-host.yaml on free ports, as a file: a stack started from it never collides with
-    another stack."""
-    data = yaml.safe_load((CONFIG_DIR / "deployments" / "one-host.yaml").read_text())
-    ports = free_ports(len(data["endpoints"]))
-    data["endpoints"] = {
-        name: f"tcp/127.0.0.1:{port}" for name, port in zip(data["endpoints"], ports, strict=True)
+def free_port_deployment(tmp: Path, security: bool = True) -> Path:
+    """one-host.yaml on explicit free ports, as a file (security off if asked: a process run
+    alone then needs no identity)."""
+    dep = load_deployment()
+    if not security:
+        dep = dep.insecure()
+    ports = free_ports(len(dep.endpoints))
+    endpoints = {
+        name: f"{loc.partition('/')[0]}/127.0.0.1:{port}"
+        for (name, loc), port in zip(dep.endpoints.items(), ports, strict=True)
     }
     path = tmp / "deployment.yaml"
-    path.write_text(yaml.safe_dump(data))
+    path.write_text(yaml.safe_dump(dep.with_endpoints(endpoints).model_dump(mode="json")))
     return path
 
 
@@ -66,7 +68,7 @@ def wait_for(pred, timeout: float = 5.0) -> bool:
 @pytest.fixture(params=["zenoh", "local"])
 def pair(request):
     """(sender bus, receiver bus) on real Zenoh peers or on the in-process hub."""
-    base = load_deployment()
+    base = load_deployment().insecure()  # security itself: tests/services/runtime/test_security.py
     if request.param == "zenoh":
         p = free_ports(2)
         dep = base.with_endpoints({"a": f"tcp/127.0.0.1:{p[0]}", "b": f"tcp/127.0.0.1:{p[1]}"})
@@ -89,7 +91,7 @@ def _connected(a, b) -> None:
 
 
 def test_zenoh_config_keys():
-    dep = load_deployment().with_endpoints(loopback_endpoints(["x", "y", "z"], 20000))
+    dep = load_deployment().insecure().with_endpoints(loopback_endpoints(["x", "y", "z"], 20000))
     cfg = zenoh_config(dep, "y")
     s = str(cfg)
     assert '"mode":"peer"' in s.replace(" ", "")
