@@ -29,6 +29,7 @@ import numpy as np
 
 from wblc_hil.bridge.buses import close_buses, drain_buses, open_buses, wait_readable
 from wblc_hil.bridge.busload import check_bus_load
+from wblc_hil.bridge.framelog import FrameLog
 from wblc_hil.bridge.protocol import (
     Command,
     FrameError,
@@ -96,7 +97,10 @@ class BridgeCounters:
 
 
 class Bridge:
-    """Owns the CAN buses of a deployment on the control side."""
+    """Owns the CAN buses of a deployment on the control side.
+
+    `log_path`: every frame sent and received goes to this CAN log, with its direction and
+    bus, in the format of its suffix (.log candump, .asc, .blf; bridge.framelog)."""
 
     def __init__(
         self,
@@ -113,13 +117,21 @@ class Bridge:
         self.boards = [can_cfg.board_of(j) for j in self.joints]
         self.ranges = [can_cfg.profiles[b.profile] for b in self.boards]
         self.k_s = np.array([robot.actuator_of(j).spring_stiffness for j in self.joints])
+        # the log first: a bad path fails before any bus is opened
+        self._logger = (
+            FrameLog(log_path, [b.name for b in can_cfg.buses]) if log_path is not None else None
+        )
         self._owns_buses = buses is None
-        self.buses = open_buses(can_cfg) if buses is None else buses
+        try:
+            self.buses = open_buses(can_cfg) if buses is None else buses
+        except Exception:
+            if self._logger is not None:
+                self._logger.close()
+            raise
         self._reply_of = {(b.bus, b.can_id): i for i, b in enumerate(self.boards)}
         self._sea_of = {(b.bus, b.sea_id): i for i, b in enumerate(self.boards) if b.sea_id}
         self._cmd_ids = {(b.bus, b.can_id) for b in self.boards}
         self.counters = BridgeCounters()
-        self._logger = can.Logger(str(log_path)) if log_path is not None else None
         self._n_sent = np.zeros(n, dtype=np.int64)  # frames sent per board (counter check)
         self._awaiting = np.zeros(n, dtype=bool)
         self._pending: list = [None] * n  # reply waiting for its SEA frame
@@ -154,7 +166,7 @@ class Bridge:
 
     def close(self) -> None:
         if self._logger is not None:
-            self._logger.stop()
+            self._logger.close()
             self._logger = None
         if self._owns_buses:
             close_buses(self.buses)
@@ -246,8 +258,8 @@ class Bridge:
         """One received frame: accept it into the state or reject and count it."""
         c = self.counters
         c.received += 1
-        if self._logger is not None:
-            self._logger(msg)
+        if self._logger is not None:  # every frame off the bus, before any check
+            self._logger.write(bus, msg, rx=True)
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
             c._bump(c.rejected_frame, "flags")
             return
@@ -315,8 +327,7 @@ class Bridge:
             return False
         if self._logger is not None:
             msg.timestamp = time.time()
-            msg.is_rx = False
-            self._logger(msg)
+            self._logger.write(b.bus, msg, rx=False)
         self._n_sent[i] += 1
         self._awaiting[i] = True
         self._pending[i] = None

@@ -21,7 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "wblc_hil.services.analysis.uncertainty_cli",
         "TVR uncertainty analysis (paper 5.2)",
     ),
-    "bench": ("wblc_hil.services.bench", "benchmarks: plant, can, wblc, stack"),
+    "bench": ("wblc_hil.services.bench", "benchmarks: plant, can, wblc, estimator, stack"),
     "run": ("wblc_hil.services.launch.run", "run one service in this process"),
     "up": ("wblc_hil.services.launch.up", "start the whole stack, one process per service"),
     "review": (
@@ -31,6 +31,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": (
         "wblc_hil.services.analysis.sweep",
         "seeded sweeps: ball impacts, pushes at random gait phases",
+    ),
+    "can": (
+        "wblc_hil.services.analysis.canlog",
+        "summarise a CAN log: bus load, board round trips, faults, unknown ids",
     ),
     "experiment": (
         "wblc_hil.services.analysis.experiments",
