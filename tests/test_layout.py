@@ -11,10 +11,10 @@
 from __future__ import annotations
 
 import ast
-import tomllib
 from pathlib import Path
 
 import pytest
+import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 ROOTS = {"services": "wblc_hil.services", "bridge": "wblc_hil.bridge"}

@@ -20,6 +20,10 @@ estimated base point and the estimator's contacts stand in for it). Writes into 
 - `timing.png`: wblc compute per tick, its distribution, loop latency and sensor period;
 - `review.json`: every number (printed too; `--json` prints only it, on stdout).
 
+`--video OUT.mp4` also renders the ground truth into the robot's MuJoCo model, the camera
+following the base, robot time and walking phase written on each frame (`--fps`, `--size`;
+`--scenario` draws the run's terrain; services.analysis.video, needs the `[video]` extra).
+
 A truncated MCAP (crashed recorder, or a cut copy) is reviewed as far as it goes, with a
 warning on stderr and `"truncated": true`. Progress goes to stderr for large logs.
 """
@@ -51,6 +55,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.add_argument(
         "--tail", type=float, default=TAIL_S, help="steady-state window per reference segment, s"
+    )
+    p.add_argument("--video", default=None, metavar="OUT.mp4", help="also render an MP4")
+    p.add_argument("--fps", type=float, default=30.0, help="video frames per s of robot time")
+    p.add_argument("--size", default="640x480", help="video WIDTHxHEIGHT (even)")
+    p.add_argument(
+        "--scenario", default=None, help="the run's scenario: its terrain is drawn in the video"
     )
 
 
@@ -116,6 +126,19 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         print(f"wblc-hil review: --out {out} is a file, not a directory", file=sys.stderr)
         return 2
+    track = None
+    if args.video is not None:  # every video input checked before the review's work
+        from wblc_hil.services.analysis import video
+
+        try:
+            video.check_output(args.video)
+            size = video.parse_size(args.size)
+            if not 0 < args.fps <= video.MAX_FPS:
+                raise video.VideoError(f"--fps must be in (0, {video.MAX_FPS:g}], got {args.fps}")
+            track = video.load_track(log, _progress_printer(log.stat().st_size, args.quiet))
+        except (video.VideoError, ValueError) as e:  # NotMcapError is a ValueError
+            print(f"wblc-hil review: {e}", file=sys.stderr)
+            return 2
     try:
         stats, st = review(log, out, args.robot, quiet=args.quiet, tail_s=args.tail)
     except NotMcapError as e:
@@ -128,6 +151,22 @@ def run(args: argparse.Namespace) -> int:
     if st.truncated:
         print(f"wblc-hil review: WARNING: {st.describe()}; reviewed as far as it goes",
               file=sys.stderr)  # fmt: skip
+    if track is not None:
+        from wblc_hil.services.config import load_robot
+
+        cfg = load_robot(stats["robot"], video.scenario_overrides(args.scenario))
+        try:
+            res = video.render_video(
+                log, args.video, cfg, args.fps, size, track,
+                None if args.quiet else video.progress_printer(),
+            )  # fmt: skip
+        except video.VideoError as e:
+            print(f"wblc-hil review: {e}", file=sys.stderr)
+            return 2
+        stats["video"] = {
+            "path": res.path, "frames": res.frames, "fps": res.fps, "size": [res.width, res.height],
+            "t_start": res.t_start, "t_end": res.t_end, "render_fps": res.render_fps,
+        }  # fmt: skip
     text = json.dumps(_jsonable(stats), indent=2)
     (out / "review.json").write_text(text)
     print(text, flush=True)
