@@ -1,6 +1,9 @@
-# `can:` section for DRACO (configs/robots/draco.yaml), read by bridge.config.can_config_for().
-# Same MIT + SEA-extension protocol as Mercury (configs/protocol/mercury_can.yaml); the DBC
-# for these ids: python -m wblc_hil.bridge.dbc configs/protocol/draco_can.yaml draco.dbc
+# DRACO's CAN deployment: its buses, one joint board per actuated joint (CAN ids, MIT field
+# ranges per actuator profile) and the boards' firmware settings (schema: services/config/can.py;
+# read by bridge.config.can_config_for for the bridge and the emulated boards alike). Same MIT +
+# SEA-extension protocol as Mercury (configs/protocol/mercury_can.yaml, which says how to point
+# it at a real bus). The DBC for these ids:
+# python -m wblc_hil.bridge.dbc configs/protocol/draco_can.yaml draco.dbc
 can:
   master_id: 0
   load_limit: 0.8

@@ -1,6 +1,12 @@
-# Proposed `can:` section of configs/robots/mercury.yaml (the lead moves it there; until then
-# bridge.config.can_config_for() reads this file). configs/protocol/mit_sea.dbc is generated
-# from it: python -m wblc_hil.bridge.dbc configs/protocol/mercury_can.yaml configs/protocol/mit_sea.dbc
+# Mercury's CAN deployment: its buses, one joint board per actuated joint (CAN ids, MIT field
+# ranges per actuator profile) and the boards' firmware settings (schema: services/config/can.py;
+# read by bridge.config.can_config_for for the bridge and the emulated boards alike).
+# The shipped buses are python-can `virtual` (boards and bridge in one process; they become
+# loopback udp_multicast across processes). For a real bus, copy this file, set `interface` and
+# `channel` per bus (socketcan can0, slcan /dev/ttyACM0, pcan ...) and pass it with
+# `wblc-hil run bridge --robot mercury --can FILE` (`up` forwards --can).
+# configs/protocol/mit_sea.dbc describes these frames for standard CAN tools and is generated
+# from this file: python -m wblc_hil.bridge.dbc configs/protocol/mercury_can.yaml configs/protocol/mit_sea.dbc
 can:
   master_id: 0                 # id of every MIT reply (byte 0 names the board)
   load_limit: 0.8              # refuse a deployment loading any bus above 80 %

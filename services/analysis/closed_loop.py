@@ -397,17 +397,35 @@ def run(
     return res
 
 
+def progress_line(
+    t: float,
+    phase: str,
+    steps: int,
+    z: float,
+    drift: float,
+    landing_errors_m: list[float],
+    controller_us: list[float],
+) -> str:
+    """One progress line. Before the first scored landing it says so, never 'nan'."""
+    if landing_errors_m:
+        land = f"land_p50={np.median(landing_errors_m) * 1e3:.1f}mm (n={len(landing_errors_m)})"
+    else:
+        land = "land_p50=- (no landing yet)"
+    ctrl = f"{np.median(controller_us[-1500:]):.0f}us" if controller_us else "-"
+    return (
+        f"t={t:5.1f}s phase={phase:<22} steps={steps:3d} z={z:.3f} drift={drift:.3f}m "
+        f"{land} ctrl={ctrl}"
+    )
+
+
 def _progress(loop: ClosedLoop) -> None:
     g = loop.plant.ground_truth()
     errs = [td.error_m for td in loop.touchdowns if td.error_m is not None]
-    p50 = np.median(errs) * 1e3 if errs else float("nan")
-    print(
-        f"t={g.t:5.1f}s phase={loop._plan.phase.value:<22} steps={len(loop.touchdowns):3d} "
-        f"z={g.base_pos[2]:.3f} drift={loop.drift():.3f}m land_p50={p50:.1f}mm "
-        f"ctrl={np.median(loop.controller_us[-1500:]):.0f}us",
-        file=sys.stderr,
-        flush=True,
-    )
+    line = progress_line(
+        g.t, loop._plan.phase.value, len(loop.touchdowns), g.base_pos[2], loop.drift(), errs,
+        loop.controller_us,
+    )  # fmt: skip
+    print(line, file=sys.stderr, flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:

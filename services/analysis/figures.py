@@ -419,7 +419,20 @@ def _uncertainty_figure(plt, cfg, out: Path, est, lands: list[Landing], unc: dic
 
 def _timing_figure(plt, out: Path, d: RunData, stats: dict) -> str:
     """wblc compute per tick (KinWBC, DynWBC, QP), its histogram, the measured loop latency
-    and the robot-time period between sensor samples (gaps show lost ticks)."""
+    and the robot-time period between sensor samples (gaps show lost ticks). A panel without
+    data says so inside its frame, with no axes to collide with."""
+    import textwrap
+
+    def empty(ax, what: str, note: str = "") -> None:
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.text(0.5, 0.6, f"no {what} data", ha="center", va="center", fontsize=11,
+                transform=ax.transAxes)  # fmt: skip
+        if note:
+            wrapped = "\n".join(textwrap.fill(line, 60) for line in note.splitlines())
+            ax.text(0.5, 0.35, wrapped, ha="center", va="center", fontsize=8, color="0.3",
+                    transform=ax.transAxes)  # fmt: skip
+
     fig, axs = plt.subplots(2, 2, figsize=(13, 7))
     tt, us = d.timing.times(), d.timing.col("us")
     timing: dict[str, Any] = {}
@@ -441,7 +454,7 @@ def _timing_figure(plt, out: Path, d: RunData, stats: dict) -> str:
                 f"\nplant (boards' view): p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, "
                 f"max {lat['max']:.0f} us over {lp['commands']} commands"
             )
-        axs[1, 0].text(0.5, 0.5, note, ha="center", va="center", transform=axs[1, 0].transAxes)
+        empty(axs[1, 0], "latency", note)
     stats["wblc_total_us"] = timing.get("wblc_total_us", pct([]))
     tj = d.joint.times()
     if len(tj) > 1:
@@ -453,11 +466,22 @@ def _timing_figure(plt, out: Path, d: RunData, stats: dict) -> str:
         timing["sensor_gaps"] = int(np.sum(dt > 1.5 * nominal))
     timing["plant_loop"] = d.plant_loop
     stats["timing"] = timing
-    axs[0, 0].set(xlabel="t [s]", ylabel="us", title="wblc compute per tick")
+    if not us.size:
+        empty(axs[0, 0], "wblc timing")
+        empty(axs[0, 1], "wblc timing")
+    if len(tj) < 2:
+        empty(axs[1, 1], "joint state")
+    labels = (
+        (axs[0, 0], "t [s]", "us", "wblc compute per tick"),
+        (axs[0, 1], "total us", "ticks", "wblc compute distribution"),
+        (axs[1, 0], "t [s]", "us", "loop latency (sensor -> command)"),
+        (axs[1, 1], "t [s]", "ms", "robot-time period between sensor samples"),
+    )
+    for ax, xlabel, ylabel, title in labels:
+        ax.set_title(title)
+        if ax.lines or ax.patches:  # an empty panel gets no axis labels
+            ax.set(xlabel=xlabel, ylabel=ylabel)
     _legend(axs[0, 0], fontsize=7)
-    axs[0, 1].set(xlabel="total us", ylabel="ticks", title="wblc compute distribution")
-    axs[1, 0].set(xlabel="t [s]", ylabel="us", title="loop latency (sensor -> command)")
-    axs[1, 1].set(xlabel="t [s]", ylabel="ms", title="robot-time period between sensor samples")
     fig.tight_layout()
     fig.savefig(out / "timing.png", dpi=100)
     plt.close(fig)
