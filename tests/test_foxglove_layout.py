@@ -63,8 +63,7 @@ def test_channels_are_the_recorders(layout):
     three_d = next(c for pid, c in layout["configById"].items() if pid.startswith("3D!"))
     assert set(three_d["topics"]) == {keys.mcap_topic(K.VIZ_TF), keys.mcap_topic(K.VIZ_SCENE)}
     topics = {PATH_RE.match(p)["topic"] for p in _paths(layout)}
-    assert topics == {keys.mcap_topic(t) for t in (K.JOINT_COMMAND, K.JOINT_STATE, K.PLAN,
-                                                   K.WBLC_TIMING)}  # fmt: skip
+    assert topics == {keys.mcap_topic(t) for t in (K.JOINT_COMMAND, K.JOINT_STATE, K.PLAN)}
 
 
 def _resolve(msg, fields: str):

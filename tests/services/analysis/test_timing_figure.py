@@ -35,7 +35,7 @@ def _run_data(latency: bool, timing: bool = True, joints: bool = True) -> RunDat
             d.timing.add(t, us=(300.0 + k % 7, 80.0, 150.0, 30.0, 900.0 if latency else 0.0))
         if joints:
             d.joint.add(t, q=[0.0] * 6, motor_q=[0.0] * 6, tau=[0.0] * 6)
-    d.plant_loop = {"ticks": 200, "misses": 0, "commands": 200, "overruns": 0,
+    d.loop = {"ticks": 200, "misses": 0, "commands": 200, "overruns": 0,
                     "latency_us": {"p50": 4270.0, "p99": 7646.0, "max": 18428.0},
                     "jitter_p99_us": 0.0}  # fmt: skip
     return d
