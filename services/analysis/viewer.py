@@ -3,15 +3,17 @@ exists.
 
     reason = viewer_unavailable()          # None, or one line: why no window can open here
     view = open_live_viewer(robot_cfg)     # LiveViewer; ViewerUnavailable(reason) otherwise
-    bus.subscribe(K.GROUND_TRUTH, view)    # a transport Sink: put() keeps only the newest
-    bus.subscribe(K.PLAN, view)            # optional: the walking phase in the corner
-    ...
+    truth = bus.subscribe(K.GROUND_TRUTH, latest=True)
+    plans = bus.subscribe(K.PLAN, depth=64)  # optional: the walking phase in the corner
+    while ...:                             # the loop that owns the subscriptions
+        view.pull(truth, plans)            # = put() of what arrived: newest truth, every plan
     view.close()
 
-`put()` never blocks and does no MuJoCo work (it runs on the transport's receive thread);
-a thread of the viewer's own poses the model (services.analysis.video.Poser: base pose and
-joint q; passive ankles drawn with the sole level) at `rate_hz` of wall time, and the camera
-tracks the base. Closing the window ends the mirroring, never the stack.
+`put()` / `pull()` never block and do no MuJoCo work: they keep the newest GroundTruth and
+the latest Plan's phase. A thread of the viewer's own poses the model
+(services.analysis.video.Poser: base pose and joint q; passive ankles drawn with the sole
+level) at up to `rate_hz` of wall time, and the camera tracks the base. Closing the window
+ends the mirroring, never the stack.
 
 `python -m wblc_hil.services.analysis.viewer RUN.mcap [--speed 1]` replays a recorded run's
 ground truth into the same window.
@@ -98,7 +100,7 @@ class LiveViewer:
         self._thread = threading.Thread(target=self._run, name="live-viewer", daemon=True)
         self._thread.start()
 
-    # --- transport sink ----------------------------------------------------------------------
+    # --- input -----------------------------------------------------------------------
     def put(self, msg: Any) -> None:
         """A GroundTruth (kept if it is the newest) or a Plan (its phase shown)."""
         name = msg.DESCRIPTOR.full_name
@@ -108,6 +110,16 @@ class LiveViewer:
                     self._truth, self._fresh = msg, True
             elif name == "wblc_hil.Plan" and msg.header.stamp_ns >= self._plan_ns:
                 self._phase, self._plan_ns = phase_text(msg), msg.header.stamp_ns
+
+    def pull(self, truth: Any, plans: Any = None) -> None:
+        """put() what arrived on transport subscriptions (`take()` / `drain()`): every Plan,
+        then the newest GroundTruth. Call it from the thread that owns the subscriptions."""
+        if plans is not None:
+            for m in plans.drain():
+                self.put(m)
+        m = truth.take()
+        if m is not None:
+            self.put(m)
 
     # --- window ------------------------------------------------------------------------------
     @property

@@ -65,6 +65,21 @@ class FakeHandle:
         self.open = False
 
 
+class Sub:
+    """A transport subscription's consumer side: take() the newest, drain() every one."""
+
+    def __init__(self, msgs_: list):
+        self.msgs = list(msgs_)
+
+    def take(self):
+        m, self.msgs = (self.msgs[-1] if self.msgs else None), []
+        return m
+
+    def drain(self):
+        m, self.msgs = self.msgs, []
+        yield from m
+
+
 def test_no_display_is_a_one_line_reason(monkeypatch):
     reason = viewer_unavailable({})
     assert reason is not None and "no display" in reason and "--video" in reason
@@ -95,8 +110,7 @@ def test_ground_truth_is_mirrored_newest_first():
     try:
         h = handles[0]
         plan = msgs.Plan(phase=msgs.Phase.PHASE_SWING, swing_side=msgs.Side.SIDE_LEFT)
-        view.put(plan)
-        view.put(_truth(cfg, 1.0, 0.3))
+        view.pull(Sub([_truth(cfg, 1.0, 0.3)]), Sub([plan]))  # as from the transport
         view.put(_truth(cfg, 0.5, 9.9))  # older: ignored
         end = time.monotonic() + 5.0
         while not h.synced and time.monotonic() < end:
@@ -118,3 +132,38 @@ def test_ground_truth_is_mirrored_newest_first():
         assert not view._thread.is_alive() and not view.running
     finally:
         view.close()
+
+
+def test_pull_from_the_in_process_transport():
+    """The launcher's side of the hook with the real transport: a GroundTruth and a Plan
+    published on a LocalBus reach the viewer through pull() of its subscriptions."""
+    from wblc_hil.services.config.deployment import load_deployment
+    from wblc_hil.services.runtime import keys as K
+    from wblc_hil.services.runtime.transport import LocalBus, LocalHub
+
+    cfg = load_robot("mercury")
+    dep = load_deployment(None)
+    hub = LocalHub()
+    keys = K.Keys("mercury", dep.prefix)
+    plant, launcher = LocalBus(hub, dep, keys, "plant"), LocalBus(hub, dep, keys, "launcher")
+    truth = launcher.subscribe(K.GROUND_TRUTH, latest=True)
+    plans = launcher.subscribe(K.PLAN, depth=8)
+    handles: list[FakeHandle] = []
+    view = LiveViewer(
+        cfg, launch=lambda m, d, **kw: handles.append(FakeHandle(m, d)) or handles[-1]
+    )
+    try:
+        plant.publisher(K.PLAN).publish(msgs.Plan(phase=msgs.Phase.PHASE_DOUBLE_STANCE), 10**9)
+        pub = plant.publisher(K.GROUND_TRUTH)
+        for k in range(1, 4):
+            pub.publish(_truth(cfg, 1.0, 0.1 * k), 10**9 + k * 666_667)
+        view.pull(truth, plans)
+        end = time.monotonic() + 5.0
+        while not handles[0].synced and time.monotonic() < end:
+            time.sleep(0.01)
+        assert handles[0].synced and handles[0].synced[-1][0] == pytest.approx(0.3)
+        assert handles[0].texts[3] == "phase: double stance"
+    finally:
+        view.close()
+        plant.close()
+        launcher.close()
