@@ -25,6 +25,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("wblc_hil.services.launch.run", "run one service in this process"),
     "up": ("wblc_hil.services.launch.up", "start the whole stack, one process per service"),
     "deploy": ("wblc_hil.services.launch.deploy", "deployment keys: `deploy keys DIR`"),
+    "attack": (
+        "wblc_hil.services.analysis.attacks",
+        "run the security review's attacks on a stack",
+    ),
     "review": (
         "wblc_hil.services.analysis.review",
         "figures and numbers from a recorded run (MCAP)",

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import random
 import socket
 from pathlib import Path
 
@@ -262,19 +263,43 @@ class PortInUse(RuntimeError):
     """A pinned port of the deployment is taken (another run, another program)."""
 
 
+def ephemeral_range() -> tuple[int, int]:
+    """The ports the kernel hands out to outgoing connections (Linux; IANA's elsewhere)."""
+    try:
+        lo, hi = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(lo), int(hi)
+    except (OSError, ValueError):
+        return 49152, 65535
+
+
+def _candidates(n: int = 1) -> list[int]:
+    """Ports outside the ephemeral range, in random order. A port the kernel may give to any
+    outgoing connection (this run's own peers connecting to each other) could be taken in the
+    moment between picking it and the process binding it; one outside that range can only be
+    taken by another listener."""
+    lo, hi = ephemeral_range()
+    ports = [p for p in range(20000, 65000 - n) if not (lo <= p <= hi + n)]
+    _RNG.shuffle(ports)
+    return ports
+
+
+_RNG = random.Random()  # not a secret: it only spreads runs over the range
+
+
 def _free_port(kind: int, host: str = "127.0.0.1") -> tuple[socket.socket, int]:
-    s = socket.socket(socket.AF_INET, kind)
-    s.bind((host, 0))
-    return s, s.getsockname()[1]
+    for port in _candidates():
+        s = socket.socket(socket.AF_INET, kind)
+        try:
+            s.bind((host, port))
+            return s, port
+        except OSError:
+            s.close()
+    raise PortInUse("no free port outside the ephemeral range")
 
 
 def _free_udp_block(n: int) -> int:
     """A base port with n free consecutive UDP ports (bound and released together)."""
-    for _ in range(100):
-        probe, base = _free_port(socket.SOCK_DGRAM)
-        probe.close()
-        if base + n >= 65000:
-            continue
+    for base in _candidates(n)[:200]:
         socks = []
         try:
             for i in range(n):

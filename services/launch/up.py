@@ -64,6 +64,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wall-timeout", type=float, default=None, help="stop after this wall time")
     p.add_argument("--stop-on-death", action="store_true", help="stop the stack if one dies")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--viewer",
+        action="store_true",
+        help="mirror the ground truth into MuJoCo's viewer (where a display exists; the reason "
+        "is printed where none does, and the run goes on)",
+    )
 
 
 @dataclass
@@ -271,6 +277,21 @@ def _run_single(names, args, deployment, robot_name, stop) -> dict:
     return {"health": health, "deaths": [], "exit_codes": {}, "wall_s": wall, "run_s": wall}
 
 
+def _viewer(args, cfg, bus):
+    """(LiveViewer, truth, plans) for --viewer, or None (the reason printed)."""
+    from wblc_hil.services.analysis.viewer import ViewerUnavailable, open_live_viewer
+
+    if cfg is None:
+        print("[up] --viewer: no robot config to draw", file=sys.stderr)
+        return None
+    try:
+        view = open_live_viewer(cfg)
+    except ViewerUnavailable as e:
+        print(f"[up] --viewer: {e}", file=sys.stderr)
+        return None
+    return view, bus.subscribe(K.GROUND_TRUTH, latest=True), bus.subscribe(K.PLAN, depth=64)
+
+
 def run_keys(deployment, processes: dict, logdir: Path) -> Path | None:
     """The key directory of this run: fresh keys in <logdir>/keys ('auto': the CA key is never
     written), or the deployment's own, each process's identity checked. None: security off."""
@@ -352,10 +373,12 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
             progress.end()
             print(f"[up {time.monotonic() - t0:7.1f}s] {msg}", file=sys.stderr, flush=True)
 
+    view = None
     try:
         bus.watch_liveliness(watch.on_live)
         health_sub = bus.subscribe(K.HEALTH_ANY, depth=1024)
         go = bus.publisher(K.ROBOT_INFO)
+        view = _viewer(args, cfg, bus) if args.viewer else None
         say("endpoints: " + ", ".join(f"{p} {loc}" for p, loc in deployment.endpoints.items()))
         for proc in processes:
             children.append(spawn(proc, args, logdir, dep_file, ident(proc)))
@@ -430,7 +453,9 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
                         sum(h.errors for h in hs),
                         lost,
                     )
-                time.sleep(0.05)
+                if view is not None:
+                    view[0].pull(*view[1:])
+                time.sleep(0.02 if view is not None else 0.05)
         if t_go is not None:
             run_s = time.monotonic() - t_go
         if stop.is_set():
@@ -452,6 +477,8 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
                 deaths.append(report_death(c))
         with contextlib.suppress(Exception):
             take_health()
+        if view is not None:
+            view[0].close()
         bus.close()
     say("stopped")
     with watch.lock:

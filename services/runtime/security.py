@@ -18,7 +18,9 @@ The access-control list (the same in every process, derived from the deployment 
   sensors and the truth, ...);
 - `health/<service>`, `log/<service>` and the liveliness token `alive/<service>` only from the
   process that runs that service;
-- everyone authenticated may declare subscribers; everything else is denied.
+- everyone authenticated may declare subscribers, and gets every topic but those of
+  `CONSUMERS` (the joint commands go only to the bridge's and the recorder's processes);
+  everything else is denied.
 Zenoh authenticates sessions, one per OS process: a process that runs the plant and the
 bridge holds both their rights.
 """
@@ -46,6 +48,9 @@ PUBLISHERS: dict[K.Topic, tuple[str, ...]] = {
     K.ROBOT_INFO: ("launcher",),
     K.USER_COMMAND: ("launcher", "user"),
 }
+# topics delivered only to the processes that run these services: whoever else holds a
+# credential never sees the command stream, so cannot learn the controller's session id
+CONSUMERS: dict[K.Topic, tuple[str, ...]] = {K.JOINT_COMMAND: ("bridge", "recorder")}
 TOOLS = ("launcher", "user")  # identities that are not processes of the deployment
 CA_NAME = "wblc-hil deployment CA"
 CA_FILE, CERT_FILE, KEY_FILE = "ca.pem", "cert.pem", "key.pem"
@@ -190,6 +195,8 @@ def tls_config(identity_dir: Path) -> dict:
 
 def acl_config(prefix: str, processes: dict[str, list[str]]) -> dict:
     """The access-control list of a deployment (module docstring); the same in every process."""
+    open_keys = [f"{prefix}/*/{t.path}" for t in K.TOPICS if t not in CONSUMERS]
+    open_keys += [f"{prefix}/*/health/*", f"{prefix}/*/log/*"]
     runs: dict[str, list[str]] = {}  # service -> the identities that run it
     for proc, services in processes.items():
         for svc in services:
@@ -208,7 +215,14 @@ def acl_config(prefix: str, processes: dict[str, list[str]]) -> dict:
             "id": "send",
             "permission": "allow",
             "flows": ["egress"],
-            "messages": ["put", "liveliness_token", "reply"],
+            "messages": ["put"],
+            "key_exprs": open_keys,
+        },
+        {
+            "id": "send liveliness",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ["liveliness_token", "reply"],
             "key_exprs": ["**"],
         },
         {
@@ -220,9 +234,26 @@ def acl_config(prefix: str, processes: dict[str, list[str]]) -> dict:
         },
     ]
     policies: list[dict] = [
-        {"rules": ["subscribe", "send", "liveliness replies"], "subjects": ["everyone"]}
+        {
+            "rules": ["subscribe", "send", "send liveliness", "liveliness replies"],
+            "subjects": ["everyone"],
+        }
     ]
     subjects: list[dict] = [{"id": "everyone"}]
+    for topic, services in CONSUMERS.items():
+        idents = sorted({i for svc in services for i in runs.get(svc, [])})
+        rid = f"deliver {topic.path}"
+        rules.append(
+            {
+                "id": rid,
+                "permission": "allow",
+                "flows": ["egress"],
+                "messages": ["put"],
+                "key_exprs": [f"{prefix}/*/{topic.path}"],
+            }
+        )
+        subjects.append({"id": rid, "cert_common_names": idents})
+        policies.append({"rules": [rid], "subjects": [rid]})
     grants: dict[str, list[str]] = {}  # identity -> key expressions it may put
     for topic, services in PUBLISHERS.items():
         for svc in services:

@@ -20,8 +20,8 @@ import collections
 import contextlib
 import json
 import logging
+import secrets
 import threading
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, Generic, Protocol, TypeVar
@@ -167,9 +167,10 @@ class BoundedQueue(Generic[M]):
 
 
 def new_session() -> int:
-    """A publisher's incarnation id, the wall-clock ns of its creation: a restarted process
-    (same source name, seq from 1 again) is told apart from a replay of the old one."""
-    return time.time_ns()
+    """A publisher's incarnation id: a restarted process (same source name, seq from 1 again)
+    is told apart from a replay of the old one. Random (63 bits), so whoever holds a credential
+    but never saw the stream cannot guess the controller's."""
+    return secrets.randbits(63) or 1
 
 
 class TypedPublisher(Generic[M]):

@@ -234,6 +234,9 @@ class RobotClock:
         return self._now
 
 
+MAX_SESSIONS = 4  # sessions remembered per (key, source)
+
+
 @dataclass
 class Validator:
     """Receive-side checks of one subscription. Called by the one thread that consumes the
@@ -246,14 +249,44 @@ class Validator:
     check_sequence: bool = True
 
     def __post_init__(self) -> None:
-        # (key, source) -> (seq, stamp, session) of the last accepted message
-        self._last: dict[tuple[str, str], tuple[int, int, int]] = {}
+        # (key, source) -> session -> (seq, stamp) of its last accepted message
+        self._last: dict[tuple[str, str], dict[int, tuple[int, int]]] = {}
         self.restarts = 0  # sources seen again under a new session
         self._tag = self.topic.type_name
         self._msg = self.topic.msg
         self._desc = self._msg.DESCRIPTOR
         self._stamped = "header" in self._desc.fields_by_name
         self._periodic_clock = self.clock if self.topic.periodic else None
+
+    def _in_sequence(self, key: str, source: str, session: int, seq: int, stamp: int) -> bool:
+        """Per (key, source), each session's seq must grow and its stamps never go back. A new
+        session of a source (a restarted process counts seq from 1 again) is taken once robot
+        time moved past everything that source sent: new, not a replay. The older sessions
+        stay checked on their own, so a second session under the same name (a leaked
+        credential) cannot make the first one's messages look out of order."""
+        sessions = self._last.get((key, source))
+        if sessions is None:
+            sessions = self._last[(key, source)] = {}
+        last = sessions.get(session)
+        if last is None:
+            newest = max((st for _, st in sessions.values()), default=None)
+            if newest is not None:
+                if stamp <= newest:
+                    self.rejects.add(
+                        key, "sequence", f"new session {session} of {source} at stamp {stamp} "
+                        f"<= {newest}: a replay"
+                    )  # fmt: skip
+                    return False
+                self.restarts += 1
+                log.warning("%s from %s: a new session (%d) at stamp %d; seq restarts",
+                            key, source, session, stamp)  # fmt: skip
+                if len(sessions) >= MAX_SESSIONS:  # keep the most recently heard ones
+                    del sessions[min(sessions, key=lambda k: sessions[k][1])]
+        elif seq <= last[0] or stamp < last[1]:
+            self.rejects.add(key, "sequence", f"seq {seq} stamp {stamp} after {last[0]} {last[1]}")
+            return False
+        sessions[session] = (seq, stamp)
+        return True
 
     def accept(self, key: str, encoding: str, payload: bytes) -> Message | None:
         """The decoded message if it passes every check, else None (and the reject is counted)."""
@@ -292,24 +325,8 @@ class Validator:
             if now is not None and now - stamp > self.max_age_ns:
                 self.rejects.add(key, "stale", f"stamp {stamp} ns, clock {now} ns")
                 return None
-        if self.check_sequence:
-            src = (key, h.source)
-            last = self._last.get(src)
-            if last is not None:
-                if h.session != last[2] and stamp > last[1]:
-                    # the source was restarted (a new session counts seq from 1 again) and
-                    # robot time moved on: its messages are new, not replays
-                    self.restarts += 1
-                    log.warning(
-                        "%s from %s: a new session (%d -> %d) at stamp %d; seq restarts",
-                        key, h.source, last[2], h.session, stamp,
-                    )  # fmt: skip
-                elif h.seq <= last[0] or stamp < last[1]:
-                    self.rejects.add(
-                        key, "sequence", f"seq {h.seq} stamp {stamp} after {last[0]} {last[1]}"
-                    )
-                    return None
-            self._last[src] = (h.seq, stamp, h.session)
+        if self.check_sequence and not self._in_sequence(key, h.source, h.session, h.seq, stamp):
+            return None
         if clock is not None:
             clock.observe(stamp)
         return msg

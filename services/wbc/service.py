@@ -25,6 +25,7 @@ from collections import Counter
 import numpy as np
 import pinocchio as pin
 
+from wblc_hil.bridge.gateway import MODE_LOST
 from wblc_hil.bridge.protocol import Fault
 from wblc_hil.services import msgs
 from wblc_hil.services.planner.messages import PlanDecodeError, plan_from_msg
@@ -49,12 +50,14 @@ def floating_base_state(
     return q, v
 
 
-_UNUSABLE = int(Fault.ENCODER | Fault.WATCHDOG)  # the reported joint values are not valid
+# the joint's values are not valid (ENCODER, WATCHDOG), or it is limp while we think it is
+# driven (the bridge's MODE_LOST: a board left motor mode unasked)
+_UNUSABLE = int(Fault.ENCODER | Fault.WATCHDOG) | MODE_LOST
 
 
 def unmeasured_joints(js: msgs.JointState) -> np.ndarray:
-    """Joints whose reported position is not a measurement: never answered (age_s < 0) or
-    an ENCODER / WATCHDOG fault bit set."""
+    """Joints whose reported position is not a measurement, or that are not driven: never
+    answered (age_s < 0), an ENCODER / WATCHDOG fault bit, or MODE_LOST."""
     age = np.asarray(js.age_s, dtype=float)
     fault = np.asarray(js.fault, dtype=np.int64) if len(js.fault) else np.zeros(len(age), int)
     return (age < 0) | ((fault & _UNUSABLE) != 0)
