@@ -19,7 +19,13 @@ import numpy as np
 
 from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.config.robot import Terrain
-from wblc_hil.services.robot.description import FLOOR, ROOT_JOINT, Names, build_mjcf
+from wblc_hil.services.robot.description import (
+    FLOOR,
+    ROOT_JOINT,
+    Names,
+    build_mjcf,
+    robot_bodies,
+)
 from wblc_hil.services.util.geometry import cross3
 
 _CMD_FIELDS = ("q_des", "qd_des", "kp", "kd", "tau_ff")
@@ -56,13 +62,26 @@ class GroundTruth:
 
 @dataclass
 class ForceWindow:
-    """A force (world frame, N) at a point of a body (body frame) over [start, start+duration)."""
+    """A force (world frame, N) at a point of a body (body frame) over [start, start+duration).
+
+    `delivered`: the linear impulse (world, N s) the plant measured it delivered so far, summed
+    over the plant steps it acted in (`delivered_impulse`); NaN if the plant's integrator does
+    not allow the measurement."""
 
     body: str
     force: np.ndarray
     start: float
     duration: float
     point: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    delivered: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def active(self, t: float) -> bool:
+        """Does the force act in the plant step that starts at time t?"""
+        return self.start <= t < self.start + self.duration
+
+    def closed(self, t: float) -> bool:
+        """With the plant at time t, has the window acted in every step it will ever act in?"""
+        return t >= self.start + self.duration
 
 
 def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -86,6 +105,60 @@ def ball_impulse(mass: float, speed: float, direction, restitution: float) -> np
     d = np.asarray(direction, dtype=float)
     d = d / np.linalg.norm(d)
     return mass * speed * (1.0 + restitution) * d
+
+
+# Integrators whose step leaves in mjData the mass matrix and forces it evaluated at the step's
+# start, with a velocity update M (v+ - v) = h f on the floating base's translation rows (the
+# implicit terms of implicitfast act on joint dofs only): `delivered_impulse` is exact for them.
+MEASURABLE_INTEGRATORS = (mujoco.mjtIntegrator.mjINT_EULER, mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
+
+
+def delivered_impulse(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    qvel_before: np.ndarray,
+    elapsed_s: float,
+    root_dof: int,
+) -> np.ndarray:
+    """Linear impulse (world frame, N s) delivered to the robot by applied forces between
+    `qvel_before` and `data.qvel`, measured from the plant's state. Pure (no I/O, data unchanged).
+
+    The robot's total linear momentum is P = (M v)[r:r+3], the mass-matrix rows of the floating
+    base's world-frame translation (dofs `root_dof`..+3): translating the base moves every point
+    of the robot alike, so its generalized momentum is the total linear momentum (no joint's
+    armature enters those rows). The measure is the change of P across the application minus the
+    impulse of every other generalized force on those rows over `elapsed_s`: contacts
+    (qfrc_constraint), gravity with the velocity-product terms (qfrc_bias), and passive, actuator
+    and generalized applied forces (zero on a free base; kept so the balance is complete). What
+    remains is what Cartesian forces on the bodies (xfrc_applied: a force window, the bring-up
+    support) or a velocity jump (an impulse) gave the robot:
+
+    - an impulse is a velocity jump in no time: `elapsed_s` 0, data.qM at the configuration of
+      the jump (after mj_forward), so the measure is M[r:r+3] (v - v_before);
+    - a plant step: `elapsed_s` the timestep, `qvel_before` the velocity before mj_step. mj_step
+      leaves in `data` the mass matrix and forces it evaluated at the step's start, and with the
+      Euler or implicitfast integrator (MEASURABLE_INTEGRATORS) its update satisfies
+      M (v+ - v) = h f exactly on those rows, so the measure is exact to rounding; ValueError
+      for another integrator.
+    """
+    if elapsed_s > 0 and model.opt.integrator not in MEASURABLE_INTEGRATORS:
+        name = mujoco.mjtIntegrator(model.opt.integrator).name
+        raise ValueError(f"delivered_impulse over a step needs Euler or implicitfast, not {name}")
+    dv = np.asarray(data.qvel, dtype=float) - np.asarray(qvel_before, dtype=float)
+    mdv = np.zeros(model.nv)
+    mujoco.mj_mulM(model, data, mdv, dv)
+    r = slice(root_dof, root_dof + 3)
+    dp = mdv[r]
+    if elapsed_s > 0:
+        other = (
+            data.qfrc_constraint[r]
+            - data.qfrc_bias[r]
+            + data.qfrc_passive[r]
+            + data.qfrc_actuator[r]
+            + data.qfrc_applied[r]
+        )
+        dp = dp - elapsed_s * other
+    return dp.copy()
 
 
 class Plant:
@@ -130,6 +203,15 @@ class Plant:
             mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, Names.foot(s)) for s in cfg.sides
         ]
         self.torque_limits = np.array([m.actuator_forcerange[a] for a in self._act])
+        # the bodies a disturbance may act on: the robot's (services.robot.description), by id
+        self.bodies = {
+            n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in robot_bodies(cfg)
+        }
+        if min(self.bodies.values()) < 0:
+            lost = [n for n, i in self.bodies.items() if i < 0]
+            raise RuntimeError(f"robot_bodies lists {lost}, which the plant MJCF does not have")
+        self._measurable = m.opt.integrator in MEASURABLE_INTEGRATORS
+        self._support_force = np.zeros(3)  # the support's force on the base at the last step
         self._forces: list[ForceWindow] = []
         self.support_enabled = False
         self._support_target = np.zeros(7)
@@ -241,15 +323,21 @@ class Plant:
         return self.data.actuator_force[self._act].copy()
 
     # --- disturbances and support ----------------------------------------------------------
+    def body_id(self, body: str) -> int:
+        """MuJoCo id of one of the robot's bodies (KeyError naming them for any other)."""
+        b = self.bodies.get(body)
+        if b is None:
+            raise KeyError(f"plant has no body '{body}' (bodies: {', '.join(self.bodies)})")
+        return b
+
     def apply_impulse(
         self, body: str, impulse: np.ndarray, point: np.ndarray | None = None
-    ) -> None:
+    ) -> np.ndarray:
         """Instantaneous impulse (world frame, N s) at `point` (body frame) of `body`:
-        dv = M^-1 J^T p, with J the point's translational Jacobian."""
+        dv = M^-1 J^T p, with J the point's translational Jacobian. Returns the linear impulse
+        the robot received, measured from its momentum (`delivered_impulse`)."""
         m, d = self.model, self.data
-        b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body)
-        if b < 0:
-            raise KeyError(f"plant has no body '{body}'")
+        b = self.body_id(body)
         mujoco.mj_forward(m, d)
         p_world = d.xpos[b] + d.xmat[b].reshape(3, 3) @ (np.zeros(3) if point is None else point)
         jacp = np.zeros((3, m.nv))
@@ -258,11 +346,14 @@ class Plant:
         mujoco.mj_solveM(
             m, d, dv.reshape(1, -1), (jacp.T @ np.asarray(impulse, float)).reshape(1, -1)
         )
+        before = d.qvel.copy()
         d.qvel[:] += dv
+        return delivered_impulse(m, d, before, 0.0, self._root_v)
 
     def add_force(self, window: ForceWindow) -> None:
-        if mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, window.body) < 0:
-            raise KeyError(f"plant has no body '{window.body}'")
+        """Apply a force window from its start on (KeyError for a body the robot lacks)."""
+        self.body_id(window.body)
+        window.delivered = np.zeros(3) if self._measurable else np.full(3, np.nan)
         self._forces.append(window)
 
     def set_support(self, enabled: bool) -> None:
@@ -272,12 +363,13 @@ class Plant:
     def _apply_external(self) -> None:
         """Force windows and base support, as `xfrc_applied` (which acts at the body CoM, so
         a force at another point brings its moment about the CoM)."""
-        m, d = self.model, self.data
+        d = self.data
         xfrc = d.xfrc_applied
         xfrc[:] = 0.0
+        self._support_force = np.zeros(3)
         for w in self._forces:
-            if w.start <= d.time < w.start + w.duration:
-                b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, w.body)
+            if w.active(d.time):
+                b = self.bodies[w.body]
                 r = d.xmat[b].reshape(3, 3) @ w.point + d.xpos[b] - d.xipos[b]
                 xfrc[b, :3] += w.force
                 xfrc[b, 3:] += cross3(r, w.force)
@@ -293,16 +385,29 @@ class Plant:
             torque = R @ (s.kp_angular * err - s.kd_angular * v[3:6])
             xfrc[b, :3] += f
             xfrc[b, 3:] += torque + cross3(d.xpos[b] - d.xipos[b], f)
+            self._support_force = f
 
     def step(self, n: int = 1) -> None:
-        """Advance `n` plant timesteps (external forces re-evaluated at each one)."""
+        """Advance `n` plant timesteps (external forces re-evaluated at each one). A force
+        window acting in a step adds the impulse it delivered over it to `window.delivered`."""
+        m, d = self.model, self.data
         if not self._forces and not self.support_enabled:
-            self.data.xfrc_applied[:] = 0.0
-            mujoco.mj_step(self.model, self.data, n)
+            d.xfrc_applied[:] = 0.0
+            mujoco.mj_step(m, d, n)
             return
         for _ in range(n):
+            active = [w for w in self._forces if w.active(d.time)]
             self._apply_external()
-            mujoco.mj_step(self.model, self.data)
+            if not (active and self._measurable):
+                mujoco.mj_step(m, d)
+                continue
+            before = d.qvel.copy()
+            mujoco.mj_step(m, d)
+            got = delivered_impulse(m, d, before, self.dt, self._root_v)
+            got -= self.dt * self._support_force  # the bring-up support's share
+            total = sum((w.force for w in active), np.zeros(3))
+            for w in active:  # windows acting together: each its measured share of the step
+                w.delivered = w.delivered + got - self.dt * (total - w.force)
 
     # --- truth ---------------------------------------------------------------------------
     def ground_truth(self) -> GroundTruth:

@@ -300,7 +300,21 @@ class PlantService(Service):
             self.finish()
 
     def _disturb(self, stamp_ns: int) -> None:
-        """Scenario disturbances due at this tick: applied, then announced."""
+        """Scenario disturbances due at this tick: applied, then announced with the linear
+        impulse the plant measured it delivered (firmware_sim.plant.delivered_impulse). An
+        impulse is over at once (`closed`); a force window is announced when it opens and
+        again, same id, `closed` with its total, at the first tick after it has closed."""
+        windows = self.__dict__.setdefault("_open_windows", [])  # (window, its announcement)
+        still = []
+        for w, m in windows:
+            if w.closed(self.plant.time):
+                if np.isfinite(w.delivered).all():  # else not measurable: left unset
+                    msgs.set_vec3(m.delivered_impulse, w.delivered)
+                m.closed = True
+                self.dist_pub.publish(m, stamp_ns)
+            else:
+                still.append((w, m))
+        windows[:] = still
         while self._pending and msgs.to_ns(self._pending[0].t) <= stamp_ns:
             d = self._pending.pop(0)
             self._n_dist += 1
@@ -310,10 +324,12 @@ class PlantService(Service):
             if d.kind == "impulse":
                 u = np.asarray(d.direction, float) / np.linalg.norm(d.direction)
                 imp = ball_impulse(d.mass, d.speed, u, IMPULSE_RESTITUTION)
-                self.plant.apply_impulse(d.body, imp, np.asarray(d.point, float))
+                got = self.plant.apply_impulse(d.body, imp, np.asarray(d.point, float))
                 m.kind = msgs.DisturbanceKind.DISTURBANCE_IMPULSE
                 m.mass = d.mass
                 msgs.set_vec3(m.velocity, d.speed * u)
+                msgs.set_vec3(m.delivered_impulse, got)
+                m.closed = True
             else:
                 w = ForceWindow(d.body, np.asarray(d.force, float), d.t, d.duration_s)
                 w.point = np.asarray(d.point, float)
@@ -321,6 +337,7 @@ class PlantService(Service):
                 m.kind = msgs.DisturbanceKind.DISTURBANCE_FORCE_WINDOW
                 msgs.set_vec3(m.force, d.force)
                 m.duration_ns = msgs.to_ns(d.duration_s)
+                windows.append((w, m))
             self.dist_pub.publish(m, stamp_ns)
 
     def health(self) -> msgs.Health:

@@ -32,7 +32,11 @@ WANTED = {
     "wblc_hil.WblcTiming",
     "wblc_hil.Plan",
     "wblc_hil.Health",
+    "wblc_hil.Disturbance",
 }
+
+# wblc_hil.DisturbanceKind -> the scenario's `kind` (services.config.scenario)
+DISTURBANCE_KINDS = {1: "impulse", 2: "force"}
 
 
 class Table:
@@ -85,6 +89,22 @@ class PlanEvent:
 
 
 @dataclass
+class LoggedDisturbance:
+    """A disturbance as the plant applied it: its Disturbance messages (one id; a force window
+    has two, when it opens and once it has closed)."""
+
+    id: int
+    kind: str  # "impulse" | "force" (as in the scenario) | "unknown"
+    body: str
+    start: float  # scheduled robot time, s (start_ns)
+    applied: float  # robot time of the tick it was applied at (the first message's stamp)
+    duration: float  # force window length, s (0 for an impulse)
+    delivered: tuple[float, float, float] | None = None  # N s, world, measured by the plant
+    closed: bool = False  # over, and `delivered` (if measured) is its total
+    measured: bool = True  # False: a log whose Disturbance schema predates the measurement
+
+
+@dataclass
 class RunData:
     """The series a review needs (robot time, s)."""
 
@@ -98,6 +118,7 @@ class RunData:
     plans: list[PlanEvent] = field(default_factory=list)
     modes: Counter = field(default_factory=Counter)
     plant_loop: dict | None = None
+    disturbances: list[LoggedDisturbance] = field(default_factory=list)  # by first message
     by_truth: LandingTracker = field(default_factory=LandingTracker)
     by_estimate: LandingTracker = field(default_factory=LandingTracker)
     status: ScanStatus | None = None
@@ -119,6 +140,26 @@ def _reference_of(m) -> WalkingTarget | None:
         return reference_from_msg(m)
     except PlanDecodeError:
         return None
+
+
+def _disturbance(d: RunData, t: float, m) -> None:
+    """Fold one Disturbance message into d.disturbances (a new id, or the closing message)."""
+    ld = next((x for x in d.disturbances if x.id == m.id), None)
+    if ld is None:
+        ld = LoggedDisturbance(
+            id=m.id,
+            kind=DISTURBANCE_KINDS.get(int(m.kind), "unknown"),
+            body=m.body,
+            start=m.start_ns / 1e9,
+            applied=t,
+            duration=m.duration_ns / 1e9,
+            measured="closed" in m.DESCRIPTOR.fields_by_name,
+        )
+        d.disturbances.append(ld)
+    if ld.measured and m.closed:
+        ld.closed = True
+        if m.HasField("delivered_impulse"):
+            ld.delivered = msgs.xyz(m.delivered_impulse)
 
 
 def load(path: str | Path, threshold_n: float = 0.0, progress=None, n_sides: int = 2) -> RunData:
@@ -169,6 +210,8 @@ def load(path: str | Path, threshold_n: float = 0.0, progress=None, n_sides: int
             )
             d.by_truth.plan(t, m)
             d.by_estimate.plan(t, m)
+        elif s == "wblc_hil.Disturbance":
+            _disturbance(d, t, m)
         elif s == "wblc_hil.RobotInfo":
             d.robot = m.robot or d.robot
             d.joint_names = list(m.joint_names) or d.joint_names

@@ -44,6 +44,12 @@ from wblc_hil.services.config.files import (
 
 SCENARIOS_DIR = shipped("scenarios")
 
+# A disturbance's point (body frame) must lie within this distance of its body's geometry
+# (services.robot.description.robot_bodies): a ball or a pusher touches the surface; the slack
+# covers padding and the approximate shapes. A point farther off is a typo or a point meant for
+# another robot's body, whose moment about the body would be wrong.
+POINT_TOLERANCE_M = 0.05
+
 Vec2 = tuple[float, float]
 
 
@@ -91,6 +97,18 @@ class Impulse(Strict):
         _unit(self.direction, "direction")
         return self
 
+    def nominal_impulse(self) -> tuple[float, float, float]:
+        """What the body should receive, N s, world: mass * speed along the unit direction
+        (the mass stays with the body: restitution 0, as firmware_sim.service applies it)."""
+        n = math.sqrt(sum(x * x for x in self.direction))
+        a, b, c = (self.mass * self.speed * x / n for x in self.direction)
+        return (a, b, c)
+
+    @property
+    def end(self) -> float:
+        """When it is over (at once)."""
+        return self.t
+
 
 class ForceWindow(Strict):
     """A constant world-frame force on a point of a body over [t, t + duration_s) (a push)."""
@@ -106,6 +124,16 @@ class ForceWindow(Strict):
     def _f(self) -> ForceWindow:
         _unit(self.force, "force")
         return self
+
+    def nominal_impulse(self) -> tuple[float, float, float]:
+        """What the body should receive, N s, world: force * duration."""
+        a, b, c = (x * self.duration_s for x in self.force)
+        return (a, b, c)
+
+    @property
+    def end(self) -> float:
+        """When the window closes."""
+        return self.t + self.duration_s
 
 
 Disturbance = Annotated[Impulse | ForceWindow, Field(discriminator="kind")]
@@ -173,15 +201,43 @@ class Scenario(Strict):
         "default: at the planner's first mid-swing TVR decision (first_decision_time)",
     )
 
-    def check_robot(self, robot: str) -> None:
-        """ConfigError if the scenario is written for another robot than `robot`."""
-        if self.robot_name is not None and self.robot_name != robot:
-            from wblc_hil.services.config import ConfigError
+    def check_robot(self, robot: str | Path, cfg=None) -> None:
+        """ConfigError (one line) if the scenario is written for another robot than `robot` (a
+        name or a robot config path, as load_robot takes), or if a disturbance acts on a body
+        the robot does not have, or at a point (body frame) farther than POINT_TOLERANCE_M
+        from that body's geometry. The bodies are the plant's
+        (services.robot.description.robot_bodies). `cfg`: the run's RobotConfig (default:
+        `robot` loaded with this scenario's overrides)."""
+        from wblc_hil.services.config import load_robot, resolve_robot_path
 
+        name = resolve_robot_path(robot).stem
+        if self.robot_name is not None and self.robot_name != name:
             raise ConfigError(
-                f"scenario {self.name} is for robot {self.robot_name}, not {robot} "
+                f"scenario {self.name} is for robot {self.robot_name}, not {name} "
                 f"(use --robot {self.robot_name})"
             )
+        if not self.disturbances:
+            return
+        from wblc_hil.services.robot.description import robot_bodies
+
+        if cfg is None:
+            cfg = load_robot(robot, self.robot_overrides())
+        bodies = robot_bodies(cfg)
+        for i, d in enumerate(self.disturbances):
+            key = f"scenario {self.name}: disturbances[{i}]"
+            shape = bodies.get(d.body)
+            if shape is None:
+                raise ConfigError(
+                    f"{key}.body: robot {cfg.name} has no body '{d.body}' "
+                    f"(its bodies: {', '.join(bodies)})"
+                )
+            gap = shape.distance(d.point)
+            if gap > POINT_TOLERANCE_M:
+                raise ConfigError(
+                    f"{key}.point {list(d.point)} is {gap:.3f} m from body '{d.body}' of robot "
+                    f"{cfg.name} (at most {POINT_TOLERANCE_M} m: a point on or near the body, "
+                    "in its frame)"
+                )
 
     def support_release_time(self, cfg) -> float:
         """When the plant releases the base (cfg: the RobotConfig of the run)."""
@@ -197,6 +253,11 @@ class Scenario(Strict):
         for d in self.disturbances:
             if d.t > self.duration_s:
                 raise ValueError(f"disturbance at t={d.t} is after the end ({self.duration_s} s)")
+            if d.end > self.duration_s:
+                raise ValueError(
+                    f"force window at t={d.t} closes at {d.end:g} s, after the end "
+                    f"({self.duration_s} s): its delivered impulse would never be known"
+                )
         return self
 
     def target_at(self, t: float) -> Target | None:

@@ -181,10 +181,10 @@ def run(args: argparse.Namespace) -> int:
         resolve(n)  # fail fast on an unknown or broken service
     deployment = load_deployment(args.deployment)
     robot_name = resolve_robot_path(args.robot).stem
-    if args.scenario:  # fail fast, before any process starts
+    if args.scenario:  # fail fast, before any process starts: the robot and the bodies
         from wblc_hil.services.config.scenario import load_scenario
 
-        load_scenario(args.scenario, args.duration).check_robot(robot_name)
+        load_scenario(args.scenario, args.duration).check_robot(args.robot)
     stop = StopFlag().install()
     if args.single_process:
         result = _run_single(names, args, deployment, robot_name, stop)
@@ -343,13 +343,15 @@ def _robot_or_none(robot: str, overrides: dict | None = None):
 
 def summarize(d, fall) -> dict:
     """Score a run from its log, loaded once by services.analysis.runlog.load: `fell`
-    from ground truth (base height or tilt), landings paired as the review pairs them, ticks
-    from the plant's ground truth (one sample per tick, from tick 0)."""
-    from wblc_hil.services.analysis.metrics import quat_matrices
+    from ground truth (base height or tilt; `fall_time_s` the first sample past it, as the
+    checks use it), landings paired as the review pairs them (one per swing, bounces ignored),
+    ticks from the plant's ground truth (one sample per tick, from tick 0)."""
+    from wblc_hil.services.analysis.checks import fall_time
     from wblc_hil.services.util.stats import pct
 
     t = d.truth.times()
-    out: dict = {"fell": False, "sim_time_s": 0.0, "steps": 0, "base_drift_m": None}
+    out: dict = {"fell": False, "fall_time_s": None, "sim_time_s": 0.0, "steps": 0}
+    out["base_drift_m"] = None
     lands = d.by_truth.landings
     out["steps"] = len(lands)
     out["landing_error_m"] = {
@@ -358,13 +360,22 @@ def summarize(d, fall) -> dict:
     out["loop"] = {"ticks": max(len(t) - 1, 0), "misses": None, "latency_us": pct([])}
     if len(t):
         base = d.truth.col("base")
-        tilt = np.arccos(np.clip(quat_matrices(d.truth.col("quat"))[:, 2, 2], -1.0, 1.0))
-        out["fell"] = bool(
-            (base[:, 2] < fall.min_base_height_m).any() or (tilt > fall.max_tilt_rad).any()
-        )
+        out["fall_time_s"] = fall_time(d, fall)
+        out["fell"] = out["fall_time_s"] is not None
         out["sim_time_s"] = float(t[-1])
         out["base_drift_m"] = float(np.hypot(*(base[-1, :2] - base[0, :2])))
     return out
+
+
+def plant_errors_check(plant: msgs.Health | None) -> dict:
+    """The summary's `plant_errors` check: an error inside the plant's tick (counted by the
+    runtime, which carries on) fails the run; no Health from the plant: unknown, failed."""
+    if plant is None:
+        return {"value": None, "bar": 0, "ok": False, "detail": None,
+                "reason": "no Health from the plant: its errors are unknown"}  # fmt: skip
+    n = int(plant.errors)
+    why = None if n == 0 else f"the plant's tick failed {n} times (last: {plant.last_error})"
+    return {"value": n, "bar": 0, "ok": n == 0, "detail": None, "reason": why}
 
 
 def loop_of(plant: msgs.Health | None) -> dict:
@@ -413,11 +424,12 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
         d = load(log, thr, n_sides=len(cfg.sides) if cfg else 2)
         summary.update(summarize(d, sc.fall))
         summary["loop"].update(loop_of(result["health"].get("plant")))
-        if sc.expect is not None and cfg is not None:
-            summary["checks"] = as_json(evaluate(sc, d, sc.support_release_time(cfg)))
-            summary["checks_ok"] = not summary["fell"] and all(
-                c["ok"] for c in summary["checks"].values()
-            )
+        if cfg is not None:
+            checks = as_json(evaluate(sc, d, sc.support_release_time(cfg)))
+            summary["disturbances"] = checks["disturbances"]["detail"] if sc.disturbances else []
+            checks["plant_errors"] = plant_errors_check(result["health"].get("plant"))
+            summary["checks"] = checks
+            summary["checks_ok"] = not summary["fell"] and all(c["ok"] for c in checks.values())
         summary["realtime_factor"] = (
             summary["sim_time_s"] / result["wall_s"] if result["wall_s"] > 0 else None
         )

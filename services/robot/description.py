@@ -78,6 +78,66 @@ class Names:
         return f"{side}_contact_switch"
 
 
+@dataclass(frozen=True)
+class BodyShape:
+    """A body's geometry in its own frame, to tell whether a point is on or near it: boxes
+    (centre, half sizes; axis-aligned in the body frame, as build_mjcf places them) and segments
+    (start, end, radius: the capsules, and each link's bone from its joint to the next joint)."""
+
+    boxes: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...]
+    segments: tuple[tuple[tuple[float, float, float], tuple[float, float, float], float], ...]
+
+    def distance(self, point) -> float:
+        """Distance (m) from `point` (body frame) to the nearest of its shapes (0 inside one)."""
+        p = np.asarray(point, dtype=float)
+        best = np.inf
+        for c, h in self.boxes:
+            out = np.maximum(np.abs(p - np.asarray(c)) - np.asarray(h), 0.0)
+            best = min(best, float(np.linalg.norm(out)))
+        for a, b, r in self.segments:
+            a, b = np.asarray(a), np.asarray(b)
+            ab = b - a
+            n2 = float(ab @ ab)
+            s = 0.0 if n2 == 0.0 else float(np.clip((p - a) @ ab / n2, 0.0, 1.0))
+            best = min(best, max(float(np.linalg.norm(p - (a + s * ab))) - r, 0.0))
+        return best
+
+
+def robot_bodies(cfg: RobotConfig) -> dict[str, BodyShape]:
+    """The robot's bodies, named as build_mjcf names them: the base, then each side's links
+    (cfg.sides order), each with its geometry (BodyShape). The one list of what a disturbance
+    may act on, shared by the plant (firmware_sim.plant.Plant resolves bodies through it) and
+    the scenario check (services.config.scenario.Scenario.check_robot). The plant's motor
+    rotors are not in it: they model the drive train inside a joint, nothing one can hit."""
+
+    def v3(x, side: str = "left") -> tuple[float, float, float]:
+        a, b, c = mirror_pos(x, side)
+        return (float(a), float(b), float(c))
+
+    base = cfg.body.base
+    leg = cfg.body.leg
+    out = {
+        base.name: BodyShape(
+            boxes=tuple((v3(b.pos), v3(b.half_size)) for b in base.boxes),
+            segments=tuple(((0.0, 0.0, 0.0), v3(leg.hip_mount, s), 0.0) for s in cfg.sides),
+        )
+    }
+    for side in cfg.sides:
+        for k, link in enumerate(leg.links):
+            last = k == len(leg.links) - 1
+            nxt = leg.foot.contact_point if last else leg.links[k + 1].joint.pos
+            caps = list(link.capsules) + (list(leg.foot.capsules) if last else [])
+            boxes = list(link.boxes) + (list(leg.foot.boxes) if last else [])
+            out[Names.link(side, link.name)] = BodyShape(
+                boxes=tuple((v3(b.pos, side), v3(b.half_size)) for b in boxes),
+                segments=(
+                    ((0.0, 0.0, 0.0), v3(nxt, side), 0.0),  # the bone to the next joint
+                    *((v3(c.start, side), v3(c.end, side), float(c.radius)) for c in caps),
+                ),
+            )
+    return out
+
+
 def _inertial(parent: ET.Element, inertial, side: str, mass_scale: float = 1.0, com_offset=None):
     com = mirror_pos(inertial.com, side)
     if com_offset is not None:

@@ -7,7 +7,7 @@ from wblc_hil.services.analysis.checks import (
     ENVELOPE_MARGIN,
     ENVELOPE_SLACK_M_S,
     gait_envelope,
-    recovery_steps,
+    recovery,
     step_peaks,
     stride_velocity,
 )
@@ -41,19 +41,28 @@ def test_recovery_counts_steps_until_two_are_back_in_the_envelope():
     steps = _gait(calm + hit)
     env = gait_envelope(steps, t_first=2.45)
     assert env == pytest.approx(0.2)
-    assert recovery_steps(steps, t_end=2.45, envelope=env) == 3
+    r = recovery(steps, t_end=2.45, envelope=env)
+    assert r.steps == 3
+    assert r.at == pytest.approx(3.2) and r.seconds == pytest.approx(3.2 - 2.45)
     # a push that lasts: counting starts at its end
-    assert recovery_steps(steps, t_end=3.1, envelope=env) == 2  # the 0.9 step is over
+    assert recovery(steps, t_end=3.1, envelope=env).steps == 2  # the 0.9 step is over
+    # back at once: the step during which it ended is already in the envelope
+    at_once = recovery(_gait(calm + [0.2] * 3), t_end=2.45, envelope=env)
+    assert at_once.steps == 1 and at_once.seconds == 0.0
     # a later disturbance is judged against the undisturbed gait, not the first one's wake
     assert gait_envelope(steps, t_first=3.25) > env
 
 
-def test_recovery_none_without_a_baseline_or_when_never_back():
+def test_recovery_none_without_a_baseline_when_never_back_or_not_before_the_next():
     assert gait_envelope(_gait([0.9, 0.8]), t_first=0.0) is None
-    assert recovery_steps(_gait([0.9, 0.8]), 0.0, None) is None
-    assert recovery_steps(_gait([0.2] * 6 + [0.9, 0.8, 0.7]), 2.45, 0.2) is None
+    assert recovery(_gait([0.9, 0.8]), 0.0, None) is None
+    assert recovery(_gait([0.2] * 6 + [0.9, 0.8, 0.7]), 2.45, 0.2) is None
     # one good step is not enough: two in a row
-    assert recovery_steps(_gait([0.2] * 6 + [0.9, 0.2, 0.9]), 2.45, 0.2) is None
+    assert recovery(_gait([0.2] * 6 + [0.9, 0.2, 0.9]), 2.45, 0.2) is None
+    # back only after the next disturbance (at 3.5 s): not a recovery from this one
+    steps = _gait([0.2] * 6 + [0.9, 0.6, 0.25, 0.22, 0.21])
+    assert recovery(steps, 2.45, 0.2, until=4.0) is not None
+    assert recovery(steps, 2.45, 0.2, until=3.5) is None
 
 
 def test_expect_block_is_validated():
