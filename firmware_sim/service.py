@@ -304,7 +304,8 @@ class PlantService(Service):
         impulse the plant measured it delivered (firmware_sim.plant.delivered_impulse). An
         impulse is over at once (`closed`); a force window is announced when it opens and
         again, same id, `closed` with its total, at the first tick after it has closed."""
-        windows = self.__dict__.setdefault("_open_windows", [])  # (window, its announcement)
+        # force windows still open: (window, its announcement), re-sent closed when it closes
+        windows = self.__dict__.setdefault("_open_windows", [])
         still = []
         for w, m in windows:
             if w.closed(self.plant.time):

@@ -20,7 +20,8 @@ robot's log of the same stack, is scored the same way:
 - `progress_m`: CoM displacement along x from release to the end (terrain: walked across).
 
 And, for any scenario with disturbances, `disturbances`: each one as the plant applied it (the
-Disturbance messages: time, body, the impulse it measured delivered) against the scenario.
+Disturbance messages: time, body, the impulse it measured delivered) against the scenario; and
+in the `up` summary, `plant_errors`: an exception in the plant's tick fails the run.
 
 What a step is: a landing (services.analysis.landings.LandingTracker), one touchdown per swing,
 paired with that swing's TVR footstep; a contact that re-closes less than MIN_AIR_S after it
@@ -367,6 +368,17 @@ def evaluate(scenario, d, release_time: float) -> dict[str, Check]:
         if not c.ok and c.reason is None:
             c.reason = f"measured {c.value:.4g}, against the bar {c.bar}"
     return out
+
+
+def plant_errors(health) -> Check:
+    """The summary's `plant_errors` check from the plant's Health (its `errors`: exceptions in
+    its tick, which the runtime counts and carries on from): any fails the run, naming the last;
+    no Health from the plant: its errors are unknown, failed."""
+    if health is None:
+        return Check(None, 0, False, None, "no Health from the plant: its errors are unknown")
+    n = int(health.errors)
+    why = None if n == 0 else f"the plant's tick failed {n} times (last: {health.last_error})"
+    return Check(n, 0, n == 0, None, why)
 
 
 def as_json(checks: dict[str, Check]) -> dict[str, Any]:

@@ -253,9 +253,9 @@ class Scenario(Strict):
         for d in self.disturbances:
             if d.t > self.duration_s:
                 raise ValueError(f"disturbance at t={d.t} is after the end ({self.duration_s} s)")
-            if d.end > self.duration_s:
+            if d.kind == "force" and d.end >= self.duration_s:
                 raise ValueError(
-                    f"force window at t={d.t} closes at {d.end:g} s, after the end "
+                    f"force window at t={d.t} closes at {d.end:g} s, not before the end "
                     f"({self.duration_s} s): its delivered impulse would never be known"
                 )
         return self

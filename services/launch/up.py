@@ -350,8 +350,13 @@ def summarize(d, fall) -> dict:
     from wblc_hil.services.util.stats import pct
 
     t = d.truth.times()
-    out: dict = {"fell": False, "fall_time_s": None, "sim_time_s": 0.0, "steps": 0}
-    out["base_drift_m"] = None
+    out: dict = {
+        "fell": False,
+        "fall_time_s": None,
+        "sim_time_s": 0.0,
+        "steps": 0,
+        "base_drift_m": None,
+    }
     lands = d.by_truth.landings
     out["steps"] = len(lands)
     out["landing_error_m"] = {
@@ -365,17 +370,6 @@ def summarize(d, fall) -> dict:
         out["sim_time_s"] = float(t[-1])
         out["base_drift_m"] = float(np.hypot(*(base[-1, :2] - base[0, :2])))
     return out
-
-
-def plant_errors_check(plant: msgs.Health | None) -> dict:
-    """The summary's `plant_errors` check: an error inside the plant's tick (counted by the
-    runtime, which carries on) fails the run; no Health from the plant: unknown, failed."""
-    if plant is None:
-        return {"value": None, "bar": 0, "ok": False, "detail": None,
-                "reason": "no Health from the plant: its errors are unknown"}  # fmt: skip
-    n = int(plant.errors)
-    why = None if n == 0 else f"the plant's tick failed {n} times (last: {plant.last_error})"
-    return {"value": n, "bar": 0, "ok": n == 0, "detail": None, "reason": why}
 
 
 def loop_of(plant: msgs.Health | None) -> dict:
@@ -417,7 +411,7 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
 
         sc = load_scenario(args.scenario, args.duration)
         cfg = _robot_or_none(args.robot, sc.robot_overrides())
-        from wblc_hil.services.analysis.checks import as_json, evaluate
+        from wblc_hil.services.analysis.checks import as_json, evaluate, plant_errors
         from wblc_hil.services.analysis.runlog import load
 
         thr = cfg.body.leg.foot.switch_threshold_n if cfg else 0.0
@@ -425,9 +419,10 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
         summary.update(summarize(d, sc.fall))
         summary["loop"].update(loop_of(result["health"].get("plant")))
         if cfg is not None:
-            checks = as_json(evaluate(sc, d, sc.support_release_time(cfg)))
+            found = evaluate(sc, d, sc.support_release_time(cfg))
+            found["plant_errors"] = plant_errors(result["health"].get("plant"))
+            checks = as_json(found)
             summary["disturbances"] = checks["disturbances"]["detail"] if sc.disturbances else []
-            checks["plant_errors"] = plant_errors_check(result["health"].get("plant"))
             summary["checks"] = checks
             summary["checks_ok"] = not summary["fell"] and all(c["ok"] for c in checks.values())
         summary["realtime_factor"] = (

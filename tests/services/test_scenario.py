@@ -156,7 +156,7 @@ def test_a_force_window_must_close_before_the_end(tmp_path):
         HEAD.format(name="late")
         + "disturbances: [{kind: force, t: 4.8, duration_s: 0.5, body: body, force: [1, 0, 0]}]\n"
     )
-    with pytest.raises(ConfigError, match="closes at 5.3 s, after the end"):
+    with pytest.raises(ConfigError, match="closes at 5.3 s, not before the end"):
         load_scenario(p)
 
 
