@@ -175,6 +175,8 @@ class PlantService(Service):
         if not self.lockstep:  # the command's tick, for the latency only (never woken by it)
             self.cmd_seen = BoundedQueue(self.ctx.deployment.runtime.queue_depth)
             self.bus.subscribe(K.JOINT_COMMAND, self.cmd_seen, max_age_s=None)
+        if self.scenario is not None:  # a body the robot lacks is refused here, not at its tick
+            self.scenario.check_bodies(r)
         self._pending = sorted(
             self.scenario.disturbances if self.scenario else [], key=lambda d: d.t
         )

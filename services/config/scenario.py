@@ -203,11 +203,9 @@ class Scenario(Strict):
 
     def check_robot(self, robot: str | Path, cfg=None) -> None:
         """ConfigError (one line) if the scenario is written for another robot than `robot` (a
-        name or a robot config path, as load_robot takes), or if a disturbance acts on a body
-        the robot does not have, or at a point (body frame) farther than POINT_TOLERANCE_M
-        from that body's geometry. The bodies are the plant's
-        (services.robot.description.robot_bodies). `cfg`: the run's RobotConfig (default:
-        `robot` loaded with this scenario's overrides)."""
+        name or a robot config path, as load_robot takes), or if its disturbances do not fit
+        the robot (`check_bodies`). `cfg`: the run's RobotConfig (default: `robot` loaded with
+        this scenario's overrides)."""
         from wblc_hil.services.config import load_robot, resolve_robot_path
 
         name = resolve_robot_path(robot).stem
@@ -216,12 +214,16 @@ class Scenario(Strict):
                 f"scenario {self.name} is for robot {self.robot_name}, not {name} "
                 f"(use --robot {self.robot_name})"
             )
-        if not self.disturbances:
-            return
+        if self.disturbances:
+            self.check_bodies(cfg if cfg is not None else load_robot(robot, self.robot_overrides()))
+
+    def check_bodies(self, cfg) -> None:
+        """ConfigError (one line) if a disturbance acts on a body the robot (cfg: its
+        RobotConfig) does not have, or at a point (body frame) farther than POINT_TOLERANCE_M
+        from that body's geometry. The bodies are the plant's
+        (services.robot.description.robot_bodies)."""
         from wblc_hil.services.robot.description import robot_bodies
 
-        if cfg is None:
-            cfg = load_robot(robot, self.robot_overrides())
         bodies = robot_bodies(cfg)
         for i, d in enumerate(self.disturbances):
             key = f"scenario {self.name}: disturbances[{i}]"

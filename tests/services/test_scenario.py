@@ -156,7 +156,7 @@ def test_a_force_window_must_close_before_the_end(tmp_path):
         HEAD.format(name="late")
         + "disturbances: [{kind: force, t: 4.8, duration_s: 0.5, body: body, force: [1, 0, 0]}]\n"
     )
-    with pytest.raises(ConfigError, match="closes at 5.3 s, not before the end"):
+    with pytest.raises(ConfigError, match=r"closes at 5\.3 s, not before the end"):
         load_scenario(p)
 
 
@@ -185,3 +185,22 @@ def test_up_refuses_a_bad_body_before_starting_anything(tmp_path, single):
     assert not (tmp_path / "run.mcap").exists() and not (tmp_path / "run.mcap.d").exists()
     assert not (tmp_path / "s.json").exists()
     assert "started" not in p.stderr  # the launcher's line for each child it spawns (no --quiet)
+
+
+def test_the_plant_alone_refuses_a_bad_body_at_setup(tmp_path):
+    """`wblc-hil run plant` (the robot process started on its own, as on another host): the
+    plant checks the scenario's bodies against the robot it builds, in its setup, so a bad one
+    stops it before its first tick (exit EXIT_SETUP_FAILED) instead of failing that tick."""
+    from tests.services.runtime.test_transport import free_port_deployment
+    from wblc_hil.services.runtime.service import EXIT_SETUP_FAILED
+
+    p = subprocess.run(
+        [sys.executable, "-m", "wblc_hil.services.cli", "run", "plant", "--robot", "mercury",
+         "--scenario", str(_disturbed(tmp_path, "torso")), "--log", str(tmp_path / "p.mcap"),
+         "--deployment", str(free_port_deployment(tmp_path))],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert p.returncode == EXIT_SETUP_FAILED, p.stderr[-2000:]
+    assert "plant: setup failed: scenario hit: disturbances[0].body: robot mercury has no body" in (
+        p.stderr
+    )
