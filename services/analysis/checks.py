@@ -12,7 +12,9 @@ robot's log of the same stack, is scored the same way:
 - `velocity_error_m_s`: per velocity segment, |mean CoM velocity over that tail - v_des|
   ("the robot follows" the moving reference frame, Fig. 9). The mean is over whole strides
   (`stride_velocity`): the CoM sways +/-7 cm laterally every step, which an end-point
-  difference over an arbitrary window would read as up to 0.07 m/s of velocity;
+  difference over an arbitrary window would read as up to 0.07 m/s of velocity. A segment
+  whose tail begins before the bring-up support lets go is listed, `scored: false`, with why,
+  and is no part of either bar (nothing to track yet); every other one must be measured;
 - `recovery_steps`: per disturbance, the steps (touchdown to touchdown) after it ends until the
   peak CoM speed of a step is back within the undisturbed gait's envelope (the steps before
   the first disturbance) for two steps in a row (paper Fig. 10-11: "recovers within a few
@@ -268,14 +270,20 @@ def _segment_checks(ex, d, t, com, release_time, t_fall, out: dict[str, Check]) 
     segs = reference_segments(d.plans)
     tds = [(ld.t, ld.side) for ld in d.by_truth.landings]  # one per swing, no bounces
     tr = tracking_errors(t, com[:, :2], segs, float(t[-1]), ex.tail_s)
-    rows = []
+    rows, shown = [], []
     for s, row in zip(segs, tr["segments"], strict=True):
         t0, t1 = row["t1"] - row["tail_s"], row["t1"]
         out_row: dict[str, Any] = {"t0": s.t0, "t1": t1, "velocity": list(s.velocity),
-                                   "tail_error_p50_m": None, "velocity_error_m_s": None,
-                                   "reason": None, "velocity_reason": None}  # fmt: skip
-        if t1 <= release_time:
-            continue  # held by the bring-up support: nothing to track yet
+                                   "scored": t0 >= release_time, "tail_error_p50_m": None,
+                                   "velocity_error_m_s": None, "reason": None,
+                                   "velocity_reason": None}  # fmt: skip
+        shown.append(out_row)
+        if not out_row["scored"]:  # listed with its reason, and no part of the bar
+            out_row["reason"] = (
+                f"not scored: its tail [{t0:.3f}, {t1:.3f}] s begins while the bring-up support "
+                f"holds the robot (released at {release_time:.3f} s): nothing to track yet"
+            )
+            continue
         rows.append(out_row)
         if t_fall is not None and t_fall < t1:
             out_row["reason"] = f"the robot fell at {t_fall:.3f} s, before the segment ended"
@@ -295,7 +303,9 @@ def _segment_checks(ex, d, t, com, release_time, t_fall, out: dict[str, Check]) 
             )
         else:
             out_row["velocity_error_m_s"] = float(np.hypot(*(v_mean - np.asarray(s.velocity))))
-    none = "no walking-reference segment ends after the release (no Plan carries a reference)"
+    none = "no walking-reference segment has its tail after the release" + (
+        "" if shown else " (no Plan carries a reference)"
+    )
     for bar, key, why in (
         (ex.tracking_error_m, "tail_error_p50_m", "reason"),
         (ex.velocity_error_m_s, "velocity_error_m_s", "velocity_reason"),
@@ -312,7 +322,7 @@ def _segment_checks(ex, d, t, com, release_time, t_fall, out: dict[str, Check]) 
         ok = bool(rows) and not unmeasured and worst is not None and worst < bar
         if reason is None and not ok:
             reason = f"worst segment {worst:.4g}, not below {bar}"
-        out[name] = Check(worst, bar, ok, rows, reason)
+        out[name] = Check(worst, bar, ok, shown, reason)
 
 
 def evaluate(scenario, d, release_time: float) -> dict[str, Check]:

@@ -107,6 +107,21 @@ def test_a_segment_that_cannot_be_measured_fails_the_velocity_check(tmp_path):
     assert not c["tracking_error_m"].ok and "fell" in c["tracking_error_m"].reason
 
 
+def test_a_segment_held_by_the_support_is_listed_not_scored(tmp_path):
+    """Released at 2.7 s, walking from 3 s: the standing segment's tail [1, 3] s is under the
+    bring-up support, so it is listed with why and is no part of the bar; the walking one is
+    scored. Released at 6 s, no segment has its tail in free walking: the bar fails."""
+    run = SynthRun(8.0, walk_from=3.0)
+    d = load(run.write(tmp_path / "run.mcap"), threshold_n=5.0)
+    v = evaluate(scenario(8.0, [], velocity_error_m_s=0.05), d, 2.7)["velocity_error_m_s"]
+    assert v.ok, v
+    standing, walking = v.detail
+    assert not standing["scored"] and "bring-up support" in standing["reason"]
+    assert walking["scored"] and walking["velocity_error_m_s"] == v.value < 1e-3
+    late = evaluate(scenario(8.0, [], velocity_error_m_s=0.05), d, 6.5)["velocity_error_m_s"]
+    assert not late.ok and late.value is None and "no walking-reference segment" in late.reason
+
+
 def test_a_segment_without_a_stride_fails_with_its_reason(tmp_path):
     """Walking from 3 s, but the feet stop stepping at 4.5 s: the segment's 2 s tail holds no
     two landings of one foot, so no velocity can be measured over whole strides."""
