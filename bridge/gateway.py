@@ -29,10 +29,12 @@ import numpy as np
 
 from wblc_hil.bridge.buses import close_buses, drain_buses, open_buses, wait_readable
 from wblc_hil.bridge.busload import check_bus_load
+from wblc_hil.bridge.framelog import FrameLog
 from wblc_hil.bridge.protocol import (
     Command,
     FrameError,
     Mode,
+    Status,
     decode_reply,
     decode_sea,
     encode_command,
@@ -40,6 +42,13 @@ from wblc_hil.bridge.protocol import (
 )
 from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.config.can import CanConfig
+
+# Joint-state fault bits the bridge adds to the boards' own (bridge.protocol.Fault, the low
+# byte): they are about the CAN link, not in any frame.
+NO_ANSWER = 0x100  # the board did not answer this tick (its other bits are its last ones)
+MODE_LOST = 0x200  # the board left motor mode without an EXIT from this bridge (latched
+# until it confirms motor mode after the next ENTER)
+_MOTOR_MODE = int(Status.MOTOR_MODE)
 
 
 def motor_setpoint(q_joint_des: np.ndarray, tau_ff: np.ndarray, k_s: np.ndarray) -> np.ndarray:
@@ -86,7 +95,9 @@ class BridgeCounters:
     tx_dropped: int = 0  # bus refused a frame (queue full, bus error)
     after_window: int = 0  # answers in order but after their tick closed: kept, aged a tick
     resyncs: int = 0  # SEA counter re-aligned to a board (a lost command frame)
-    not_for_us: int = 0
+    foreign: int = 0  # frames this bridge did not ask for: another master's commands, frames
+    # from ids no board has, answers to frames someone else sent (counter ahead of ours)
+    mode_lost: int = 0  # a board left motor mode without an EXIT from this bridge
     rejected_command: dict[str, int] = field(default_factory=dict)  # from the command API
     rejected_frame: dict[str, int] = field(default_factory=dict)  # from the bus
 
@@ -96,7 +107,10 @@ class BridgeCounters:
 
 
 class Bridge:
-    """Owns the CAN buses of a deployment on the control side."""
+    """Owns the CAN buses of a deployment on the control side.
+
+    `log_path`: every frame sent and received goes to this CAN log, with its direction and
+    bus, in the format of its suffix (.log candump, .asc, .blf; bridge.framelog)."""
 
     def __init__(
         self,
@@ -113,19 +127,30 @@ class Bridge:
         self.boards = [can_cfg.board_of(j) for j in self.joints]
         self.ranges = [can_cfg.profiles[b.profile] for b in self.boards]
         self.k_s = np.array([robot.actuator_of(j).spring_stiffness for j in self.joints])
+        # the log first: a bad path fails before any bus is opened
+        self._logger = (
+            FrameLog(log_path, [b.name for b in can_cfg.buses]) if log_path is not None else None
+        )
         self._owns_buses = buses is None
-        self.buses = open_buses(can_cfg) if buses is None else buses
+        try:
+            self.buses = open_buses(can_cfg) if buses is None else buses
+        except Exception:
+            if self._logger is not None:
+                self._logger.close()
+            raise
         self._reply_of = {(b.bus, b.can_id): i for i, b in enumerate(self.boards)}
         self._sea_of = {(b.bus, b.sea_id): i for i, b in enumerate(self.boards) if b.sea_id}
         self._cmd_ids = {(b.bus, b.can_id) for b in self.boards}
         self.counters = BridgeCounters()
-        self._logger = can.Logger(str(log_path)) if log_path is not None else None
         self._n_sent = np.zeros(n, dtype=np.int64)  # frames sent per board (counter check)
         self._awaiting = np.zeros(n, dtype=bool)
         self._pending: list = [None] * n  # reply waiting for its SEA frame
         self._offset = np.zeros(n, dtype=np.int64)  # board counter - frames sent (lost frames)
         self._seen: list[int | None] = [None] * n  # a mismatched counter seen this tick
         self._closed = False  # the current tick's state was handed out (finish/collect)
+        self._armed = np.zeros(n, dtype=bool)  # the board confirmed motor mode after our ENTER
+        self._lost = np.zeros(n, dtype=bool)  # it left motor mode since (MODE_LOST reported)
+        self._entering = np.zeros(n, dtype=bool)  # we sent ENTER, no confirmation yet
         self.state = JointState(
             tick=0,
             fresh=np.zeros(n, dtype=bool),
@@ -144,17 +169,19 @@ class Bridge:
         """Enter motor mode on every board (collect() then gathers their answers)."""
         self._new_tick()
         for i in range(len(self.joints)):
-            self._send(i, mode_frame(Mode.ENTER))
+            if self._send(i, mode_frame(Mode.ENTER)):
+                self._entering[i] = True
 
     def stop(self) -> None:
         """Leave motor mode on every board."""
         self._new_tick()
+        self._armed[:] = self._entering[:] = False  # leaving motor mode is asked now
         for i in range(len(self.joints)):
             self._send(i, mode_frame(Mode.EXIT))
 
     def close(self) -> None:
         if self._logger is not None:
-            self._logger.stop()
+            self._logger.close()
             self._logger = None
         if self._owns_buses:
             close_buses(self.buses)
@@ -246,8 +273,8 @@ class Bridge:
         """One received frame: accept it into the state or reject and count it."""
         c = self.counters
         c.received += 1
-        if self._logger is not None:
-            self._logger(msg)
+        if self._logger is not None:  # every frame off the bus, before any check
+            self._logger.write(bus, msg, rx=True)
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
             c._bump(c.rejected_frame, "flags")
             return
@@ -258,15 +285,15 @@ class Bridge:
                     raise FrameError("length", f"reply of {len(data)} bytes")
                 i = self._reply_of.get((bus, data[0]))
                 if i is None:
-                    raise FrameError("unknown_id", f"reply from unknown board id {data[0]}")
+                    raise FrameError("foreign", f"reply from unknown board id {data[0]}")
                 self._on_reply(i, decode_reply(data, self.ranges[i], self.boards[i].reply_len))
             elif (bus, arb) in self._sea_of:
                 i = self._sea_of[(bus, arb)]
                 self._on_sea(i, decode_sea(data, self.ranges[i]))
             elif (bus, arb) in self._cmd_ids:
-                c.not_for_us += 1  # another host's command on a shared bus
+                c.foreign += 1  # a command this bridge did not send: it is the only master
             else:
-                raise FrameError("unknown_id", f"frame id {arb:#x} on bus {bus}")
+                raise FrameError("foreign", f"frame id {arb:#x} on bus {bus}")
         except FrameError as e:
             c._bump(c.rejected_frame, e.reason)
 
@@ -284,8 +311,13 @@ class Bridge:
         if reply is None or not self._awaiting[i]:
             self.counters.late += 1
             return
-        if sea.counter != (self._n_sent[i] + self._offset[i]) & 0xFF:
-            self.counters.late += 1
+        expected = (self._n_sent[i] + self._offset[i]) & 0xFF
+        if sea.counter != expected:
+            ahead = (sea.counter - expected) & 0xFF
+            if 0 < ahead < 128:  # the board answered more frames than this bridge sent
+                self.counters.foreign += 1
+            else:
+                self.counters.late += 1
             self._seen[i] = sea.counter
             return
         self._accept(i, reply, sea)
@@ -296,6 +328,14 @@ class Bridge:
         if sea is not None:
             s.q_joint[i], s.tau_spring[i] = sea.q_joint, sea.tau_spring
             s.faults[i], s.status[i] = sea.faults, sea.status
+            in_mode = bool(sea.status & _MOTOR_MODE)
+            if in_mode and self._entering[i]:
+                self._armed[i], self._entering[i], self._lost[i] = True, False, False
+            elif not in_mode and self._armed[i]:
+                s.faults[i] |= MODE_LOST
+                if not self._lost[i]:
+                    self.counters.mode_lost += 1
+                self._lost[i] = True
         elif reply.error is not None:
             s.faults[i] = reply.error
         s.fresh[i] = True
@@ -315,8 +355,7 @@ class Bridge:
             return False
         if self._logger is not None:
             msg.timestamp = time.time()
-            msg.is_rx = False
-            self._logger(msg)
+            self._logger.write(b.bus, msg, rx=False)
         self._n_sent[i] += 1
         self._awaiting[i] = True
         self._pending[i] = None
@@ -341,8 +380,9 @@ class Bridge:
         self.counters.stale += int((~self.state.fresh).sum())
         self._closed = True
         s = self.state
+        faults = s.faults.copy()
+        faults[~s.fresh] |= NO_ANSWER
         return JointState(
             s.tick, s.fresh.copy(), s.age.copy(), s.q_motor.copy(), s.qd_motor.copy(),
-            s.tau_motor.copy(), s.q_joint.copy(), s.tau_spring.copy(), s.faults.copy(),
-            s.status.copy(),
+            s.tau_motor.copy(), s.q_joint.copy(), s.tau_spring.copy(), faults, s.status.copy(),
         )  # fmt: skip

@@ -1,30 +1,38 @@
 """The bridge service: Zenoh joint commands -> CAN frames, CAN replies -> Zenoh joint state.
 
-A thin shell over bridge.gateway.Bridge (eq. 20 lives there, in `motor_setpoint`). Lockstep:
+A thin shell over bridge.gateway.Bridge (eq. 20 lives there, in `motor_setpoint`). Its clock
+is the robot's: the plant's SensorFrame of each tick (on a real robot, the sensor process's).
+Lockstep:
   - on `go`: ENTER on every board; their answers (state at t_0) -> JOINT_STATE(tick 0).
   - JOINT_COMMAND(tick k): checked (length, range, tick), sent as one frame per board, then
     the answers are collected (CAN frames are handled in step(), woken by the buses) and
     published as JOINT_STATE(tick k+1, stamp t_{k+1}). A board that has not answered when
-    the bounded wait ends (deployment.runtime.lockstep_wait_s; real time: can.reply_timeout_s;
-    in one process: when the system is quiescent) is stale: `fresh` false, `age_s` its age,
-    its last fresh values (never re-reported as new).
-  - TICK(j) from the plant with no command sent for tick j-1 (the controller is silent or
-    dead; the plant stepped on after its bounded wait): JOINT_STATE(j) with every joint stale.
-  - A JointCommand is rejected and counted in the bus's Rejects (Health) and never reaches a
-    board when: a field has the wrong length ("length"), a field is out of its frame range
-    ("range", the whole command), its tick is older than the joint state it answers or was
-    already served ("stale_tick"). NaN/inf, wrong schema and stale stamps are rejected by
-    the transport's Validator before.
-  - on stop: EXIT on every board.
-Real time: a command is sent as soon as it comes, and every plant tick (TICK) closes a CAN
-  cycle: if no command went out for it, the latest one is sent again (for at most the boards'
-  watchdog time, so a dead controller still lets the watchdog trip; before the first command, ENTER
-  is sent again, which the boards answer and which keeps them limp), and the answers are published
-  as the joint state of the plant's newest tick, so the estimator and the wblc get a state
-  every tick and pipeline.
+    the bounded wait ends (deployment.runtime.lockstep_wait_s; in one process: when the
+    system is quiescent) is stale: `fresh` false, `age_s` its age, its last fresh values
+    (never re-reported as new).
+  - SensorFrame(j) with no command sent for tick j-1 (the controller is silent or dead; the
+    plant stepped on after its bounded wait): JOINT_STATE(j) with every joint stale.
+Real time (pipelined, one CAN cycle per tick, as a CAN master does):
+  - a command is checked as it comes and held; at each plant tick (SensorFrame k) the newest
+    held command goes out (so the command the boards apply from t_k was computed from the
+    state of tick k-1) and the answers are published as JOINT_STATE(k), which the estimator
+    and the wblc then work on. A cycle with no new command is a miss: the latest command is
+    sent again (for at most the boards' watchdog time, so a dead controller still lets the
+    watchdog trip; before the first command, ENTER is sent again, which the boards answer and
+    which keeps them limp).
+  - A command older than the one sent is refused as `stale_tick`; two commands within one
+    cycle: the older is `superseded` (never sent).
+Both: a JointCommand is rejected and counted in the bus's Rejects (Health) and never reaches a
+  board when: a field has the wrong length ("length"), a field is out of its frame range
+  ("range", the whole command), its tick is older than the joint state it answers or was
+  already served ("stale_tick"). NaN/inf, wrong schema and stale stamps are rejected by the
+  transport's Validator before. On stop: EXIT on every board.
+Loop timing (`LoopMeter`, Health.loop): latency = wall time from publishing JOINT_STATE(k) to
+  the moment every board has acknowledged the frame carrying the command computed from it.
+
 Options: can (CAN section override, see bridge.config.service_can_config), can_log (python-can
-log file, .asc or .blf, of every frame sent and received), peers (services seen alive before
-ENTER in multi-process mode; default none).
+log file of every frame sent and received, format by suffix), peers (services seen alive
+before ENTER in multi-process mode; default none).
 
 JointState fields: q = joint-side absolute encoder (SEA frame; a plain MIT board: the motor
 position), qd = motor velocity, joint-referred (the paper's choice, section 6.3), motor_q,
@@ -35,41 +43,81 @@ motor_qd, tau = spring torque (SEA frame; plain MIT: the applied torque), fresh,
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 
 import numpy as np
 
 from wblc_hil.bridge.buses import BusWatcher, close_buses, open_buses, settle
-from wblc_hil.bridge.config import service_can_config
+from wblc_hil.bridge.config import can_tag, service_can_config
 from wblc_hil.bridge.gateway import Bridge, JointCommand, JointState
 from wblc_hil.services import msgs
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.service import Service, ServiceContext
+from wblc_hil.services.runtime.stages import CAN, timed
 
 log = logging.getLogger("wblc.bridge")
 _FIELDS = ("q_des", "qd_des", "kp", "kd", "tau_ff")
 SETTLE_S = 5e-4  # multi-process: the rest of a tick's answers are this close behind
 
 
-def joint_state_msg(s: JointState, tick: int, age_s: np.ndarray) -> msgs.JointState:
-    """The message of one tick's state (NaN of never-answered joints sent as 0)."""
-    q = np.where(np.isfinite(s.q_joint), s.q_joint, s.q_motor)
-    tau = np.where(np.isfinite(s.tau_spring), s.tau_spring, s.tau_motor)
+def _finite(xs: list[float], fallback: list[float] | None = None) -> list[float]:
+    """NaN/inf -> the fallback's value (if finite) or 0.0: a message carries no NaN."""
+    isf = math.isfinite
+    if fallback is None:
+        return [x if isf(x) else 0.0 for x in xs]
+    return [x if isf(x) else (y if isf(y) else 0.0) for x, y in zip(xs, fallback, strict=True)]
 
-    def clean(a):
-        return np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0).tolist()
 
-    m = msgs.JointState(tick=tick)
-    m.q.extend(clean(q))
-    m.qd.extend(clean(s.qd_motor))
-    m.motor_q.extend(clean(s.q_motor))
-    m.motor_qd.extend(clean(s.qd_motor))
-    m.tau.extend(clean(tau))
-    m.fresh.extend(s.fresh.tolist())
-    m.age_s.extend(np.asarray(age_s, dtype=float).tolist())
-    m.fault.extend(int(f) for f in s.faults)
+def joint_state_msg(
+    s: JointState, tick: int, age_s: np.ndarray, m: msgs.JointState | None = None
+) -> msgs.JointState:
+    """The message of one tick's state (NaN of never-answered joints sent as 0), written into
+    `m` if given (one message reused tick after tick: no allocation)."""
+    m = msgs.JointState() if m is None else m
+    q_m, qd_m = s.q_motor.tolist(), s.qd_motor.tolist()
+    m.tick = tick
+    m.q[:] = _finite(s.q_joint.tolist(), q_m)
+    m.qd[:] = m.motor_qd[:] = _finite(qd_m)
+    m.motor_q[:] = _finite(q_m)
+    m.tau[:] = _finite(s.tau_spring.tolist(), s.tau_motor.tolist())
+    m.fresh[:] = s.fresh.tolist()
+    m.age_s[:] = np.asarray(age_s, dtype=float).tolist()
+    m.fault[:] = s.faults.tolist()
     return m
+
+
+class LoopMeter:
+    """Latency (JOINT_STATE of tick k out -> every board acknowledged the command computed from
+    it) and CAN cycles without a new command, wall clock; `stats()` as a LoopStats message."""
+
+    KEEP = 256  # publish times of this many recent ticks (a command older than that is lost)
+
+    def __init__(self) -> None:
+        self._sent: dict[int, float] = {}
+        self.latency_s: list[float] = []
+        self.cycles = 0
+        self.misses = 0
+
+    def state_out(self, k: int) -> None:
+        self._sent[k] = time.monotonic()
+        self._sent.pop(k - self.KEEP, None)
+
+    def held(self, k: int) -> None:
+        t0 = self._sent.get(k)
+        if t0 is not None:
+            self.latency_s.append(time.monotonic() - t0)
+
+    def stats(self) -> msgs.LoopStats:
+        m = msgs.Health().loop  # LoopStats, without naming the class outside services.msgs
+        m.ticks, m.misses = self.cycles, self.misses
+        m.commands = len(self.latency_s)
+        if self.latency_s:
+            a = np.asarray(self.latency_s) * 1e6
+            m.latency_p50_us, m.latency_p99_us = np.percentile(a, (50, 99))
+            m.latency_max_us = a.max()
+        return m
 
 
 class PeerWatch:
@@ -121,13 +169,23 @@ class BridgeService(Service):
         self.served = -1  # tick of the last command sent
         self.plant_tick = -1
         self._last: tuple[JointCommand, int] | None = None  # latest command sent, its tick
+        self._next: tuple[JointCommand, int] | None = None  # real time: held for the next cycle
+        self._inflight = -1  # tick of the command the awaited answers acknowledge (-1: none)
+        self.superseded = 0
+        self.controller: tuple[tuple[str, int], int] | None = None  # (source, session), epoch
+        self._bound_tick = -1  # joint-state tick of the bound controller's last command
+        self.bindings = 0
         self.deadline = 0.0
         self.fresh_tick = np.full(len(self.robot.joint_names), -1, dtype=np.int64)
+        self.meter = LoopMeter()
+        self._state_msg = msgs.JointState()
 
     def setup(self) -> None:
         r, opts = self.robot, self.ctx.options
-        tag = str(id(getattr(self.bus, "hub", self.bus)))
-        self.can = service_can_config(r, opts.get("can"), self.ctx.single_process, tag)
+        self.can = service_can_config(
+            r, opts.get("can"), self.in_process_with("plant"), can_tag(self),
+            self.ctx.deployment.can_udp_base_port,
+        )  # fmt: skip
         buses = open_buses(self.can)
         try:
             self.gw = Bridge(r, self.can, buses=buses, log_path=opts.get("can_log"))
@@ -146,7 +204,7 @@ class BridgeService(Service):
         # hold it, so a dead controller trips them at most one watchdog period later
         self.resend_ticks = int(self.can.firmware.watchdog_s * self.robot.wbc.rate_hz)
         self.commands = self.queue(K.JOINT_COMMAND)
-        self.ticks_in = self.queue(K.TICK)
+        self.ticks_in = self.queue(K.SENSORS)
         self.state_pub = self.publisher(K.JOINT_STATE)
         self.peer_watch = PeerWatch(self, self.peers) if self.peers else None
         self.command_key = self.ctx.keys.key(K.JOINT_COMMAND)
@@ -161,23 +219,25 @@ class BridgeService(Service):
             if self.peer_watch is not None and not self.peer_watch.ready():
                 return False
             self.started = True
-            gw.start()
+            timed(CAN, gw.start)
             self._await(0)
-        gw.poll()
-        if self.pending is not None and gw.waiting and not self.ctx.single_process:
+        timed(CAN, gw.poll)
+        if self.pending is not None and gw.waiting and not self.in_process_with("plant"):
             if gw.state.fresh.any():  # the rest of the answers are in flight
-                settle(self.buses.values(), gw.poll, lambda: not gw.waiting, SETTLE_S)
+                timed(CAN, settle, self.buses.values(), gw.poll, lambda: not gw.waiting, SETTLE_S)
         self.watcher.rearm()
         if self.pending is not None and not gw.waiting:
             worked |= self._publish(gw.finish_tick())
         for t in self.ticks_in.drain():
             self.plant_tick = max(self.plant_tick, int(t.tick))
         for m in self.commands.drain():
-            worked |= self._on_command(m)
+            worked |= self._on_command(m) if self.lockstep else self._hold_command(m)
         if self.lockstep and self.pending is None and self.plant_tick > self.state_tick:
             # the plant stepped on without a command: every tick it stepped is all stale (each
             # one published, however late this process woke)
             for tick in range(self.state_tick + 1, self.plant_tick + 1):
+                if tick > 0:
+                    self.meter.misses += 1
                 worked |= self._publish(gw.skip(), tick)
         elif not self.lockstep and self.pending is None and self.plant_tick > self.state_tick:
             worked |= self._cycle()
@@ -194,21 +254,85 @@ class BridgeService(Service):
         if self.pending is not None:
             self._publish(self.gw.finish_tick())
 
-    def _on_command(self, m: msgs.JointCommand) -> bool:
+    def _checked(self, m: msgs.JointCommand) -> JointCommand | None:
+        """The command as arrays if its lengths, tick and controller are acceptable, else None
+        (counted)."""
         n = len(self.gw.joints)
         tick = int(m.tick)
         bad = [f for f in _FIELDS if len(getattr(m, f)) != n]
         if bad:
-            return self._reject("length", f"tick {tick}: {bad} must have {n} values")
-        if tick <= self.served or (self.lockstep and tick < self.state_tick):
-            return self._reject(
+            self._reject("length", f"tick {tick}: {bad} must have {n} values")
+            return None
+        if tick > self.state_tick:  # a command answers a joint state: none is out for it yet
+            self._reject("future_tick", f"tick {tick}, joint state at {self.state_tick}")
+            return None
+        if not self._from_controller(m):
+            return None
+        newest = max(self.served, self._next[1] if self._next else -1)
+        if tick <= newest or (self.lockstep and tick < self.state_tick):
+            self._reject(
                 "stale_tick", f"tick {tick}, joint state at {self.state_tick}, sent {self.served}"
             )
+            return None
+        return JointCommand(*(np.asarray(getattr(m, f), dtype=float) for f in _FIELDS))
+
+    def _from_controller(self, m: msgs.JointCommand) -> bool:
+        """Commands come from one controller session (source and session of the Header): the
+        first one binds the bridge; another is `foreign`, unless it claims a higher epoch
+        after the bound one has been silent runtime.failover_ticks (a standby taking over).
+        An older epoch never commands again."""
+        h = m.header
+        who, epoch = (h.source, h.session), int(m.epoch)
+        b = self.controller
+        if b is None:
+            self._bind(who, epoch, "first command")
+            return True
+        if who == b[0] and epoch >= b[1]:
+            self.controller = (who, epoch)
+            self._bound_tick = self.state_tick
+            return True
+        silent = self.state_tick - self._bound_tick
+        if epoch > b[1] and silent >= self.ctx.deployment.runtime.failover_ticks:
+            self._bind(who, epoch, f"takes over from {b[0][0]} (epoch {b[1]}) after {silent} "
+                       "silent ticks")  # fmt: skip
+            return True
+        self._reject(
+            "foreign",
+            f"{h.source} (session {h.session}, epoch {epoch}, tick {m.tick}): bound to "
+            f"{b[0][0]} (session {b[0][1]}, epoch {b[1]}), silent {silent} ticks",
+        )
+        return False
+
+    def _bind(self, who: tuple[str, int], epoch: int, why: str) -> None:
+        self.controller = (who, epoch)
+        self._bound_tick = self.state_tick
+        self.event("WARNING" if self.bindings else "INFO",
+                   f"commands from {who[0]} (session {who[1]}, epoch {epoch}) at joint state "
+                   f"tick {self.state_tick}: {why}", what=f"bind {who}")  # fmt: skip
+        self.bindings += 1
+
+    def _on_command(self, m: msgs.JointCommand) -> bool:
+        """Lockstep: send at once; the answers come after the plant's step (tick k+1)."""
+        cmd = self._checked(m)
+        if cmd is None:
+            return False
         if self.pending is not None:  # the previous tick's answers are late: it ends stale
             self._publish(self.gw.finish_tick())
-        cmd = JointCommand(*(np.asarray(getattr(m, f), dtype=float) for f in _FIELDS))
+        return self._send(cmd, int(m.tick), int(m.tick) + 1)
+
+    def _hold_command(self, m: msgs.JointCommand) -> bool:
+        """Real time: keep the newest good command for the next CAN cycle."""
+        cmd = self._checked(m)
+        if cmd is None:
+            return False
+        if self._next is not None:
+            self.superseded += 1
+        self._next = (cmd, int(m.tick))
+        return False
+
+    def _send(self, cmd: JointCommand, tick: int, state_tick: int) -> bool:
         before = dict(self.gw.counters.rejected_command)
-        sent = self.gw.send(cmd, atomic=True)
+        sent = timed(CAN, self.gw.send, cmd, True)
         if not sent.any():
             reasons = {
                 k for k, v in self.gw.counters.rejected_command.items() if v != before.get(k, 0)
@@ -216,7 +340,8 @@ class BridgeService(Service):
             return self._reject(",".join(sorted(reasons)) or "bus", f"tick {tick}: not sent")
         self.served = tick
         self._last = (cmd, tick)
-        self._await(tick + 1 if self.lockstep else self._rt_tick())
+        self._inflight = tick
+        self._await(state_tick)
         return True
 
     def _rt_tick(self) -> int:
@@ -225,19 +350,28 @@ class BridgeService(Service):
         return max(self.plant_tick, self.state_tick + 1)
 
     def _cycle(self) -> bool:
-        """Real time, a plant tick with no command sent for it yet: the CAN cycle goes on (a
-        joint state every tick, so the estimator and wblc can pipeline). The latest command is
-        sent again while it is at most `resend_ticks` old; after that the boards get nothing and
-        their watchdog guards them (a silent controller), and the state is all stale."""
-        if self._last is None:  # no command yet: ENTER again (the boards answer mode frames)
-            self.gw.start()
-            self._await(self._rt_tick())
-            return True
-        if self.plant_tick - self._last[1] <= self.resend_ticks:
-            if self.gw.send(self._last[0], atomic=True).any():
-                self._await(self._rt_tick())
+        """Real time, one CAN cycle per plant tick: the newest held command goes out, and the
+        answers become this tick's joint state (so the estimator and the wblc pipeline). With no
+        new command (a miss) the latest is sent again while it is at most `resend_ticks` old;
+        after that the boards get nothing and their watchdog guards them (a silent controller),
+        and the state is all stale."""
+        tick = self._rt_tick()
+        if self._next is not None:
+            (cmd, k), self._next = self._next, None
+            if self._send(cmd, k, tick):
                 return True
-        return self._publish(self.gw.skip(), self._rt_tick())
+        if self._last is None:  # no command yet: ENTER again (the boards answer mode frames)
+            timed(CAN, self.gw.start)
+            self._inflight = -1
+            self._await(tick)
+            return True
+        self.meter.misses += 1
+        if self.plant_tick - self._last[1] <= self.resend_ticks:
+            if timed(CAN, self.gw.send, self._last[0], True).any():
+                self._inflight = -1
+                self._await(tick)
+                return True
+        return self._publish(self.gw.skip(), tick)
 
     def _reject(self, reason: str, detail: str) -> bool:
         self.bus.rejects.add(self.command_key, reason, detail)
@@ -248,6 +382,9 @@ class BridgeService(Service):
         self.deadline = time.monotonic() + self.wait_s
 
     def _publish(self, s: JointState, tick: int | None = None) -> bool:
+        if self._inflight >= 0 and s.fresh.all():  # every board acknowledged that command
+            self.meter.held(self._inflight)
+        self._inflight = -1
         tick = self.pending if tick is None else tick
         self.pending = None
         self.state_tick = tick
@@ -255,7 +392,12 @@ class BridgeService(Service):
         self.bus.clock.observe(stamp)
         self.fresh_tick[s.fresh] = tick
         age = np.where(self.fresh_tick >= 0, (tick - self.fresh_tick) * self.dt, -1.0)
-        self.state_pub.publish(joint_state_msg(s, tick, age), stamp)
+        m = joint_state_msg(s, tick, age, self._state_msg)
+        if self.controller is not None:
+            m.controller, m.epoch = self.controller[0][0], self.controller[1]
+        self.state_pub.publish(m, stamp)
+        self.meter.cycles += 1
+        self.meter.state_out(tick)
         return True
 
     def health(self) -> msgs.Health:
@@ -264,10 +406,15 @@ class BridgeService(Service):
         (after_window), SEA counter re-alignments (resync) and joint-ticks published without
         a fresh answer (stale)."""
         h = super().health()
+        h.loop.CopyFrom(self.meter.stats())
+        if self.superseded:
+            h.rejects.add(key=self.command_key, reason="superseded", count=self.superseded)
         if self.gw is not None:
             c = self.gw.counters
             counts = {**c.rejected_frame, "tx_dropped": c.tx_dropped, "late": c.late}
             counts |= {"stale": c.stale, "after_window": c.after_window, "resync": c.resyncs}
+            counts["foreign"] = c.rejected_frame.get("foreign", 0) + c.foreign
+            counts["mode_lost"] = c.mode_lost
             for reason, n in sorted(counts.items()):
                 if n:
                     h.rejects.add(key="can", reason=reason, count=n)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -41,7 +42,7 @@ def _socketcan_section(tmp_path) -> str:
 def test_can_option_reaches_the_bridge(tmp_path):
     """`wblc-hil run bridge --can FILE` opens FILE's buses: here absent socketcan devices, so
     setup fails (exit 3) and the log names the bus; nothing runs on the emulated buses."""
-    dep_path = free_port_deployment(tmp_path)
+    dep_path = free_port_deployment(tmp_path, security=False)
     cmd = [sys.executable, "-m", "wblc_hil.services.cli", "run", "bridge", "--robot", "mercury"]
     cmd += ["--deployment", str(dep_path), "--can", _socketcan_section(tmp_path)]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
@@ -53,6 +54,8 @@ def test_up_forwards_can_to_every_service():
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     args = parser.parse_args(["--robot", "mercury", "--can", "real.yaml"])
-    cmd = child_command("bridge", args)
+    cmd = child_command("robot", args, Path("run/deployment.yaml"))
     assert cmd[cmd.index("--can") + 1] == "real.yaml"
-    assert "--can" not in child_command("bridge", parser.parse_args(["--robot", "mercury"]))
+    assert cmd[cmd.index("--deployment") + 1] == "run/deployment.yaml"  # this run's ports
+    plain = parser.parse_args(["--robot", "mercury"])
+    assert "--can" not in child_command("robot", plain, Path("d.yaml"))

@@ -197,7 +197,7 @@ def test_the_plant_alone_refuses_a_bad_body_at_setup(tmp_path):
     p = subprocess.run(
         [sys.executable, "-m", "wblc_hil.services.cli", "run", "plant", "--robot", "mercury",
          "--scenario", str(_disturbed(tmp_path, "torso")), "--log", str(tmp_path / "p.mcap"),
-         "--deployment", str(free_port_deployment(tmp_path))],
+         "--deployment", str(free_port_deployment(tmp_path, security=False))],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert p.returncode == EXIT_SETUP_FAILED, p.stderr[-2000:]
