@@ -104,14 +104,16 @@ def test_single_process_gives_the_same_footsteps(runs) -> None:
 def test_mcap_decodes_everything_it_should_hold(runs) -> None:
     counts = Counter(rec.schema for rec in read_messages(runs["multi"][1]))
     for schema in (
-        "wblc_hil.GroundTruth", "wblc_hil.Imu", "wblc_hil.Mocap", "wblc_hil.ContactSwitches",
-        "wblc_hil.JointCommand", "wblc_hil.JointState", "wblc_hil.BaseEstimate",
-        "wblc_hil.Plan", "wblc_hil.WblcTiming", "foxglove.FrameTransforms",
-        "foxglove.SceneUpdate",
+        "wblc_hil.GroundTruth", "wblc_hil.SensorFrame", "wblc_hil.JointCommand",
+        "wblc_hil.JointState", "wblc_hil.BaseEstimate", "wblc_hil.Plan",
+        "foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.Log",
     ):  # fmt: skip
         assert counts[schema] > 0, f"no {schema} in the log: {dict(counts)}"
     ticks = round(DURATION_S * 1500)
-    for schema in ("wblc_hil.GroundTruth", "wblc_hil.JointCommand", "wblc_hil.JointState"):
+    for schema in (
+        "wblc_hil.GroundTruth", "wblc_hil.SensorFrame", "wblc_hil.JointCommand",
+        "wblc_hil.JointState",
+    ):  # fmt: skip
         assert counts[schema] >= ticks - 2, f"{schema}: {counts[schema]} of {ticks} ticks"
 
 
@@ -141,5 +143,5 @@ def test_killed_wblc_is_reported_and_watchdog_engages(tmp_path) -> None:
     last_fresh = max(i for i, m in enumerate(states) if any(m.fresh))
     assert len(states) - last_fresh > 100, "the run ended too soon after the kill"
     # every board's watchdog tripped (the boards report it in the plant's log)
-    log = (tmp_path / "kill.mcap.d" / "plant.log").read_text()
+    log = (tmp_path / "kill.mcap.d" / "robot.log").read_text()
     assert "watchdog trips [1, 1, 1, 1, 1, 1]" in log, log[-2000:]
