@@ -173,6 +173,8 @@ class BridgeService(Service):
         self._inflight = -1  # tick of the command the awaited answers acknowledge (-1: none)
         self.superseded = 0
         self.controller: tuple[tuple[str, int], int] | None = None  # (source, session), epoch
+        self._alive: set[str] = set()  # liveliness tokens seen (controllers among them)
+        self._ever_alive: set[str] = set()
         self._bound_tick = -1  # joint-state tick of the bound controller's last command
         self.bindings = 0
         self.deadline = 0.0
@@ -207,6 +209,7 @@ class BridgeService(Service):
         self.ticks_in = self.queue(K.SENSORS)
         self.state_pub = self.publisher(K.JOINT_STATE)
         self.peer_watch = PeerWatch(self, self.peers) if self.peers else None
+        self.bus.watch_liveliness(self._on_live)
         self.command_key = self.ctx.keys.key(K.JOINT_COMMAND)
 
     # --- loop ----------------------------------------------------------------------------
@@ -276,11 +279,18 @@ class BridgeService(Service):
             return None
         return JointCommand(*(np.asarray(getattr(m, f), dtype=float) for f in _FIELDS))
 
+    def _on_live(self, name: str, up: bool) -> None:
+        if up:
+            self._alive.add(name)
+            self._ever_alive.add(name)
+        else:
+            self._alive.discard(name)
+
     def _from_controller(self, m: msgs.JointCommand) -> bool:
         """Commands come from one controller session (source and session of the Header): the
         first one binds the bridge; another is `foreign`, unless it claims a higher epoch
-        after the bound one has been silent runtime.failover_ticks (a standby taking over).
-        An older epoch never commands again."""
+        after the bound one has been silent runtime.failover_ticks, or once its liveliness
+        token is gone (it died: a standby taking over). An older epoch never commands again."""
         h = m.header
         who, epoch = (h.source, h.session), int(m.epoch)
         b = self.controller
@@ -292,9 +302,10 @@ class BridgeService(Service):
             self._bound_tick = self.state_tick
             return True
         silent = self.state_tick - self._bound_tick
-        if epoch > b[1] and silent >= self.ctx.deployment.runtime.failover_ticks:
-            self._bind(who, epoch, f"takes over from {b[0][0]} (epoch {b[1]}) after {silent} "
-                       "silent ticks")  # fmt: skip
+        gone = b[0][0] in self._ever_alive and b[0][0] not in self._alive
+        if epoch > b[1] and (gone or silent >= self.ctx.deployment.runtime.failover_ticks):
+            why = "its liveliness token is gone" if gone else f"{silent} silent ticks"
+            self._bind(who, epoch, f"takes over from {b[0][0]} (epoch {b[1]}): {why}")
             return True
         self._reject(
             "foreign",
@@ -395,6 +406,7 @@ class BridgeService(Service):
         m = joint_state_msg(s, tick, age, self._state_msg)
         if self.controller is not None:
             m.controller, m.epoch = self.controller[0][0], self.controller[1]
+            m.controller_silent_ticks = max(tick - self._bound_tick - 1, 0)
         self.state_pub.publish(m, stamp)
         self.meter.cycles += 1
         self.meter.state_out(tick)

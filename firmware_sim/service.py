@@ -136,6 +136,7 @@ class PlantService(Service):
         self.watcher: BusWatcher | None = None
         self.jitter_s: list[float] = []  # real time: |step start - deadline|
         self._frame = msgs.SensorFrame(period_ns=self.period_ns)
+        self._board_state: list[tuple[int, bool, bool]] = []
 
     def setup(self) -> None:
         r = self.robot
@@ -152,6 +153,7 @@ class PlantService(Service):
         self.truth_pub = self.publisher(K.GROUND_TRUTH)
         self.dist_pub = self.publisher(K.DISTURBANCE)
         self.peer_watch = PeerWatch(self, self.peers) if self.peers else None
+        self._board_state = [(0, b.motor_mode, False) for b in self.rack.boards]
         if self.scenario is not None:  # a body the robot lacks is refused here, not at its tick
             self.scenario.check_bodies(r)
         self._pending = sorted(
@@ -226,12 +228,35 @@ class PlantService(Service):
     def _advance(self) -> None:
         """Step the plant (boards at every substep) from t_k to t_{k+1}; answer; publish."""
         self.rack.step(self.robot.substeps)
+        self._board_events()
         timed(CAN, self.rack.flush_replies)
         self.rack.new_tick()
         if self.support_s and self.plant.time >= self.support_s - 1e-9:
             self.plant.set_support(False)
             self.support_s = 0.0
         self._publish()
+
+    def _board_events(self) -> None:
+        """What the boards' firmware would tell a console: a watchdog trip (with its sim time),
+        leaving or entering motor mode, the onset of torque saturation. Events on log/plant."""
+        for i, b in enumerate(self.rack.boards):
+            state = (b.counters.trips, b.motor_mode, b.saturated)
+            before = self._board_state[i]
+            if state == before:
+                continue
+            self._board_state[i] = state
+            joint = self.robot.joint_names[i]
+            if state[0] > before[0]:
+                self.event("ERROR", f"{joint}: watchdog tripped at t={b.t_trip:.4f} s (no valid "
+                           f"command for {b.fw.watchdog_s * 1e3:.0f} ms): "
+                           f"{b.fw.watchdog_mode}", what=f"trip {joint}")  # fmt: skip
+            if state[1] != before[1]:
+                what = "entered" if state[1] else "left"
+                self.event("WARNING", f"{joint}: {what} motor mode at t={self.plant.time:.4f} s",
+                           what=f"mode {joint}")  # fmt: skip
+            if state[2] and not before[2]:
+                self.event("WARNING", f"{joint}: torque saturated at t={self.plant.time:.4f} s "
+                           f"({b.tau:+.1f} N m)", what=f"saturation {joint}")  # fmt: skip
 
     def _publish(self) -> None:
         self.k += 1

@@ -26,6 +26,7 @@ SERVICES: dict[str, str] = {
     "estimator": "wblc_hil.services.estimator.service:EstimatorService",
     "planner": "wblc_hil.services.planner.service:PlannerService",
     "wblc": "wblc_hil.services.wbc.service:WblcService",
+    "wblc-standby": "wblc_hil.services.wbc.service:StandbyWblcService",
 }
 # Every service of a stack (`up --single-process` runs them in this order; `up` starts the
 # deployment's processes in its order, the recorder first so it misses nothing).
@@ -74,6 +75,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         f"{sorted(SERVICES)} or module:Class",
     )
     p.add_argument("--instance", default=None, help="instance name (default: the service's name)")
+    p.add_argument(
+        "--die-at",
+        type=float,
+        default=None,
+        metavar="S",
+        help="fault injection: this process kills itself (SIGKILL) at robot time S",
+    )
     p.add_argument(
         "--identity",
         default=None,
@@ -148,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
             )
             svcs.append(cls(ctx))
         logging.getLogger("wblc.run").info("process %s up: %s", process, ", ".join(instances))
-        return run_process(svcs, stop)
+        return run_process(svcs, stop, die_at_s=args.die_at)
     finally:
         for s in svcs:
             s.bus.close()

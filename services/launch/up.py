@@ -51,6 +51,7 @@ TAIL_LINES = 20
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.epilog = "exit codes:\n" + "\n".join(f"  {k}  {v}" for k, v in EXIT_CODES.items())
     add_common(p)
     p.add_argument("--summary", default=None, help="summary JSON output")
     p.add_argument(
@@ -64,6 +65,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wall-timeout", type=float, default=None, help="stop after this wall time")
     p.add_argument("--stop-on-death", action="store_true", help="stop the stack if one dies")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--standby",
+        action="store_true",
+        help="also run a hot-standby wblc in its own process: it computes every command warm "
+        "and takes over (a higher epoch) when the active one dies or falls silent",
+    )
+    p.add_argument(
+        "--kill",
+        default=None,
+        metavar="PROCESS@S",
+        help="fault injection: the process PROCESS kills itself (SIGKILL) at robot time S, "
+        "e.g. wblc@8.0",
+    )
     p.add_argument(
         "--viewer",
         action="store_true",
@@ -101,6 +115,8 @@ def child_command(
     cmd += ["--mode", args.mode, "--log", args.log, "--deployment", str(deployment_file)]
     if identity is not None:
         cmd += ["--identity", str(identity)]
+    if args.kill and args.kill.partition("@")[0] == name:
+        cmd += ["--die-at", args.kill.partition("@")[2]]
     if args.scenario:
         cmd += ["--scenario", str(args.scenario)]
     if args.duration is not None:
@@ -239,10 +255,21 @@ def run(args: argparse.Namespace) -> int:
         resolve(n)  # fail fast on an unknown or broken service
     deployment = load_deployment(args.deployment)
     robot_name = resolve_robot_path(args.robot).stem
-    if args.scenario:  # fail fast, before any process starts: the robot and the bodies
-        from wblc_hil.services.config.scenario import load_scenario
-
-        load_scenario(args.scenario, args.duration).check_robot(args.robot)
+    if getattr(args, "standby", False):
+        if args.single_process:
+            raise ConfigError("--standby needs processes to fail over between: not with "
+                              "--single-process")  # fmt: skip
+        deployment, names = with_standby(deployment), [*names, "wblc-standby"]
+    preflight(args, deployment)
+    if args.kill:
+        proc, _, at = args.kill.partition("@")
+        try:
+            ok = proc in deployment.processes and float(at) > 0
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ConfigError(f"--kill {args.kill}: expected PROCESS@SECONDS with PROCESS one "
+                              f"of {sorted(deployment.processes)}")  # fmt: skip
     if not args.single_process:
         missing = sorted(set(names) - set(deployment.services))
         if missing and not args.services:
@@ -252,11 +279,76 @@ def run(args: argparse.Namespace) -> int:
         result = _run_single(names, args, deployment, robot_name, stop)
     else:
         result = _run_multi(names, args, deployment, robot_name, stop)
+    result["interrupted"] = stop.signal is not None or result.get("timed_out", False)
+    summary = build_summary(args, result)
     if args.summary:
-        summary = build_summary(args, result)
         Path(args.summary).write_text(json.dumps(summary, indent=2))
         print(f"[up] summary -> {args.summary}", file=sys.stderr)
-    return 0 if not result["deaths"] else 1
+    return exit_code(summary)
+
+
+def with_standby(deployment):
+    """The deployment plus a process of its own for the hot-standby wblc (port picked per run
+    unless the deployment already pins one)."""
+    if "wblc-standby" in deployment.processes:
+        return deployment
+    proto = next(iter(deployment.endpoints.values())).partition("/")[0]
+    processes = {**deployment.processes, "wblc-standby": ["wblc-standby"]}
+    endpoints = {**deployment.endpoints, "wblc-standby": f"{proto}/127.0.0.1:0"}
+    return deployment.with_processes(processes, endpoints)
+
+
+# `up`'s exit codes (also in `wblc-hil up --help`)
+EXIT_CODES = {
+    0: "the run is complete, nothing fell, every check passed",
+    1: "a service died",
+    2: "a config or usage error (nothing was started)",
+    4: "the robot fell or a check failed",
+    5: "the run is incomplete (interrupted, timed out, or the plant stopped early)",
+}
+
+
+def exit_code(summary: dict) -> int:
+    if summary["deaths"]:
+        return 1
+    if not summary.get("complete", True):
+        return 5
+    if summary.get("fell") or summary.get("checks_ok") is False:
+        return 4
+    return 0
+
+
+def preflight(args: argparse.Namespace, deployment) -> None:
+    """Everything that can be checked before a process starts, each a ConfigError (one line,
+    exit 2): the robot and scenario (bodies of its disturbances included), the CAN section (the
+    --can file, ranges against the robot), its real buses opened and closed again (an
+    interface that is not there), and the deployment's pinned ports (taken or not)."""
+    from wblc_hil.bridge.buses import BusOpenError, close_buses, open_bus
+    from wblc_hil.bridge.config import can_config_for
+    from wblc_hil.services.config import ConfigError, load_robot
+    from wblc_hil.services.config.deployment import PortInUse, resolve_ports
+
+    overrides = None
+    if args.scenario:
+        from wblc_hil.services.config.scenario import load_scenario
+
+        sc = load_scenario(args.scenario, args.duration)
+        sc.check_robot(args.robot)
+        overrides = sc.robot_overrides()
+    cfg = load_robot(args.robot, overrides)
+    can = can_config_for(cfg, args.can)
+    for bus in can.buses:
+        if bus.interface in ("virtual", "udp_multicast"):
+            continue  # emulated: opened by the stack itself
+        try:
+            close_buses({bus.name: open_bus(bus)})
+        except BusOpenError as e:
+            raise ConfigError(str(e)) from None
+    if not args.single_process:
+        try:
+            resolve_ports(deployment)
+        except PortInUse as e:
+            raise ConfigError(str(e)) from None
 
 
 def _run_single(names, args, deployment, robot_name, stop) -> dict:
@@ -374,6 +466,7 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
             print(f"[up {time.monotonic() - t0:7.1f}s] {msg}", file=sys.stderr, flush=True)
 
     view = None
+    timed_out = False
     try:
         bus.watch_liveliness(watch.on_live)
         health_sub = bus.subscribe(K.HEALTH_ANY, depth=1024)
@@ -435,18 +528,21 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
                     break
                 if args.wall_timeout is not None and time.monotonic() - t0 > args.wall_timeout:
                     say("wall timeout")
+                    timed_out = True
                     break
                 if time.monotonic() >= next_progress:
                     next_progress = time.monotonic() + rt.health_period_s
                     go.publish(robot_info(robot_name, args.mode), 0)  # late joiners get the go
                     take_health()
+                    plant = watch.health.get("plant")
+                    at_end = total is not None and plant is not None and plant.ticks >= total
                     running = {
                         n for c in children if c.proc.poll() is None for n in processes[c.name]
                     }
                     with watch.lock:  # a token gone while its process runs: hung, cut off
                         lost = sorted(watch.ever_alive & expected & running - watch.alive)
                         hs = list(watch.health.values())
-                    plant = watch.health.get("plant")
+                    lost = [] if at_end else lost  # the end: the robot process is stopping
                     progress.show(
                         plant.ticks if plant else 0,
                         sum(h.rejected for h in hs),
@@ -489,6 +585,7 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
         "exit_codes": {c.name: c.proc.returncode for c in children},
         "wall_s": time.monotonic() - t0,
         "run_s": run_s,
+        "timed_out": timed_out,
         "endpoints": dict(deployment.endpoints),
         "processes": {p: list(v) for p, v in processes.items()},
     }
@@ -576,6 +673,8 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
         "services": services,
         "deaths": result["deaths"],
         "exit_codes": result["exit_codes"],
+        "interrupted": bool(result.get("interrupted")),
+        "recorder_gaps": result.get("recorder_gaps", []),
     }
     if "endpoints" in result:
         summary["processes"] = result["processes"]
@@ -600,9 +699,38 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
             summary["disturbances"] = checks["disturbances"]["detail"] if sc.disturbances else []
             summary["checks"] = checks
             summary["checks_ok"] = not summary["fell"] and all(c["ok"] for c in checks.values())
-        summary["realtime_factor"] = (
-            summary["sim_time_s"] / result["wall_s"] if result["wall_s"] > 0 else None
-        )
         run_s = result.get("run_s")
+        summary["run_s"] = run_s
         summary["loop"]["ticks_per_s"] = summary["loop"]["ticks"] / run_s if run_s else None
+        summary["realtime_factor"] = summary["sim_time_s"] / run_s if run_s else None
+    _completeness(summary, args, result)
     return summary
+
+
+def _completeness(summary: dict, args, result: dict) -> None:
+    """`complete`: the requested robot time ran, by the plant's own count (the log may be
+    shorter: a recorder that died), nobody died, nobody stopped it early. A run that is not
+    complete never passes its checks."""
+    requested = args.duration
+    rate = None
+    if requested is None and args.scenario:
+        from wblc_hil.services.config.scenario import load_scenario
+
+        requested = load_scenario(args.scenario).duration_s
+    cfg = _robot_or_none(args.robot)
+    if cfg is not None:
+        rate = cfg.wbc.rate_hz
+    plant = result["health"].get("plant")
+    stepped = plant.loop.ticks if plant is not None and plant.HasField("loop") else None
+    summary["requested_s"] = requested
+    summary["stepped_s"] = stepped / rate if stepped is not None and rate else None
+    ran = requested is None or (
+        stepped is not None and rate is not None and stepped >= round(requested * rate)
+    )
+    summary["complete"] = bool(ran and not summary["deaths"] and not summary["interrupted"])
+    if "loop" in summary and stepped is not None:
+        logged = summary["loop"].get("ticks")
+        summary["loop"]["ticks"] = stepped  # the plant's count: one source for every figure
+        summary["loop"]["logged_ticks"] = logged
+    if "checks_ok" in summary:
+        summary["checks_ok"] = bool(summary["checks_ok"] and summary["complete"])

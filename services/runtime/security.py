@@ -44,7 +44,7 @@ PUBLISHERS: dict[K.Topic, tuple[str, ...]] = {
     K.BASE_ESTIMATE: ("estimator",),
     K.PLAN: ("planner",),
     K.PLANNER_TICK: ("planner",),
-    K.JOINT_COMMAND: ("wblc",),
+    K.JOINT_COMMAND: ("wblc", "wblc-standby"),
     K.ROBOT_INFO: ("launcher",),
     K.USER_COMMAND: ("launcher", "user"),
 }

@@ -392,11 +392,12 @@ def run_service(svc: Service, stop: StopFlag) -> int:
     return run_process([svc], stop)
 
 
-def run_process(svcs: Sequence[Service], stop: StopFlag) -> int:
+def run_process(svcs: Sequence[Service], stop: StopFlag, die_at_s: float | None = None) -> int:
     """Run the services of one OS process until `stop` or one of them calls `finish()`;
     returns the process exit code. One thread: input wakes the loop (a WakeFlag per service
     on one Event); a periodic service is stepped at its deadline. The buses are closed on
-    every path, so the process never hangs at exit."""
+    every path, so the process never hangs at exit. `die_at_s` (fault injection): the process
+    kills itself (SIGKILL: no teardown, no goodbye) once its robot clock reaches it."""
     loop = threading.Event()
     stop.on_set(loop.set)
     for s in svcs:
@@ -416,7 +417,9 @@ def run_process(svcs: Sequence[Service], stop: StopFlag) -> int:
             s.bus.declare_token(s.ctx.name)
             s.state = "running"
             st.publish_health()
-        _loop(svcs, steppers, stop, loop, svcs[0].ctx.deployment.runtime.health_period_s)
+        die_at = None if die_at_s is None else round(die_at_s * 1e9)
+        hp = svcs[0].ctx.deployment.runtime.health_period_s
+        _loop(svcs, steppers, stop, loop, hp, die_at)
         for s, st in zip(svcs, steppers, strict=True):
             s.state = "stopping"
             st.publish_health()
@@ -435,7 +438,7 @@ def run_process(svcs: Sequence[Service], stop: StopFlag) -> int:
 MAX_ROUNDS = 64  # input rounds per loop turn: co-located services wake each other (CAN ping-pong)
 
 
-def _loop(svcs, steppers, stop: StopFlag, loop: threading.Event, health_period_s: float) -> None:
+def _loop(svcs, steppers, stop, loop: threading.Event, health_period_s: float, die_at=None) -> None:
     pairs = list(zip(svcs, steppers, strict=True))
     periodic = [(s, st) for s, st in pairs if s.period_s is not None]
     now = time.monotonic()
@@ -447,6 +450,10 @@ def _loop(svcs, steppers, stop: StopFlag, loop: threading.Event, health_period_s
         loop.clear()
         for _ in range(MAX_ROUNDS):  # serve input until no service is flagged
             served = False
+            if die_at is not None and (svcs[0].bus.clock.now_ns() or 0) >= die_at:
+                log.error("fault injection: killing this process at robot time %.4f s",
+                          svcs[0].bus.clock.now_ns() / 1e9)  # fmt: skip
+                os.kill(os.getpid(), signal.SIGKILL)
             for s, st in pairs:
                 if s._wake.is_set():
                     s._wake.clear()

@@ -70,7 +70,15 @@ def any_unmeasured(js: msgs.JointState) -> bool:
 
 
 class WblcService(Service):
+    """The controller. `standby` (StandbyWblcService): a second one that computes every
+    command warm from the same inputs and sends none, until the active one's liveliness token
+    is gone or the bridge reports it silent for runtime.failover_ticks: then it takes over with
+    a higher epoch, first sending the command it holds for the newest tick. Either one steps
+    down when the bridge says a higher epoch commands (a restarted old primary never commands
+    again)."""
+
     name = "wblc"
+    standby = False
 
     def __init__(self, ctx: ServiceContext):
         super().__init__(ctx)
@@ -103,6 +111,13 @@ class WblcService(Service):
         self.last_mode = msgs.CommandMode.COMMAND_SAFE_HOLD
         self._cmd_msg = msgs.JointCommand()
         self._cmd_msg.kd.extend(self.kd.tolist())
+        self.active = not self.standby
+        self.epoch = int(ctx.options.get("epoch", 0))
+        self._bound: tuple[str, int] | None = None  # the controller the bridge takes, its epoch
+        self._silent = 0  # ticks the bridge has been without a command from it
+        self._gone: set[str] = set()  # controllers whose liveliness token disappeared
+        self._warm: tuple[int, msgs.JointState] | None = None  # computed, not sent
+        self.failovers = 0
 
     def setup(self) -> None:
         self.states = self.queue(K.JOINT_STATE)
@@ -111,6 +126,7 @@ class WblcService(Service):
         if self.lockstep:  # real time runs on the newest plan, never waiting for the planner
             self.planner_ticks = self.queue(K.PLANNER_TICK)
         self.pub_cmd = self.publisher(K.JOINT_COMMAND)
+        self.bus.watch_liveliness(self._on_live)
 
     # -- input bookkeeping --------------------------------------------------------------------
     def _take_inputs(self) -> None:
@@ -131,6 +147,7 @@ class WblcService(Service):
             ):
                 self.bus.rejects.add(self.keys.key(K.JOINT_STATE), "schema", "joint count")
                 continue
+            self._watch(js)
             if js.tick > self.last_tick:
                 self._states[js.tick] = js
         for est in self.estimates.drain():
@@ -150,8 +167,47 @@ class WblcService(Service):
             k for k in ticks if k in self._planner_ticks and self._planner_ticks[k] in self._plans
         ]
 
+    # -- who commands -------------------------------------------------------------------------
+    def _on_live(self, name: str, up: bool) -> None:
+        if not up:
+            self._gone.add(name)
+            self._wake.set()
+        else:
+            self._gone.discard(name)
+
+    def _watch(self, js: msgs.JointState) -> None:
+        """The bridge's binding, as each joint state reports it."""
+        if not js.controller:
+            return
+        self._bound, self._silent = (js.controller, int(js.epoch)), int(js.controller_silent_ticks)
+        if self.active and js.controller != self.ctx.name and js.epoch >= self.epoch:
+            self.active = False  # the bridge takes someone else's commands: step down
+            who = f"{js.controller} (epoch {js.epoch})"
+            self.event("WARNING", f"stepping down at tick {js.tick}: the bridge takes {who}")
+
+    def _take_over_if_due(self) -> None:
+        b = self._bound
+        if self.active or not self.standby or b is None or b[0] == self.ctx.name:
+            return
+        gone = b[0] in self._gone
+        if not (gone or self._silent >= self.ctx.deployment.runtime.failover_ticks):
+            return
+        self.epoch = max(self.epoch, b[1]) + 1
+        self.active = True
+        self.failovers += 1
+        why = "its liveliness token is gone" if gone else f"silent {self._silent} ticks"
+        tick = self._warm[0] if self._warm else self.last_tick
+        self.event("ERROR", f"failover at tick {tick}: taking over from {b[0]} (epoch {b[1]}, "
+                   f"{why}) as epoch {self.epoch}")  # fmt: skip
+        if self._warm is not None:  # the command computed warm for the newest tick, now
+            _, js = self._warm
+            self._warm = None
+            self._cmd_msg.epoch = self.epoch
+            self.pub_cmd.publish(self._cmd_msg, js.header.stamp_ns)
+
     def step(self) -> bool:
         self._take_inputs()
+        self._take_over_if_due()
         worked = False
         for k in self._ready_ticks():
             plan_id = self._planner_ticks.get(k)
@@ -257,6 +313,19 @@ class WblcService(Service):
         tm.dyn_wbc_us = timing.get("dynwbc_us", 0.0)
         tm.qp_us = timing.get("dynwbc_solve_us", 0.0)
         tm.total_us = 0.0 if t0 is None else (time.perf_counter() - t0) * 1e6
+        m.epoch = self.epoch
+        if not self.active:  # a standby: warm, never sent unless it takes over
+            self._warm = (k, js)
+            self.last_tick, self.last_mode = k, mode
+            return
+        self._warm = None
         self.pub_cmd.publish(m, js.header.stamp_ns)
         self.last_tick, self.last_mode = k, mode
         self.sent[mode] += 1
+
+
+class StandbyWblcService(WblcService):
+    """The hot standby (WblcService's docstring): `wblc-hil up --standby`."""
+
+    name = "wblc-standby"
+    standby = True
