@@ -246,15 +246,21 @@ class BridgeService(Service):
             worked |= self._cycle()
         elif (
             self.pending is not None
-            and not self.ctx.single_process
+            and not self._answers_follow_the_plant()
             and time.monotonic() >= self.deadline
         ):
             worked |= self._publish(gw.finish_tick())
         return worked
 
+    def _answers_follow_the_plant(self) -> bool:
+        """Lockstep with the boards in this process (virtual buses): their answers come when
+        the plant steps, never lost on the way, so no wall-clock wait may end the tick first
+        (the plant may itself wait, e.g. for a recorder that is being restarted)."""
+        return self.lockstep and self.in_process_with("plant") and not self.ctx.single_process
+
     def on_idle(self) -> None:
         """The bounded wait for answers expired (in one process: the system is quiescent)."""
-        if self.pending is not None:
+        if self.pending is not None and not self._answers_follow_the_plant():
             self._publish(self.gw.finish_tick())
 
     def _checked(self, m: msgs.JointCommand) -> JointCommand | None:

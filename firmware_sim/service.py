@@ -137,6 +137,8 @@ class PlantService(Service):
         self.jitter_s: list[float] = []  # real time: |step start - deadline|
         self._frame = msgs.SensorFrame(period_ns=self.period_ns)
         self._board_state: list[tuple[int, bool, bool]] = []
+        self._recorder_seen = False
+        self._recorder_lost: float | None = None  # wall time the recorder's token went
 
     def setup(self) -> None:
         r = self.robot
@@ -154,6 +156,8 @@ class PlantService(Service):
         self.dist_pub = self.publisher(K.DISTURBANCE)
         self.peer_watch = PeerWatch(self, self.peers) if self.peers else None
         self._board_state = [(0, b.motor_mode, False) for b in self.rack.boards]
+        if not self.ctx.single_process:
+            self.bus.watch_liveliness(self._on_live)
         if self.scenario is not None:  # a body the robot lacks is refused here, not at its tick
             self.scenario.check_bodies(r)
         self._pending = sorted(
@@ -180,6 +184,9 @@ class PlantService(Service):
             return True
         if c.any() and not c.all() and not self.in_process_with("bridge"):
             timed(CAN, settle, self.buses.values(), self.rack.poll, c.all, SETTLE_S)
+        if self._waiting_for_recorder():
+            self.deadline = time.monotonic() + self.wait_s  # the bounded wait starts after it
+            return False
         if c.all():
             self._commanded()
             self._advance()
@@ -220,10 +227,37 @@ class PlantService(Service):
     def on_idle(self) -> None:
         """The bounded wait expired (in one process: the system is quiescent): a miss."""
         if self.go and self.k >= 0 and self.lockstep and not self.done:
+            if self._waiting_for_recorder():
+                return
             self._missed()
             self._advance()
         elif self.go and self.k < 0:
             log.warning("plant: still waiting for peers %s", self.peers)
+
+    def _on_live(self, name: str, up: bool) -> None:
+        if name == "recorder":
+            if up:
+                self._recorder_seen = True
+                if self._recorder_lost is not None:
+                    self.event("WARNING", f"the recorder is back at t={self.plant.time:.4f} s "
+                               f"after {time.monotonic() - self._recorder_lost:.2f} s")  # fmt: skip
+                self._recorder_lost = None
+            elif self._recorder_seen and self._recorder_lost is None:
+                self._recorder_lost = time.monotonic()
+            self._wake.set()
+
+    def _waiting_for_recorder(self) -> bool:
+        """Lockstep: a recorder that died is being started again (by `up`): robot time waits
+        for it, so the log loses only the chunk that was open (runtime.startup_timeout_s at
+        most; real time never waits)."""
+        lost = self._recorder_lost
+        if not self.lockstep or lost is None or self.ctx.single_process:
+            return False
+        if time.monotonic() - lost < self.ctx.deployment.runtime.startup_timeout_s:
+            return True
+        self.event("ERROR", "the recorder did not come back: stepping on without it")
+        self._recorder_seen, self._recorder_lost = False, None
+        return False
 
     def _advance(self) -> None:
         """Step the plant (boards at every substep) from t_k to t_{k+1}; answer; publish."""

@@ -15,7 +15,7 @@ from wblc_hil.services import msgs
 from wblc_hil.services.analysis.landings import LandingTracker
 from wblc_hil.services.planner.messages import PlanDecodeError, reference_from_msg
 from wblc_hil.services.planner.tvr import WalkingTarget
-from wblc_hil.services.runtime.mcap_io import McapScan, ScanStatus
+from wblc_hil.services.runtime.mcap_io import McapScan, ScanStatus, segments_of
 
 PROGRESS_MIN_BYTES = 4_000_000  # about 2 s of robot time of the full stack
 
@@ -117,6 +117,7 @@ class RunData:
     plans: list[PlanEvent] = field(default_factory=list)
     modes: Counter = field(default_factory=Counter)
     loop: dict | None = None  # the bridge's Health.loop, the latest
+    segments: list[tuple[str, float, float]] = field(default_factory=list)  # file, truth t0, t1
     disturbances: list[LoggedDisturbance] = field(default_factory=list)  # by first message
     by_truth: LandingTracker = field(default_factory=LandingTracker)
     by_estimate: LandingTracker = field(default_factory=LandingTracker)
@@ -162,8 +163,34 @@ def _disturbance(d: RunData, t: float, m) -> None:
 
 
 def load(path: str | Path, threshold_n: float = 0.0, progress=None, n_sides: int = 2) -> RunData:
-    """Read the log (tolerant of a truncated file: `d.status.truncated`)."""
+    """Read the log, every segment of it as one run (`run.mcap`, `run.1.mcap`, ...: a restarted
+    recorder's), tolerant of a truncated file (`d.status.truncated`: a recorder killed)."""
     d = RunData(by_truth=LandingTracker(n_sides), by_estimate=LandingTracker(n_sides))
+    statuses = []
+    for seg in segments_of(path) or [Path(path)]:
+        first = len(d.truth)
+        statuses.append(_load_segment(d, seg, threshold_n, progress))
+        t = d.truth.t  # the array itself: a numpy view of it would pin its buffer
+        if len(t) > first:
+            d.segments.append((str(seg), float(t[first]), float(t[-1])))
+    d.status = _combined(statuses)
+    return d
+
+
+def _combined(statuses: list[ScanStatus]) -> ScanStatus:
+    """One status for the segments of a run: sizes and counts summed, truncated if any was."""
+    if len(statuses) == 1:
+        return statuses[0]
+    out = ScanStatus(statuses[0].path, sum(s.size_bytes for s in statuses))
+    out.bytes_read = sum(s.bytes_read for s in statuses)
+    out.messages = sum(s.messages for s in statuses)
+    out.salvaged = sum(s.salvaged for s in statuses)
+    out.truncated = any(s.truncated for s in statuses)
+    out.error = next((f"{s.path}: {s.error}" for s in statuses if s.error), None)
+    return out
+
+
+def _load_segment(d: RunData, path: Path, threshold_n: float, progress) -> ScanStatus:
     scan = McapScan(path, progress=progress, progress_step=PROGRESS_STEP, schemas=WANTED)
     for rec in scan:
         s, m = rec.schema, rec.message
@@ -226,5 +253,4 @@ def load(path: str | Path, threshold_n: float = 0.0, progress=None, n_sides: int
                     "max": lp.latency_max_us,
                 },
             }
-    d.status = scan.status
-    return d
+    return scan.status

@@ -46,6 +46,7 @@ import numpy as np
 from wblc_hil.services import msgs
 from wblc_hil.services.launch.run import STACK, add_common, resolve
 from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.mcap_io import segment_path
 
 TAIL_LINES = 20
 
@@ -109,10 +110,15 @@ def _set_pdeathsig() -> None:  # runs in the child before exec (Linux): die with
 
 
 def child_command(
-    name: str, args: argparse.Namespace, deployment_file: Path, identity: Path | None = None
+    name: str,
+    args: argparse.Namespace,
+    deployment_file: Path,
+    identity: Path | None = None,
+    log: Path | None = None,
 ) -> list[str]:
     cmd = [sys.executable, "-m", "wblc_hil.services.cli", "run", name, "--robot", args.robot]
-    cmd += ["--mode", args.mode, "--log", args.log, "--deployment", str(deployment_file)]
+    cmd += ["--mode", args.mode, "--log", str(log or args.log)]
+    cmd += ["--deployment", str(deployment_file)]
     if identity is not None:
         cmd += ["--identity", str(identity)]
     if args.kill and args.kill.partition("@")[0] == name:
@@ -132,13 +138,15 @@ def spawn(
     logdir: Path,
     deployment_file: Path,
     identity: Path | None = None,
+    log: Path | None = None,
+    text_log: str | None = None,
 ) -> Child:
     logdir.mkdir(parents=True, exist_ok=True)
-    log_path = logdir / f"{name}.log"
+    log_path = logdir / (text_log or f"{name}.log")
     out = open(log_path, "wb")
     try:
         proc = subprocess.Popen(
-            child_command(name, args, deployment_file, identity),
+            child_command(name, args, deployment_file, identity, log),
             stdout=out,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -447,6 +455,7 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
     )
     children: list[Child] = []
     deaths: list[dict] = []
+    restarts: list[dict] = []  # recorders that died and were started again
     t0 = time.monotonic()
     t_go: float | None = None
     run_s: float | None = None  # from the go to the end (no start-up, no shutdown)
@@ -484,15 +493,25 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
                     watch.health[m.service] = m
 
         def check_deaths() -> bool:
-            """Report new deaths; True if a child finished normally (exit 0)."""
+            """Report new deaths; True if a child finished normally (exit 0). A recorder that
+            died is started again, into the next segment of the log (run.1.mcap, ...)."""
             finished = False
-            for c in children:
+            for i, c in enumerate(children):
                 rc = c.proc.poll()
                 if rc is not None and not c.reported:
                     if rc == 0:
                         say(f"{c.name} finished (exit 0)")
                         c.reported = True
                         finished = True
+                    elif c.name == "recorder" and t_go is not None and not stop.is_set():
+                        restarts.append(report_death(c))
+                        n, seg = len(restarts), segment_path(args.log, len(restarts))
+                        again = argparse.Namespace(**{**vars(args), "kill": None})  # once
+                        children[i] = spawn(
+                            c.name, again, logdir, dep_file, ident(c.name), log=seg,
+                            text_log=f"recorder.{n}.log",
+                        )  # fmt: skip
+                        say(f"recorder restarted (pid {children[i].proc.pid}) into {seg}")
                     else:
                         deaths.append(report_death(c))
             return finished
@@ -586,6 +605,7 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
         "wall_s": time.monotonic() - t0,
         "run_s": run_s,
         "timed_out": timed_out,
+        "recorder_restarts": restarts,
         "endpoints": dict(deployment.endpoints),
         "processes": {p: list(v) for p, v in processes.items()},
     }
@@ -691,6 +711,7 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
         thr = cfg.body.leg.foot.switch_threshold_n if cfg else 0.0
         d = load(log, thr, n_sides=len(cfg.sides) if cfg else 2)
         summary.update(summarize(d, sc.fall))
+        summary["segments"] = [list(x) for x in d.segments]
         summary["loop"].update(loop_of(result["health"], args.mode))
         if cfg is not None:
             found = evaluate(sc, d, sc.support_release_time(cfg))
@@ -704,7 +725,21 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
         summary["loop"]["ticks_per_s"] = summary["loop"]["ticks"] / run_s if run_s else None
         summary["realtime_factor"] = summary["sim_time_s"] / run_s if run_s else None
     _completeness(summary, args, result)
+    if "segments" in summary:
+        summary["recorder_gaps"] = recorder_gaps(summary["segments"], result)
     return summary
+
+
+def recorder_gaps(segments: list, result: dict) -> list[dict]:
+    """The robot time between consecutive segments of the log that no segment holds (a
+    recorder died and was started again)."""
+    gaps = []
+    for (_, _, end), (path, start, _), r in zip(
+        segments, segments[1:], result.get("recorder_restarts", []), strict=False
+    ):
+        gaps.append({"from_s": end, "to_s": start, "gap_s": start - end, "segment": path,
+                     "exit_code": r.get("exit_code")})  # fmt: skip
+    return gaps
 
 
 def _completeness(summary: dict, args, result: dict) -> None:

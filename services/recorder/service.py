@@ -317,6 +317,8 @@ class RecorderService(Service):
             t = _log_time(msg)
         assert self._sink is not None
         self._sink.write(key, msg_type, payload, t)
+        if msg_type is msgs.SensorFrame:
+            self.bus.clock.observe(t)  # the robot's clock, as every other service keeps it
         if msg_type is msgs.GroundTruth and t >= self._next_viz_ns:
             try:
                 msg = msgs.GroundTruth.FromString(payload)

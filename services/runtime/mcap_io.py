@@ -79,6 +79,25 @@ class ScanStatus:
         return f"{self.path}: truncated or corrupt MCAP: {self.error}; {kept}"
 
 
+def segment_path(path: str | Path, index: int) -> Path:
+    """Segment `index` of a recording: `run.mcap`, then `run.1.mcap`, `run.2.mcap`, ... (a
+    recorder that was restarted after it died writes the next one)."""
+    p = Path(path)
+    return p if index == 0 else p.with_name(f"{p.stem}.{index}{p.suffix}")
+
+
+def segments_of(path: str | Path) -> list[Path]:
+    """The segments of a recording that exist, in order (just `path` if it was never split)."""
+    out, i = [], 0
+    while (p := segment_path(path, i)).exists() or i == 0:
+        if p.exists():
+            out.append(p)
+        i += 1
+        if i > 10_000:
+            break
+    return out
+
+
 class McapScan:
     """Iterate the decoded messages of one file in file order; `status` says how far it got.
 
