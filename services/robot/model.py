@@ -5,6 +5,10 @@ Conventions (pinocchio's, used by the whole control side):
 - v = [base linear velocity (base frame), base angular velocity (base frame), joint rates]
 - actuated joints in `RobotConfig.joint_names` order (right leg, then left; root to tip)
 - contact quantities per side in `RobotConfig.sides` order, 3-D points, world-aligned.
+
+`RobotModel.frame_motion` caches each frame's world-aligned Jacobian and J-dot q-dot for the
+state of the last `update`: the WBLC's contact rows and its tasks read the same frames (the
+swing foot is a contact point), and one pinocchio call per frame and tick is enough.
 """
 
 from __future__ import annotations
@@ -60,6 +64,11 @@ class RobotModel:
         self.contact_frames = [self.model.getFrameId(Names.contact(s)) for s in cfg.sides]
         self.foot_frames = [self.model.getFrameId(Names.foot(s)) for s in cfg.sides]
         self.total_mass = float(sum(inert.mass for inert in self.model.inertias))
+        # frame -> (J, J-dot q-dot) at the state of the last `update`; cleared by every call
+        # that changes `data`'s kinematics
+        self._motion: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._keep: dict[int, pin.Motion] = {}
+        self.updates = 0  # counts `update` calls: lets a caller tell whether data moved on
 
     def neutral(self) -> np.ndarray:
         q = pin.neutral(self.model)
@@ -71,6 +80,8 @@ class RobotModel:
         """Kinematics, Jacobians, mass matrix (with rotor inertia), nonlinear effects, CoM."""
         pin.computeAllTerms(self.model, self.data, q, v)
         pin.updateFramePlacements(self.model, self.data)
+        self._motion.clear()
+        self.updates += 1
 
     # Quantities below are valid after `update`.
     def mass_matrix(self) -> np.ndarray:
@@ -95,6 +106,20 @@ class RobotModel:
         """6 x nv world-aligned Jacobian [linear; angular] of a frame."""
         return pin.getFrameJacobian(self.model, self.data, frame, WORLD_ALIGNED)
 
+    def frame_motion(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """(J, J-dot q-dot) of a frame, world-aligned: the 6 x nv Jacobian [linear; angular]
+        and its classical acceleration at zero joint acceleration, 6 = [linear; angular].
+
+        Computed on first use after each `update` and shared until the next one: every reader
+        sees the same arrays, and none may write to them."""
+        m = self._motion.get(frame)
+        if m is None:
+            J = pin.getFrameJacobian(self.model, self.data, frame, WORLD_ALIGNED)
+            acc = pin.getFrameClassicalAcceleration(self.model, self.data, frame, WORLD_ALIGNED)
+            self._keep[frame] = acc  # eigenpy's `vector` may not own its memory: keep its owner
+            m = self._motion[frame] = (J, acc.vector)
+        return m
+
     def contact_jacobian(self) -> np.ndarray:
         """J_c of eq. (14): 3 rows per foot, both feet always (section 4.1.2)."""
         return np.vstack([self.frame_jacobian(f)[:3] for f in self.contact_frames])
@@ -106,4 +131,6 @@ class RobotModel:
         quantities from `update` have been read or call `update` again.
         """
         pin.forwardKinematics(self.model, self.data, q, v, np.zeros(self.nv))
+        self._motion.clear()  # data now holds (q, v): the cached frames may be of another state
+        self.updates += 1
         return pin.getFrameClassicalAcceleration(self.model, self.data, frame, WORLD_ALIGNED).linear

@@ -44,8 +44,11 @@ class _Cone:
         self._lo_zero[pinned] = 0.0
         self._hi_zero[pinned] = 0.0
 
-    def row_bounds(self, fz_max: float, lo: np.ndarray, hi: np.ndarray) -> None:
-        """Write the bounds of U's rows (eq. 12-13 for this Fz_max) into `lo`, `hi` (views)."""
+    def row_bounds(
+        self, fz_max: float, lo: np.ndarray, hi: np.ndarray, inf: float = np.inf
+    ) -> None:
+        """Write the bounds of U's rows (eq. 12-13 for this Fz_max) into `lo`, `hi` (views).
+        `inf`: the value that stands for "no bound" (a QP backend's own infinity)."""
         if fz_max > 0.0:
             lo[:] = self._lo_open
             hi[:] = self._hi_open
@@ -53,6 +56,8 @@ class _Cone:
         else:
             lo[:] = self._lo_zero
             hi[:] = self._hi_zero
+        if inf != np.inf:
+            np.minimum(hi, inf, out=hi)
 
 
 class PointContact(_Cone):

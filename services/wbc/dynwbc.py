@@ -21,10 +21,13 @@ three independent pinned rows (`PointContact.row_bounds`): the paper's rows are 
 `formulation`:
 - "full": the QP above, 24 variables, 12 equalities, 16 inequalities, handed to the solver.
 - "reduced": the same QP with (14) and (15) eliminated exactly. Every x satisfying them is
-  x = M z + m with z = [delta_qdd_joints, F_r]: delta_qdd_base from (15) (A[:6, :6] is
-  invertible), xdd_c from (14). The solver gets min 1/2 z'(M'PM)z + (M'Pm)'z s.t. G M z in
-  [l - Gm, u - Gm] (12 variables, no equalities); x is mapped back and every residual is
-  reported on the full problem. Same minimiser, since the map is onto the feasible set of the
+  x = E [z; 1] with z = [delta_qdd_joints, F_r]: delta_qdd_base from (15) (A[:6, :6] is
+  invertible), xdd_c from (14), the other rows of E select z. With P = diag(p) of eq. (11),
+  1/2 x'Px = 1/2 [z; 1]'(S'S)[z; 1], S = diag(sqrt p) E, so one product S'S gives the
+  solver's min 1/2 z'P_z z + c_z'z; the torque rows (18) are T [z; 1] and the cone rows act
+  on z directly (12 variables, no equalities). E carries T as extra rows (zero weight), so
+  one product E [z; 1] maps the solution back to x and tau; every residual is reported on
+  the full problem. Same minimiser, since the map is onto the feasible set of the
   equalities.
 
 `contact_model`:
@@ -37,9 +40,10 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Literal
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Literal, Protocol
 
 import numpy as np
 from scipy.linalg.lapack import dposv
@@ -60,6 +64,25 @@ Formulation = Literal["full", "reduced"]
 ContactModel = Literal["soft", "hard"]
 
 
+def check_foot_weights(w_r: Sequence[float], w_c: float, fz_max: float) -> None:
+    """ValueError unless W_r, W_c are finite and > 0 and Fz_max finite and >= 0."""
+    wx, wy, wz = w_r
+    if not (0 < wx < math.inf and 0 < wy < math.inf and 0 < wz < math.inf) or not (
+        0 < w_c < math.inf
+    ):  # NaN fails every comparison
+        raise ValueError(f"weights must be finite and > 0, got w_r={w_r} w_c={w_c}")
+    if not 0 <= fz_max < math.inf:
+        raise ValueError(f"fz_max must be finite and >= 0, got {fz_max}")
+
+
+class FootWeightsLike(Protocol):
+    """What DynWBC reads of a foot's weights (`FootWeights`, or the planner's own)."""
+
+    w_r: Sequence[float]
+    w_c: float
+    fz_max: float
+
+
 @dataclass(slots=True)
 class FootWeights:
     """One foot's block of eq. (11) and (13): W_r (x, y, z), W_c, Fz_max. Runtime, per tick."""
@@ -73,13 +96,7 @@ class FootWeights:
         return cls(tuple(c.w_r), c.w_c, c.fz_max)
 
     def check(self) -> None:
-        wx, wy, wz = self.w_r
-        if not (0 < wx < math.inf and 0 < wy < math.inf and 0 < wz < math.inf) or not (
-            0 < self.w_c < math.inf
-        ):  # NaN fails every comparison
-            raise ValueError(f"weights must be finite and > 0, got w_r={self.w_r} w_c={self.w_c}")
-        if not 0 <= self.fz_max < math.inf:
-            raise ValueError(f"fz_max must be finite and >= 0, got {self.fz_max}")
+        check_foot_weights(self.w_r, self.w_c, self.fz_max)
 
     @staticmethod
     def blend(a: FootWeights, b: FootWeights, s: float) -> FootWeights:
@@ -111,17 +128,52 @@ class DynWBCResult:
     delta_qdd: np.ndarray
     F_r: np.ndarray  # 6
     xdd_c: np.ndarray  # 6
-    x: np.ndarray  # full decision vector
     ok: bool
     status: str
     iterations: int
     build_us: float
     solve_us: float
-    residuals: dict[str, float]
+    # the residuals, or a function computing them from this result (reduced form: on demand,
+    # a diagnostic the control loop does not read)
+    _residuals: dict[str, float] | Callable[[], dict[str, float]] = field(repr=False)
+    _x: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def x(self) -> np.ndarray:
+        """The full decision vector [delta_qdd, F_r, xdd_c]."""
+        if self._x is None:
+            self._x = np.concatenate((self.delta_qdd, self.F_r, self.xdd_c))
+        return self._x
+
+    @property
+    def residuals(self) -> dict[str, float]:
+        """Infinity norms of the full problem's equality and inequality residuals."""
+        r = self._residuals
+        if callable(r):
+            r = self._residuals = r()
+        return r
+
+
+class _Problem:
+    """One contact key's QPs (the paper's and the reduced one), its solver, and views into
+    the QP arrays that the per-tick fill writes (cut once, not every tick)."""
+
+    def __init__(self, full: DenseQP, reduced: DenseQP | None, solver: QPSolver, dyn: DynWBC):
+        self.full, self.reduced, self.solver = full, reduced, solver
+        tau = dyn._tau_rows
+        self.fz: dict[int, list[float | None]] = {id(full): [None] * dyn.n_feet}
+        if reduced is not None:
+            self.fz[id(reduced)] = [None] * dyn.n_feet
+            self.G_tau, self.l_tau, self.u_tau = reduced.G[tau], reduced.l[tau], reduced.u[tau]
 
 
 class DynWBC:
-    """QP of eq. (11)-(18) for point-contact (passive-ankle) feet, both always in J_c."""
+    """QP of eq. (11)-(18) for point-contact (passive-ankle) feet, both always in J_c.
+
+    The model terms live in buffers of its own, [A; J_c] and [b + g; Jc-dot q-dot] stacked
+    (one product gives A qdd and J_c qdd): a caller may fill them in place (`model_buffers`,
+    as the WBLC does); `solve` copies any other arrays it is given into them.
+    """
 
     def __init__(
         self,
@@ -152,39 +204,74 @@ class DynWBC:
         self.tau_max = np.minimum(hi, w.qp_torque_limit)
         self._tol, self._max_iter = w.qp_tolerance, w.qp_max_iter
         self._solver_spec = solver if solver is not None else w.solver
-        self._problems: dict[tuple[bool, ...], tuple[DenseQP, DenseQP | None, QPSolver]] = {}
-        # index ranges
-        nv, nf = self.nv, self.nf
+        self._problems: dict[tuple[bool, ...], _Problem] = {}
+        # index ranges of x
+        nv, nf, nj = self.nv, self.nf, self.nj
         self.i_dq = slice(0, nv)
         self.i_F = slice(nv, nv + nf)
         self.i_xc = slice(nv + nf, nv + 2 * nf)
-        self.nz = self.nj + nf
+        self.nz = nz = nj + nf
         self._tau_rows = slice(self.n_feet * self.n_cone, None)
-        # reduced form: [delta_qdd; xdd_c] = K z + k0, joint rows of delta_qdd are z's own
-        self._K = np.zeros((nv + nf, self.nz))
-        self._K[6:nv, : self.nj] = np.eye(self.nj)
-        self._k0 = np.zeros(nv + nf)
-        self._kw = np.full(nv + nf, 2.0 * self.w_qdd)
-        self._rhs = np.zeros((6, self.nj + nf + 1))
+        # model terms: [A; J_c] and [b + g; Jc-dot q-dot]
+        self._AJ = np.zeros((nv + nf, nv))
+        self._hj = np.zeros(nv + nf)
+        self._A, self._Jc = self._AJ[:nv], self._AJ[nv:]
+        self._h, self._jd = self._hj[:nv], self._hj[nv:]
+        # cost (11) as 1/2 x' diag(p) x: p = 2 [W_qdd, W_r, W_c] in x's order (set per foot)
         self._p = np.full(self.n, 2.0 * self.w_qdd)
-        self._G_tau = np.zeros((self.nj, self.nz))
-        self._tau_off = np.zeros(self.nj)
+        self._feet: list[tuple[float, ...]] = []  # (W_r, W_c, Fz_max) per foot, last seen
+        # reduced form: [delta_qdd; F_r; tau; xdd_c] = E [z; 1]. The joint rows of delta_qdd
+        # and the F_r rows select z (constant); per tick: the base rows (15), the torque rows
+        # (18) and the xdd_c rows (14), the last two adjacent, as [A[6:]; J_c] gives them
+        E = self._E = np.zeros((nv + nf + nj + nf, nz + 1))
+        E[6:nv, :nj] = np.eye(nj)
+        E[nv : nv + nf, nj:nz] = np.eye(nf)
+        r_tau = slice(nv + nf, nv + nf + nj)
+        r_xc = slice(nv + nf + nj, None)
+        self._E_base, self._E_dq, self._E_tail = E[:6], E[:nv], E[nv + nf :]
+        self._E_xc, self._xc_off = E[r_xc], E[r_xc, nz]
+        self._E_tau, self._tau_F, self._tau_off = E[r_tau, :nz], E[r_tau, nj:nz], E[r_tau, nz]
+        self._tail_off = E[nv + nf :, nz]
+        # sqrt of the cost weights per row of E (the torque rows carry none)
+        self._sqrt_w = np.zeros((E.shape[0], 1))
+        self._S = np.zeros_like(E)
+        self._set_sqrt_w()
+        # right-hand sides of (15)'s base rows for E_base: [-A_bj, Jc_b', -(A qdd_cmd + h)_b]
+        self._rhs = np.zeros((6, nz + 1), order="F")  # LAPACK's layout: no copy in dposv
+        self._rhs_j, self._rhs_F = self._rhs[:, :nj], self._rhs[:, nj:nz]
+        self._rhs_0 = self._rhs[:, nz]
+        self._z1 = np.ones(nz + 1)  # [z; 1]
+        self._y_views = (slice(0, nv), slice(nv, nv + nf), r_tau, r_xc)
         self._inputs: tuple | None = None
         self._full_ready = False
         self._last_key: tuple[bool, ...] = ()
         self._hard_rows = np.zeros(0, dtype=int)
-        self._last_fz: dict[int, list[float | None]] = {}  # per DenseQP: Fz_max last written
+
+    def _set_sqrt_w(self) -> None:
+        nv, nf, w = self.nv, self.nf, self._sqrt_w[:, 0]
+        np.sqrt(self._p[: nv + nf], out=w[: nv + nf])  # delta_qdd, F_r rows
+        np.sqrt(self._p[nv + nf :], out=w[nv + nf + self.nj :])  # xdd_c rows
 
     @property
     def solver_name(self) -> str:
         s = self._solver_spec
         return s if isinstance(s, str) else s.name
 
-    def _problem(self, stance: tuple[bool, ...]) -> tuple[DenseQP, DenseQP | None, QPSolver]:
+    def model_buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, b + g, J_c, Jc-dot q-dot): the arrays `solve` reads, to be filled in place."""
+        return self._A, self._h, self._Jc, self._jd
+
+    def _problem(self, stance: tuple[bool, ...]) -> _Problem:
         key = stance if self.contact_model == "hard" else ()
-        if key not in self._problems:
+        pr = self._problems.get(key)
+        if pr is None:
+            spec = self._solver_spec
+            solver = make_solver(spec, self._tol, self._max_iter) if isinstance(spec, str) else spec
+            order, inf = solver.order, solver.infinity
             n_hard = 3 * sum(key)
-            full = DenseQP(self.n, 12 + n_hard, self.n_feet * self.n_cone + self.nj)
+            full = DenseQP(
+                self.n, 12 + n_hard, self.n_feet * self.n_cone + self.nj, order=order, inf=inf
+            )
             # constant structure: eq. (14) identity on xdd_c, U on F_r, hard rows select xdd_c
             full.A[:6, self.i_xc] = np.eye(self.nf)
             for k in range(self.n_feet):
@@ -197,19 +284,33 @@ class DynWBC:
                     row += 3
             reduced = None
             if self.formulation == "reduced":
-                reduced = DenseQP(self.nz, n_hard, full.n_in)
+                reduced = DenseQP(self.nz, n_hard, full.n_in, order=order, inf=inf)
                 for k in range(self.n_feet):  # U acts on F_r = z[nj:] directly: constant rows
                     r = slice(k * self.n_cone, (k + 1) * self.n_cone)
                     reduced.G[r, self.nj + 3 * k : self.nj + 3 * k + 3] = self.contact.U
-            spec = self._solver_spec
-            solver = make_solver(spec, self._tol, self._max_iter) if isinstance(spec, str) else spec
-            self._problems[key] = (full, reduced, solver)
+            pr = self._problems[key] = _Problem(full, reduced, solver, self)
         if key != self._last_key:
             self._last_key = key
             self._hard_rows = np.array(
                 [3 * k + i for k, on in enumerate(key) if on for i in range(3)], dtype=int
             )
-        return self._problems[key]
+        return pr
+
+    def _set_weights(self, feet: Sequence[FootWeightsLike]) -> None:
+        """W_r, W_c of eq. (11) into p, validated; only when a foot's values changed (the
+        weights are constant but for the few ticks of a ramp)."""
+        if len(feet) != self.n_feet:
+            raise ValueError(f"need {self.n_feet} FootWeights (right, left), got {len(feet)}")
+        vals = [(*f.w_r, f.w_c, f.fz_max) for f in feet]
+        if vals == self._feet:
+            return
+        p, nv, nf = self._p, self.nv, self.nf
+        for k, (wx, wy, wz, wc, fz) in enumerate(vals):
+            check_foot_weights((wx, wy, wz), wc, fz)
+            p[nv + 3 * k : nv + 3 * k + 3] = (2.0 * wx, 2.0 * wy, 2.0 * wz)
+            p[nv + nf + 3 * k : nv + nf + 3 * k + 3] = 2.0 * wc
+        self._set_sqrt_w()
+        self._feet = vals
 
     def solve(
         self,
@@ -218,174 +319,191 @@ class DynWBC:
         h: np.ndarray,
         Jc: np.ndarray,
         Jc_dot_qdot: np.ndarray,
-        feet: Sequence[FootWeights],
+        feet: Sequence[FootWeightsLike],
         contact: Sequence[bool] = (True, True),
         *,
         kkt: bool = False,
     ) -> DynWBCResult:
         """One QP. A: mass matrix (nv x nv), h = b + g, Jc (6 x nv), Jc_dot_qdot (6).
 
+        `feet`: per foot, anything with `w_r`, `w_c`, `fz_max` (`FootWeights`, the planner's).
         `contact` is used only by the hard-contact variant. Residuals of the full problem:
         equality and inequality always; with `kkt=True` also stationarity and
         complementarity (multipliers lifted to the full problem; costs ~100 us, for tests).
         """
         clock = time.perf_counter
         t0 = clock()
-        if len(feet) != self.n_feet:
-            raise ValueError(f"need {self.n_feet} FootWeights (right, left), got {len(feet)}")
-        for f in feet:
-            f.check()
-        if not math.isfinite(qdd_cmd.sum() + h.sum()):
+        self._set_weights(feet)
+        for mine, given in ((self._A, A), (self._h, h), (self._Jc, Jc), (self._jd, Jc_dot_qdot)):
+            if given is not mine:
+                np.copyto(mine, given)
+        A, h, Jc, Jc_dot_qdot = self._A, self._h, self._Jc, self._jd
+        if not math.isfinite(sum(qdd_cmd.tolist()) + sum(h.tolist())):  # finite iff all are
             raise ValueError("DynWBC: non-finite acceleration command or dynamics")
         hard = self.contact_model == "hard"
-        full, reduced, solver = self._problem(tuple(bool(c) for c in contact) if hard else ())
-        self._inputs = (qdd_cmd, A, h, Jc, Jc_dot_qdot, feet)
-        # cost (11): 1/2 x'Px with P = 2 W, so the objective equals eq. (11)
-        p, nv, nf = self._p, self.nv, self.nf
-        for k, f in enumerate(feet):
-            p[nv + 3 * k : nv + 3 * k + 3] = f.w_r
-            p[nv + nf + 3 * k : nv + nf + 3 * k + 3] = f.w_c
-        p[nv:] *= 2.0
-        Aq = A @ qdd_cmd
-        Aq += h
+        pr = self._problem(tuple(bool(c) for c in contact) if hard else ())
+        full, reduced, solver = pr.full, pr.reduced, pr.solver
+        self._inputs = (qdd_cmd, feet)
+        # [A qdd_cmd + h; Jc qdd_cmd + Jc-dot q-dot]: eq. (15)'s and (14)'s terms at delta = 0
+        AJq = self._AJ @ qdd_cmd
+        AJq += self._hj
         if reduced is None:
-            self._fill_full(full, qdd_cmd, A, Aq, Jc, Jc_dot_qdot, feet)
+            self._fill_full(pr, qdd_cmd, AJq)
             self._full_ready = True
             t1 = clock()
             res = solver.solve(full)
             t2 = clock()
             x = res.x
-            residuals = self.kkt(x, res) if kkt else primal_residuals(full, x)
+            residuals: dict | Callable = self.kkt(x, res) if kkt else primal_residuals(full, x)
             qdd = qdd_cmd + x[self.i_dq]
             tau = A[6:] @ qdd
             tau += h[6:]
             tau -= Jc[:, 6:].T @ x[self.i_F]
+            dq, F, xc = x[self.i_dq], x[self.i_F], x[self.i_xc]
         else:
             self._full_ready = False
-            self._fill_reduced(reduced, qdd_cmd, A, Aq, Jc, Jc_dot_qdot, feet)
+            self._fill_reduced(pr, AJq)
             t1 = clock()
             res = solver.solve(reduced)
             t2 = clock()
-            z = res.x
-            x = self._lift_x(z)
-            qdd = qdd_cmd + x[self.i_dq]
-            # the torque rows of (18) are rows of G: tau = G_tau z + offset, no second product
-            gz = reduced.G @ z
-            tau = gz[self._tau_rows]
-            tau += self._tau_off
+            z1 = self._z1
+            z1[:-1] = res.x
+            y = self._E @ z1  # [delta_qdd; F_r; tau; xdd_c]
+            i_dq, i_F, i_tau, i_xc = self._y_views
+            dq, F, tau, xc = y[i_dq], y[i_F], y[i_tau], y[i_xc]
+            qdd = qdd_cmd + dq
+            x = None
             if kkt:
-                residuals = self.kkt(x, res)
+                residuals = self.kkt(np.concatenate((dq, F, xc)), res)
             else:
-                # G rows are the full problem's rows; (14)-(15) hold by construction of x
-                residuals = primal_residuals(reduced, z, gz)
-        self.last_x, self.last_result = x, res
-        ok = res.ok and math.isfinite(tau.sum())
-        return DynWBCResult(
+                # (14)-(15) hold by construction of x; the rest from x, tau and this tick's
+                # bounds, when asked for
+                residuals = partial(
+                    self._reduced_residuals, F, tau, xc, self._feet, self._hard_rows
+                )
+        result = DynWBCResult(
             tau=tau,
             qdd=qdd,
-            delta_qdd=x[self.i_dq],
-            F_r=x[self.i_F],
-            xdd_c=x[self.i_xc],
-            x=x,
-            ok=ok,
+            delta_qdd=dq,
+            F_r=F,
+            xdd_c=xc,
+            ok=res.ok and math.isfinite(sum(tau.tolist())),
             status=res.status,
             iterations=res.iterations,
             build_us=(t1 - t0) * 1e6,
             solve_us=(t2 - t1) * 1e6,
-            residuals=residuals,
+            _residuals=residuals,
+            _x=x,
         )
+        self.last_result = res
+        self._last = result
+        return result
 
-    def _fill_full(self, full, qdd_cmd, A, Aq, Jc, Jc_dot_qdot, feet) -> None:
-        """The paper's QP, eq. (11)-(18), into `full` (constant blocks set in `_problem`)."""
-        i_dq, i_F = self.i_dq, self.i_F
-        full.P.T.reshape(-1)[:: self.n + 1] = self._p  # diagonal of P (F-ordered view)
+    @property
+    def last_x(self) -> np.ndarray:
+        """x of the last `solve`."""
+        return self._last.x
+
+    def _reduced_residuals(
+        self,
+        F: np.ndarray,
+        tau: np.ndarray,
+        xdd_c: np.ndarray,
+        feet: list[tuple[float, ...]],
+        hard_rows: np.ndarray,
+    ) -> dict[str, float]:
+        """`primal_residuals` of the full problem at a reduced solve's x, tau: (12)-(13) per
+        foot with the bounds of its Fz_max, (18), and the hard-contact rows xdd_c = 0."""
+        nc = self.n_cone
+        lo, hi = np.empty(nc), np.empty(nc)
+        viol = 0.0
+        for k, f in enumerate(feet):
+            self.contact.row_bounds(f[-1], lo, hi)
+            uf = self.contact.U @ F[3 * k : 3 * k + 3]
+            viol = max(viol, float(np.max(lo - uf)), float(np.max(uf - hi)))
+        viol = max(viol, float(np.max(self.tau_min - tau)), float(np.max(tau - self.tau_max)))
+        xc = xdd_c[hard_rows]
+        return {"equality": float(np.abs(xc).max()) if xc.size else 0.0, "inequality": viol}
+
+    def _fill_full(self, pr: _Problem, qdd_cmd: np.ndarray, AJq: np.ndarray) -> None:
+        """The paper's QP, eq. (11)-(18), into `pr.full` (constant blocks set in `_problem`)."""
+        i_dq, i_F, full = self.i_dq, self.i_F, pr.full
+        A, Jc, nv = self._A, self._Jc, self.nv
+        np.fill_diagonal(full.P, self._p)
         # (14): -Jc delta_qdd + xdd_c = Jc qdd_cmd + Jc-dot q-dot
         full.A[:6, i_dq] = -Jc
-        full.b[:6] = Jc @ qdd_cmd + Jc_dot_qdot
+        full.b[:6] = AJq[nv:]
         # (15) floating-base rows: A[:6] delta_qdd - Jc[:, :6]' F = -(A[:6] qdd_cmd + h[:6])
         full.A[6:12, i_dq] = A[:6]
         full.A[6:12, i_F] = -Jc[:, :6].T
-        full.b[6:12] = -Aq[:6]
-        self._cone_bounds(full, feet)  # (12)-(13)
+        full.b[6:12] = -AJq[:6]
+        self._cone_bounds(pr, full, self._inputs[1])  # (12)-(13)
         # (18): tau = A[6:] qdd_cmd + h[6:] + A[6:] delta_qdd - Jc[:, 6:]' F
         r = self._tau_rows
         full.G[r, i_dq] = A[6:]
         full.G[r, i_F] = -Jc[:, 6:].T
-        full.l[r] = self.tau_min - Aq[6:]
-        full.u[r] = self.tau_max - Aq[6:]
+        full.l[r] = self.tau_min - AJq[6:nv]
+        full.u[r] = self.tau_max - AJq[6:nv]
 
-    def _cone_bounds(self, qp: DenseQP, feet: Sequence[FootWeights]) -> None:
+    def _cone_bounds(self, pr: _Problem, qp: DenseQP, feet: Sequence[FootWeightsLike]) -> None:
         """(12)-(13): U F >= 0 with fz <= Fz_max per foot; F = 0 by independent rows if
         Fz_max = 0 (see services.wbc.contacts: the collapsed cone is degenerate otherwise)."""
-        nc, last = self.n_cone, self._last_fz.setdefault(id(qp), [None] * self.n_feet)
+        nc, last = self.n_cone, pr.fz[id(qp)]
         for k, f in enumerate(feet):
             if f.fz_max != last[k]:  # rewrite only on change (weights ramp a few ticks)
                 self.contact.row_bounds(
-                    f.fz_max, qp.l[k * nc : (k + 1) * nc], qp.u[k * nc : (k + 1) * nc]
+                    f.fz_max, qp.l[k * nc : (k + 1) * nc], qp.u[k * nc : (k + 1) * nc], qp.inf
                 )
                 last[k] = f.fz_max
 
-    def _fill_reduced(self, red, qdd_cmd, A, Aq, Jc, Jc_dot_qdot, feet) -> None:
+    def _fill_reduced(self, pr: _Problem, AJq: np.ndarray) -> None:
         """The same QP in z = [delta_qdd_joints, F_r] after eliminating (14) and (15).
 
-        K (nv + 6 x nz), k0: [delta_qdd; xdd_c] = K z + k0 on the equalities' solution set;
-        the base rows of delta_qdd solve (15), the xdd_c rows are (14).
+        E: [delta_qdd; F_r; tau; xdd_c] = E [z; 1] on the equalities' solution set; its
+        base rows of delta_qdd solve (15), its torque rows are (18), its xdd_c rows (14).
         """
-        nj, nv, nf = self.nj, self.nv, self.nf
-        K, k0, rhs = self._K, self._k0, self._rhs
-        np.negative(A[:6, 6:], out=rhs[:, :nj])
-        rhs[:, nj : nj + nf] = Jc[:, :6].T
-        np.negative(Aq[:6], out=rhs[:, -1])
+        nz, red, A, Jc = self.nz, pr.reduced, self._A, self._Jc
+        # (15) base rows: A_bb dqdd_b = -A_bj dqdd_j + Jc_b' F - (A qdd_cmd + h)_b
+        np.negative(A[:6, 6:], out=self._rhs_j)
+        self._rhs_F[:] = Jc[:, :6].T
+        np.negative(AJq[:6], out=self._rhs_0)
         # A[:6, :6] (base inertia block) is symmetric positive definite: Cholesky solve
-        _, X, info = dposv(A[:6, :6], rhs)
+        _, X, info = dposv(A[:6, :6], self._rhs)
         if info != 0:
             raise np.linalg.LinAlgError(f"base inertia block not positive definite (info {info})")
-        K[:6] = X[:, :-1]
-        k0[:6] = X[:, -1]
-        Kq, kq = K[:nv], k0[:nv]
-        np.matmul(Jc, Kq, out=K[nv:])
-        k0[nv:] = Jc @ (kq + qdd_cmd)
-        k0[nv:] += Jc_dot_qdot
-        kw = self._kw
-        kw[nv:] = self._p[nv + nf :]  # W_c rows; W_qdd rows are constant
-        Kw = K.T * kw
-        np.matmul(Kw, K, out=red.P)
-        red.P.T.reshape(-1)[nj * (self.nz + 1) :: self.nz + 1] += self._p[nv : nv + nf]
-        np.matmul(Kw, k0, out=red.c)
-        # (18) torque rows: A[6:] (K_dq z + k0_dq) - Jc[:, 6:]' F + Aq[6:]
-        G_t = self._G_tau
-        np.matmul(A[6:], Kq, out=G_t)
-        G_t[:, nj:] -= Jc[:, 6:].T
-        red.G[self._tau_rows] = G_t
-        off = self._tau_off
-        np.matmul(A[6:], kq, out=off)
-        off += Aq[6:]
-        np.subtract(self.tau_min, off, out=red.l[self._tau_rows])
-        np.subtract(self.tau_max, off, out=red.u[self._tau_rows])
-        self._cone_bounds(red, feet)  # (12)-(13)
+        self._E_base[:] = X
+        # (18) and (14) at delta_qdd = E_dq [z; 1]: [A[6:]; J_c] (qdd_cmd + delta_qdd) + ...
+        np.matmul(self._AJ[6:], self._E_dq, out=self._E_tail)
+        self._tail_off += AJq[6:]  # + [A qdd_cmd + h]_joints, + [J_c qdd_cmd + Jc-dot q-dot]
+        self._tau_F -= Jc[:, 6:].T  # (18): - J_c,joints' F_r
+        # (11): 1/2 x' diag(p) x = 1/2 [z; 1]' S'S [z; 1] with S = diag(sqrt p) E
+        S = np.multiply(self._E, self._sqrt_w, out=self._S)
+        H = S.T @ S
+        red.P[:] = H[:nz, :nz]
+        red.c[:] = H[:nz, nz]
+        # (18) torque rows: tau_min <= T [z; 1] <= tau_max
+        pr.G_tau[:] = self._E_tau
+        np.subtract(self.tau_min, self._tau_off, out=pr.l_tau)
+        np.subtract(self.tau_max, self._tau_off, out=pr.u_tau)
+        self._cone_bounds(pr, red, self._inputs[1])  # (12)-(13)
         if red.n_eq:  # hard contact: xdd_c = 0 rows of the feet in contact
             rows = self._hard_rows
-            red.A[:] = K[nv + rows]
-            red.b[:] = -k0[nv + rows]
-
-    def _lift_x(self, z: np.ndarray) -> np.ndarray:
-        """Full decision vector x = [delta_qdd, F_r, xdd_c] from the reduced z."""
-        nv = self.nv
-        dq_xc = self._K @ z + self._k0
-        return np.concatenate([dq_xc[:nv], z[self.nj :], dq_xc[nv:]])
+            red.A[:] = self._E_xc[rows, :nz]
+            red.b[:] = -self._xc_off[rows]
 
     def full_problem(self) -> DenseQP:
         """The paper's QP (eq. 11-18) of the last `solve`, built if the reduced form was used.
 
-        Valid until the next `solve` (it reads the arrays that call was given)."""
+        Valid until the next `solve` (it reads the model buffers that call used)."""
         if self._inputs is None:
             raise RuntimeError("no QP solved yet")
-        full = self._problems[self._last_key][0]
+        pr = self._problems[self._last_key]
         if not self._full_ready:
-            qdd_cmd, A, h, Jc, Jc_dot_qdot, feet = self._inputs
-            self._fill_full(full, qdd_cmd, A, A @ qdd_cmd + h, Jc, Jc_dot_qdot, feet)
+            qdd_cmd = self._inputs[0]
+            AJq = self._AJ @ qdd_cmd + self._hj
+            self._fill_full(pr, qdd_cmd, AJq)
             self._full_ready = True
-        return full
+        return pr.full
 
     def kkt(self, x: np.ndarray, res: QPResult) -> dict[str, float]:
         """KKT residuals of the last full problem at x, with the solver's multipliers.

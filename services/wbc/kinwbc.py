@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg.lapack import dgesdd, dgesvd
+from scipy.linalg.lapack import dgesdd, dgesvd, dposv
 
 from wblc_hil.services.wbc.tasks import Task
 
@@ -25,6 +25,26 @@ def pinv_svd(J: np.ndarray, threshold: float) -> np.ndarray:
         raise np.linalg.LinAlgError(f"SVD did not converge (dgesdd info {info})")
     s_inv = np.divide(1.0, s, out=np.zeros_like(s), where=s > threshold)
     return (Vt.T * s_inv) @ U.T
+
+
+class _Stack:
+    """The stacked system of one task layout (contact rows, then the tasks' rows), allocated
+    once: J (m x nv), G = J J', and [r | I] (m x 3 + m, LAPACK's column-major layout), which
+    dposv overwrites in place with G^-1 [r | I]; views of that solution (W[:, :3]' and the
+    diagonal of G^-1) are cut here, once."""
+
+    def __init__(self, nv: int, n_contact: int, dims: tuple[int, ...]):
+        m = n_contact + sum(dims)
+        self.J = np.zeros((m, nv))
+        self.G = np.zeros((m, m))
+        self.template = np.zeros((m, 3 + m), order="F")  # contact rows of r: 0 (the N_0 start)
+        self.template[:, 3:] = np.eye(m)
+        self.rhs = self.template.copy(order="F")
+        self.r_tasks = self.rhs[n_contact:, :3]
+        self.W3T = self.rhs[:, :3].T
+        self.diag = self.rhs.T.reshape(-1)[3 * m :: m + 1]  # (G^-1)_ii after the solve
+        if not (np.shares_memory(self.diag, self.rhs) and self.rhs.flags.f_contiguous):
+            raise RuntimeError("stack views must share the solution's memory")
 
 
 @dataclass
@@ -40,12 +60,25 @@ class KinWBCResult:
 class KinWBC:
     """Prioritized IK. `solve(q, tasks, contact_jacobian)`: tasks in priority order (highest first).
 
-    Implementation: the null spaces are carried as orthonormal bases Z (N_{i-1} = Z Z'), taken
-    from the same thresholded SVDs that give the pseudo-inverses: J N = (J Z) Z' has the
-    singular values of J Z, so (J N)^+ = Z (J Z)^+ and the next null space is spanned by
-    Z V_0, V_0 the right singular vectors of J Z with zeroed (or no) singular value. Same
-    result as forming eq. (4)-(6)'s nv x nv projectors, with one small SVD per task and no
-    projector products. The three recursions of eq. (3), (9), (10) run as one 3-column solve.
+    Reference implementation (`solve_svd`): the null spaces are carried as orthonormal bases Z
+    (N_{i-1} = Z Z'), taken from the same thresholded SVDs that give the pseudo-inverses:
+    J N = (J Z) Z' has the singular values of J Z, so (J N)^+ = Z (J Z)^+ and the next null
+    space is spanned by Z V_0, V_0 the right singular vectors of J Z with zeroed (or no)
+    singular value. Same result as forming eq. (4)-(6)'s nv x nv projectors, with one small
+    SVD per task and no projector products. The three recursions of eq. (3), (9), (10) run as
+    one 3-column solve.
+
+    Fast path (`solve`, the usual case): when no singular value of any J_i N_{i-1} is
+    thresholded, every task is met exactly and each step of eq. (3), (9), (10) lies in the row
+    space of the tasks so far, so the recursion's result is the minimum-norm solution of the
+    stacked system J x = r (contact rows first, with r = 0: the N_0 start). With the Cholesky
+    factor L of G = J J' (= the L of J = L Q), x = J' G^-1 r: one factorisation and one solve
+    for all tasks and all three columns. L is block lower triangular in the task blocks and
+    its diagonal blocks L_ii have the singular values of J_i N_{i-1}; every one of them is at
+    least sigma_min(J) >= 1 / sqrt(trace(G^-1)), so trace(G^-1) < 1 / threshold^2 proves that
+    no singular value is thresholded. G^-1 comes from the same solve (identity right-hand
+    sides). Otherwise (a task near a singularity, or more rows than DoF) `solve` runs
+    `solve_svd`, whose thresholding then matters.
     """
 
     def __init__(self, model: pin.Model, svd_threshold: float):
@@ -56,6 +89,11 @@ class KinWBC:
         self.threshold = svd_threshold
         self._eye = np.eye(self.nv)
         self._X = np.zeros((self.nv, 3))  # columns: delta_q, qd, qdd
+        # trace(G^-1) below this: every singular value above the threshold with a margin of
+        # sqrt(2) for the rounding of the test itself
+        self._trace_bound = 0.5 / svd_threshold**2
+        self._stacks: dict[tuple[int, ...], _Stack] = {}
+        self.last_path = ""  # "cholesky" or "svd": which path the last `solve` took (tests)
 
     def null_space(self, J: np.ndarray) -> np.ndarray:
         """N = I - J^+ J (eq. 6 form), with the thresholded pseudo-inverse."""
@@ -71,6 +109,13 @@ class KinWBC:
             r -= 1
         return U, s, Vt, r
 
+    def _stack(self, n_contact: int, dims: tuple[int, ...]) -> _Stack:
+        key = (n_contact, *dims)
+        st = self._stacks.get(key)
+        if st is None:
+            st = self._stacks[key] = _Stack(self.nv, n_contact, dims)
+        return st
+
     def solve(
         self,
         q: np.ndarray,
@@ -84,6 +129,38 @@ class KinWBC:
         """
         if not tasks:
             raise ValueError("KinWBC needs at least one task")
+        n_c = 0 if contact_jacobian is None else contact_jacobian.shape[0]
+        dims = tuple([t.dim for t in tasks])
+        if n_c + sum(dims) <= self.nv:
+            st = self._stack(n_c, dims)
+            np.copyto(st.rhs, st.template)  # [0 | I]: the solve overwrote it
+            np.concatenate([t.rhs for t in tasks], out=st.r_tasks)
+            Js = [t.jacobian for t in tasks]
+            J = st.J
+            np.concatenate([contact_jacobian, *Js] if n_c else Js, out=J)
+            np.matmul(J, J.T, out=st.G)
+            # in place (G is symmetric, so its transpose is LAPACK's layout): rhs = G^-1 [r | I]
+            _, _, info = dposv(st.G.T, st.rhs, overwrite_a=1, overwrite_b=1)
+            if info == 0 and sum(st.diag.tolist()) < self._trace_bound:
+                self.last_path = "cholesky"
+                # X' = W[:, :3]' J: rows delta_q, qd, qdd of eq. (3), (9), (10)
+                dq, qd, qdd = st.W3T @ J
+                return KinWBCResult(
+                    q_des=pin.integrate(self.model, q, dq), delta_q=dq, qd_des=qd, qdd_des=qdd
+                )
+        return self.solve_svd(q, v, tasks, contact_jacobian)
+
+    def solve_svd(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        tasks: Sequence[Task],
+        contact_jacobian: np.ndarray | None = None,
+    ) -> KinWBCResult:
+        """Eq. (1)-(10) by the thresholded-SVD recursion (see the class docstring)."""
+        if not tasks:
+            raise ValueError("KinWBC needs at least one task")
+        self.last_path = "svd"
         Z = None  # orthonormal basis of the current null space; None: the whole space
         if contact_jacobian is not None:
             _, _, Vt, r = self._svd(contact_jacobian, True)

@@ -5,7 +5,9 @@ Problem (all backends):
 
     min_x 1/2 x'Px + c'x   s.t.   A x = b,   l <= G x <= u,   xl <= x <= xu
 
-Infinite entries of l, u, xl, xu mean "no bound"; xl, xu are read only if `DenseQP.bounds`.
+Entries of l, u, xl, xu at +/- `DenseQP.inf` or beyond (np.inf, or the backend's own
+infinity: daqp's 1e30, so that its bounds need no conversion per tick) mean "no bound";
+xl, xu are read only if `DenseQP.bounds`.
 Multipliers are returned in one convention, whatever the backend, so the KKT conditions read
 
     P x + c + A'y + G'z + zb = 0,   z_i >= 0 where row i is at its upper bound,
@@ -13,7 +15,8 @@ Multipliers are returned in one convention, whatever the backend, so the KKT con
 
 and `kkt_residuals` checks them independently of the solver.
 
-`DenseQP` is allocated once (Fortran order, as piqp wants) and refilled in place every tick.
+`DenseQP` is allocated once, in the memory order its backend reads without a copy
+(`QPSolver.order`: Fortran for piqp's Eigen, C for daqp), and refilled in place every tick.
 Solvers set up once and `update` when the dimensions are unchanged.
 """
 
@@ -39,6 +42,8 @@ class DenseQP:
     n_eq: int
     n_in: int
     bounds: bool = False  # whether xl, xu are used; fixed, as the backends' structure is
+    order: str = "F"  # of the matrices: the backend's (`QPSolver.order`)
+    inf: float = np.inf  # "no bound": the backend's (`QPSolver.infinity`)
     P: np.ndarray = field(init=False)
     c: np.ndarray = field(init=False)
     A: np.ndarray = field(init=False)
@@ -50,15 +55,17 @@ class DenseQP:
     xu: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
-        self.P = np.zeros((self.n, self.n), order="F")
+        if self.order not in ("C", "F"):
+            raise ValueError(f"order must be 'C' or 'F', got {self.order!r}")
+        self.P = np.zeros((self.n, self.n), order=self.order)
         self.c = np.zeros(self.n)
-        self.A = np.zeros((self.n_eq, self.n), order="F")
+        self.A = np.zeros((self.n_eq, self.n), order=self.order)
         self.b = np.zeros(self.n_eq)
-        self.G = np.zeros((self.n_in, self.n), order="F")
-        self.l = np.full(self.n_in, -np.inf)
-        self.u = np.full(self.n_in, np.inf)
-        self.xl = np.full(self.n, -np.inf)
-        self.xu = np.full(self.n, np.inf)
+        self.G = np.zeros((self.n_in, self.n), order=self.order)
+        self.l = np.full(self.n_in, -self.inf)
+        self.u = np.full(self.n_in, self.inf)
+        self.xl = np.full(self.n, -self.inf)
+        self.xu = np.full(self.n, self.inf)
 
     @property
     def has_bounds(self) -> bool:
@@ -83,7 +90,11 @@ def primal_residuals(qp: DenseQP, x: np.ndarray, gx: np.ndarray | None = None) -
     `gx`: G x if the caller has it already."""
     if gx is None:
         gx = qp.G @ x
-    viol = max(0.0, (qp.l - gx).max(initial=0.0), (gx - qp.u).max(initial=0.0))
+    viol = 0.0
+    if qp.n_in:
+        d = gx - qp.u
+        np.maximum(d, qp.l - gx, out=d)  # per row: how far outside [l, u]
+        viol = max(viol, float(np.maximum.reduce(d)))
     if qp.has_bounds:
         viol = max(viol, (qp.xl - x).max(initial=0.0), (x - qp.xu).max(initial=0.0))
     eq = float(np.abs(qp.A @ x - qp.b).max()) if qp.n_eq else 0.0
@@ -126,6 +137,8 @@ class QPSolver:
     """Backend interface: `solve(qp)` returns a `QPResult` in the convention above."""
 
     name = ""
+    order = "F"  # memory order of the matrices the backend reads without a copy
+    infinity = np.inf  # the bound value the backend reads as "no bound"
 
     def __init__(self, tolerance: float = 1e-8, max_iter: int = 200):
         self.tolerance = tolerance
@@ -196,9 +209,12 @@ class PiqpSolver(QPSolver):
 
 
 class DaqpSolver(QPSolver):
-    """daqp (dual active set). Equalities as sense-5 rows; bounds as its simple bounds."""
+    """daqp (dual active set), cold-started every call. Equalities as sense-5 rows; bounds as
+    its simple bounds. With neither (DynWBC's reduced QP) G, P go in as they are (C order)."""
 
     name = "daqp"
+    order = "C"
+    infinity = 1e30  # daqp's own: bounds at or beyond it are absent
 
     def __init__(self, tolerance: float = 1e-8, max_iter: int = 200):
         super().__init__(tolerance, max_iter)
@@ -206,52 +222,66 @@ class DaqpSolver(QPSolver):
 
         self._daqp = daqp
         self._buf: dict | None = None
+        self._settings = {
+            "primal_tol": self.tolerance,
+            "dual_tol": self.tolerance,
+            "iter_limit": max(self.max_iter, 1000),
+        }
 
-    def solve(self, qp: DenseQP) -> QPResult:
-        nb = qp.n if qp.has_bounds else 0
+    def _buffers(self, qp: DenseQP, nb: int) -> dict:
         m = qp.n_eq + qp.n_in
-        if self._buf is None or self._buf["key"] != (qp.n, qp.n_eq, qp.n_in, nb):
+        key = (qp.n, qp.n_eq, qp.n_in, nb)
+        if self._buf is None or self._buf["key"] != key:
             sense = np.zeros(nb + m, dtype=np.int32)
             sense[nb : nb + qp.n_eq] = 5
+            self._no_bounds = np.zeros(qp.n)  # zb without bounds (read-only, shared)
+            self._no_bounds.flags.writeable = False
             self._buf = {
-                "key": (qp.n, qp.n_eq, qp.n_in, nb),
+                "key": key,
                 "A": np.zeros((m, qp.n)),
                 "bu": np.zeros(nb + m),
                 "bl": np.zeros(nb + m),
                 "sense": sense,
+                "work": sense.copy(),  # daqp writes the final active set into `sense`
             }
-        B = self._buf
-        A, bu, bl = B["A"], B["bu"], B["bl"]
-        A[: qp.n_eq] = qp.A
-        A[qp.n_eq :] = qp.G
-        if nb:
-            bu[:nb], bl[:nb] = qp.xu, qp.xl
-        bu[nb : nb + qp.n_eq] = qp.b
-        bl[nb : nb + qp.n_eq] = qp.b
-        bu[nb + qp.n_eq :] = qp.u
-        bl[nb + qp.n_eq :] = qp.l
+        return self._buf
+
+    def solve(self, qp: DenseQP) -> QPResult:
+        nb = qp.n if qp.has_bounds else 0
+        B = self._buffers(qp, nb)
+        bu, bl = B["bu"], B["bl"]
         # daqp's own "infinity" is 1e30; it treats larger bounds as absent.
-        np.clip(bu, -1e30, 1e30, out=bu)
-        np.clip(bl, -1e30, 1e30, out=bl)
+        if nb == 0 and qp.n_eq == 0:
+            A = qp.G if qp.G.flags.c_contiguous else np.ascontiguousarray(qp.G)
+            if qp.inf == self.infinity:  # written for daqp: no conversion
+                bu, bl = qp.u, qp.l
+            else:
+                np.clip(qp.u, -1e30, 1e30, out=bu)
+                np.clip(qp.l, -1e30, 1e30, out=bl)
+        else:
+            A = B["A"]
+            A[: qp.n_eq] = qp.A
+            A[qp.n_eq :] = qp.G
+            if nb:
+                bu[:nb], bl[:nb] = qp.xu, qp.xl
+            bu[nb : nb + qp.n_eq] = qp.b
+            bl[nb : nb + qp.n_eq] = qp.b
+            bu[nb + qp.n_eq :] = qp.u
+            bl[nb + qp.n_eq :] = qp.l
+            np.clip(bu, -1e30, 1e30, out=bu)
+            np.clip(bl, -1e30, 1e30, out=bl)
+        P = qp.P if qp.P.flags.c_contiguous else np.ascontiguousarray(qp.P)
+        sense = B["work"]
+        np.copyto(sense, B["sense"])
         t0 = time.perf_counter()
-        x, _, flag, info = self._daqp.solve(
-            np.ascontiguousarray(qp.P),
-            qp.c,
-            A,
-            bu,
-            bl,
-            B["sense"].copy(),  # daqp writes the final active set into `sense`
-            primal_tol=self.tolerance,
-            dual_tol=self.tolerance,
-            iter_limit=max(self.max_iter, 1000),
-        )
+        x, _, flag, info = self._daqp.solve(P, qp.c, A, bu, bl, sense, **self._settings)
         dt = (time.perf_counter() - t0) * 1e6
-        lam = np.asarray(info["lam"])
+        lam = info["lam"]  # a new array every call: views of it stay valid
         return QPResult(
-            x=np.asarray(x),
-            y=lam[nb : nb + qp.n_eq].copy(),
-            z=lam[nb + qp.n_eq :].copy(),
-            zb=lam[:nb].copy() if nb else np.zeros(qp.n),
+            x=x,
+            y=lam[nb : nb + qp.n_eq],
+            z=lam[nb + qp.n_eq :],
+            zb=lam[:nb] if nb else self._no_bounds,
             ok=flag == 1,
             status=f"exitflag {flag}",
             iterations=int(info["iterations"]),
@@ -263,6 +293,7 @@ class QuadprogSolver(QPSolver):
     """quadprog (Goldfarb-Idnani dual active set). Exact at convergence: no tolerance to set."""
 
     name = "quadprog"
+    order = "C"
 
     def __init__(self, tolerance: float = 1e-8, max_iter: int = 200):
         super().__init__(tolerance, max_iter)
@@ -320,6 +351,7 @@ class ProxsuiteSolver(QPSolver):
     """proxsuite ProxQP dense (augmented Lagrangian), warm-started from the previous tick."""
 
     name = "proxsuite"
+    order = "C"
 
     def __init__(self, tolerance: float = 1e-8, max_iter: int = 200):
         super().__init__(tolerance, max_iter)

@@ -9,7 +9,10 @@ Each task, after `compute(robot, q)` on an updated `RobotModel`, holds
 
 Style after stephane-caron/pink: a task is a small object with a target and a `compute`.
 Rows are world-aligned (pinocchio LOCAL_WORLD_ALIGNED). J-dot q-dot uses the zero-acceleration
-kinematics that `RobotModel.update` (computeAllTerms) leaves in `data.a`, so no extra pass.
+kinematics that `RobotModel.update` (computeAllTerms) leaves in `data.a`, so no extra pass; the
+frame Jacobians and accelerations come from `RobotModel.frame_motion`, shared with the WBLC's
+contact rows (the swing foot is a contact point). Small 3-vector arithmetic is done on Python
+floats: a numpy call on three numbers costs more than the arithmetic.
 """
 
 from __future__ import annotations
@@ -20,7 +23,6 @@ import numpy as np
 import pinocchio as pin
 
 from wblc_hil.services.robot.model import WORLD_ALIGNED, RobotModel
-from wblc_hil.services.util.geometry import cross3
 
 
 class Task:
@@ -28,7 +30,9 @@ class Task:
 
     `rhs` (dim x 3) holds the right-hand sides of eq. (3), (9), (10) as columns: error,
     desired velocity and desired acceleration - J-dot q-dot. `error` and `desired_velocity`
-    are views of its first two columns; `compute` fills the third (`_finish`).
+    are views of its first two columns; `compute` fills all of it (`_fill`) in one write.
+    The targets and J-dot q-dot are kept as Python floats; `target`,
+    `desired_acceleration` and `jdot_qdot` read them back as arrays.
     """
 
     dim: int
@@ -38,34 +42,62 @@ class Task:
         self.nv = nv
         self.dim = dim
         self.rhs = np.zeros((dim, 3))
+        self._rhs_flat = self.rhs.reshape(-1)  # row-major: (e, vd, ad - jd) per row
         self.error = self.rhs[:, 0]
         self.desired_velocity = self.rhs[:, 1]
         self.jacobian = np.zeros((dim, nv))
-        self.jdot_qdot = np.zeros(dim)
-        self.target = np.zeros(dim)
-        self.desired_acceleration = np.zeros(dim)
+        self._zeros = [0.0] * dim
+        self._target = list(self._zeros)
+        self._velocity = self._zeros
+        self._acceleration = self._zeros
+        self._jdot = self._zeros
 
-    def _checked(self, val, what: str) -> np.ndarray:
-        arr = val if type(val) is np.ndarray else np.asarray(val, dtype=float)
+    @property
+    def target(self) -> np.ndarray:
+        return np.array(self._target)
+
+    @property
+    def jdot_qdot(self) -> np.ndarray:
+        """J-dot q-dot of the last `compute` (eq. 10)."""
+        return np.array(self._jdot)
+
+    @property
+    def desired_acceleration(self) -> np.ndarray:
+        return np.array(self._acceleration)
+
+    def _floats(self, val, what: str) -> list[float]:
+        """`val` as a list of `dim` finite floats, else ValueError."""
+        out = None
+        if type(val) is np.ndarray:
+            if val.ndim == 1 and val.dtype.kind in "fiu":
+                out = val.tolist()
+        else:
+            try:
+                out = [float(x) for x in val]
+            except (TypeError, ValueError):
+                pass
         # the sum is finite iff every entry is (short of 1e308 overflow)
-        if arr.shape != (self.dim,) or not math.isfinite(arr.sum()):
-            raise ValueError(f"{self.name}: {what} must be {self.dim} finite values, got {arr}")
-        return arr
+        if out is None or len(out) != self.dim or not math.isfinite(sum(out)):
+            raise ValueError(f"{self.name}: {what} must be {self.dim} finite values, got {val}")
+        return out
 
     def set_target(self, position, velocity=None, acceleration=None) -> None:
         """Desired position (task coordinates), velocity and acceleration (zero if None)."""
-        self.target[:] = self._checked(position, "target")
-        for dst, val, what in (
-            (self.desired_velocity, velocity, "velocity"),
-            (self.desired_acceleration, acceleration, "acceleration"),
-        ):
-            if val is None:
-                dst.fill(0.0)
-            else:
-                dst[:] = self._checked(val, what)
+        self._target = self._floats(position, "target")
+        self._velocity = self._zeros if velocity is None else self._floats(velocity, "velocity")
+        self._acceleration = (
+            self._zeros if acceleration is None else self._floats(acceleration, "acceleration")
+        )
 
-    def _finish(self) -> None:
-        np.subtract(self.desired_acceleration, self.jdot_qdot, out=self.rhs[:, 2])
+    def _fill(self, error: list[float], jdot: list[float], velocity: list[float]) -> None:
+        """rhs rows (error, desired velocity, desired acceleration - J-dot q-dot) of eq. (3),
+        (9), (10) from Python floats, in one numpy write."""
+        self._jdot = jdot
+        self._rhs_flat[:] = [
+            x
+            for e, v, a, j in zip(error, velocity, self._acceleration, jdot, strict=True)
+            for x in (e, v, a - j)
+        ]
 
     def compute(self, robot: RobotModel, q: np.ndarray) -> None:
         """Fill error, jacobian and jdot_qdot from `robot` (after `robot.update(q, v)`, same q)."""
@@ -92,7 +124,6 @@ class BodyPostureTask(Task):
         super().__init__(robot.nv, 4 if yaw else 3)
         self.yaw = yaw
         self.frame = robot.base_frame if frame is None else frame
-        self._ang = slice(3, 2 + self.dim)  # world angular rows x, y (, z)
 
     def position(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
         oMf = robot.data.oMf[self.frame]
@@ -100,21 +131,17 @@ class BodyPostureTask(Task):
         return np.concatenate([[oMf.translation[2]], rpy[: self.dim - 1]])
 
     def compute(self, robot: RobotModel, q: np.ndarray) -> None:
-        model, data, f, t = robot.model, robot.data, self.frame, self.target
-        oMf = data.oMf[f]
+        # the frame's placement (as data.oMf holds it after `update`, at a third of the cost
+        # of indexing that vector from Python)
+        oMf = pin.updateFramePlacement(robot.model, robot.data, self.frame)
         R = oMf.rotation
+        t, n = self._target, self.dim
         yaw = t[3] if self.yaw else pin.rpy.matrixToRpy(R)[2]
-        rot_err = pin.log3(pin.rpy.rpyToMatrix(t[1], t[2], yaw) @ R.T)  # world frame
-        e = self.error
-        e[0] = t[0] - oMf.translation[2]
-        e[1:] = rot_err[: self.dim - 1]
-        J = pin.getFrameJacobian(model, data, f, WORLD_ALIGNED)
-        self.jacobian[0] = J[2]
-        self.jacobian[1:] = J[self._ang]
-        acc = pin.getFrameClassicalAcceleration(model, data, f, WORLD_ALIGNED)
-        self.jdot_qdot[0] = acc.linear[2]
-        self.jdot_qdot[1:] = acc.angular[: self.dim - 1]
-        self._finish()
+        rot_err = pin.log3(pin.rpy.rpyToMatrix(t[1], t[2], yaw) @ R.T).tolist()  # world frame
+        J, acc = robot.frame_motion(self.frame)
+        self.jacobian[:] = J[2 : 2 + n]  # z, then angular rows x, y (, z)
+        jdot = acc.tolist()[2 : 2 + n]
+        self._fill([t[0] - oMf.translation[2], *rot_err[: n - 1]], jdot, self._velocity)
 
 
 class SwingFootTask(Task):
@@ -145,31 +172,33 @@ class SwingFootTask(Task):
         self.frame = robot.contact_frames[robot.cfg.sides.index(side)]
         self._base_frame = robot.base_frame
         self.tilt_velocity = float(tilt_velocity)
-        self._velocity_target = np.zeros(3)  # the set velocity, before the tilt term
-
-    def set_target(self, position, velocity=None, acceleration=None) -> None:
-        super().set_target(position, velocity, acceleration)
-        if self.tilt_velocity:
-            self._velocity_target[:] = self.desired_velocity
 
     def position(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
         return robot.data.oMf[self.frame].translation.copy()
 
     def compute(self, robot: RobotModel, q: np.ndarray) -> None:
         model, data = robot.model, robot.data
-        self.error[:] = self.target - data.oMf[self.frame].translation
-        J = pin.getFrameJacobian(model, data, self.frame, WORLD_ALIGNED)
+        px, py, pz = pin.updateFramePlacement(model, data, self.frame).translation.tolist()
+        tx, ty, tz = self._target
+        J, acc = robot.frame_motion(self.frame)
         self.jacobian[:, 6:] = J[:3, 6:]  # base columns stay zero (set once)
-        acc = pin.getFrameClassicalAcceleration(model, data, self.frame, WORLD_ALIGNED).linear
-        p_dot = pin.getFrameVelocity(model, data, self.frame, WORLD_ALIGNED).linear
+        vx, vy, vz = pin.getFrameVelocity(model, data, self.frame, WORLD_ALIGNED).linear.tolist()
         w = pin.getFrameVelocity(model, data, self._base_frame, WORLD_ALIGNED).angular
-        np.subtract(acc, cross3(w, p_dot), out=self.jdot_qdot)
+        wx, wy, wz = w.tolist()
+        ax, ay, az = acc.tolist()[:3]
+        # J_mod-dot v = a_classical - w x p_dot
+        jdot = [ax - (wy * vz - wz * vy), ay - (wz * vx - wx * vz), az - (wx * vy - wy * vx)]
+        vel = self._velocity
         if self.tilt_velocity:
-            r = data.oMf[self.frame].translation - data.oMf[self._base_frame].translation
-            tilt = cross3(np.array([w[0], w[1], 0.0]), r)
-            tilt *= self.tilt_velocity
-            np.subtract(self._velocity_target, tilt, out=self.desired_velocity)
-        self._finish()
+            # desired velocity less f (w_x, w_y, 0) x (p_foot - p_base)
+            bx, by, bz = pin.updateFramePlacement(
+                model, data, self._base_frame
+            ).translation.tolist()
+            rx, ry, rz = px - bx, py - by, pz - bz
+            f = self.tilt_velocity
+            dx, dy, dz = vel
+            vel = [dx - f * (wy * rz), dy - f * (-wx * rz), dz - f * (wx * ry - wy * rx)]
+        self._fill([tx - px, ty - py, tz - pz], jdot, vel)
 
 
 class JointTask(Task):
@@ -191,5 +220,7 @@ class JointTask(Task):
         return q[self.q_index].copy()
 
     def compute(self, robot: RobotModel, q: np.ndarray) -> None:
-        np.subtract(self.target, q[self.q_index], out=self.error)
-        self._finish()
+        cur = q[self.q_index].tolist()
+        self._fill(
+            [t - c for t, c in zip(self._target, cur, strict=True)], self._zeros, self._velocity
+        )

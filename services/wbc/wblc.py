@@ -12,10 +12,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-import pinocchio as pin
 
 from wblc_hil.services.config import RobotConfig
-from wblc_hil.services.robot.model import WORLD_ALIGNED, RobotModel
+from wblc_hil.services.robot.model import RobotModel
 from wblc_hil.services.wbc._blas import limit_blas_threads
 from wblc_hil.services.wbc.dynwbc import (
     ContactModel,
@@ -110,67 +109,101 @@ class WBLC:
         self.joint_task = JointTask(r, joint_tasks) if joint_tasks else None
         self.kp = np.r_[np.full(6, w.kp_body), np.full(r.n_joints, w.kp_joint)]
         self.kd = np.r_[np.full(6, w.kd_body), np.full(r.n_joints, w.kd_joint)]
-        self._A = np.zeros((r.nv, r.nv))
+        # A (with rotor inertia), b + g, J_c, Jc-dot q-dot: filled in place in DynWBC's buffers
+        self._A, self._h, self._Jc, self._Jc_dot_qdot = self.dyn.model_buffers()
+        # views of pinocchio's M and b + g (eigenpy maps Data's storage; it never moves)
+        self._M, self._nle = r.data.M, r.data.nle
         nv = r.nv
-        lower = np.tril_indices(nv, -1)
-        self._lower = lower[0] * nv + lower[1]  # flat indices of A's strict lower triangle
-        self._upper = lower[1] * nv + lower[0]  # and of their mirror images
-        self._Jc = np.zeros((3 * len(cfg.sides), r.nv))
-        self._Jc_dot_qdot = np.zeros(3 * len(cfg.sides))
-        self._stance_rows: dict[tuple[bool, ...], np.ndarray] = {}
+        # A[i, j] = M[min(i, j), max(i, j)]: flat indices into M's memory (its own order)
+        i, j = np.indices((nv, nv))
+        lo, hi = np.minimum(i, j), np.maximum(i, j)
+        st = np.array(self._M.strides) // self._M.itemsize
+        self._sym = (lo * st[0] + hi * st[1]).reshape(-1)
+        self._M_flat = self._M.ravel(order="K")  # memory order: a view of a contiguous M
+        if not np.shares_memory(self._M_flat, self._M):
+            raise RuntimeError("pinocchio's mass matrix is not contiguous")
+        self._A_flat = self._A.reshape(-1)
+        # per foot: its frame and its rows of J_c and Jc-dot q-dot
+        self._contact_rows = [
+            (f, self._Jc[3 * k : 3 * k + 3], self._Jc_dot_qdot[3 * k : 3 * k + 3])
+            for k, f in enumerate(r.contact_frames)
+        ]
+        # KinWBC's N_0 per contact tuple: the rows of J_c of the feet in contact, as a slice
+        # (a view, no copy) when they are contiguous, as they are for two feet
+        self._stance_rows: dict[tuple[bool, ...], slice | np.ndarray] = {}
         self._q_joints = slice(int(r.q_index[0]), int(r.q_index[-1]) + 1)
         if not np.array_equal(r.q_index, np.arange(self._q_joints.start, self._q_joints.stop)):
             raise RuntimeError("actuated joints must be contiguous in q")
+        self._joint_targets = (
+            [r.joint_names[i - 6] for i in self.joint_task.v_index] if self.joint_task else []
+        )
+        # (robot.updates, q, v) of the last `update_model`, and its duration
+        self._model_state: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._model_us = 0.0
 
     def _check_state(self, q: np.ndarray, v: np.ndarray) -> None:
         r = self.robot
         if q.shape != (r.nq,) or v.shape != (r.nv,):
             raise ValueError(f"state shapes {q.shape}, {v.shape}; expected ({r.nq},), ({r.nv},)")
-        if not math.isfinite(q.sum() + v.sum()):  # finite iff every entry is
+        ql = q.tolist()  # Python floats: cheaper than numpy calls on 13 + 12 numbers
+        if not math.isfinite(sum(ql) + sum(v.tolist())):  # finite iff every entry is
             raise ValueError("non-finite robot state")
-        nq = math.sqrt(q[3] * q[3] + q[4] * q[4] + q[5] * q[5] + q[6] * q[6])
+        x, y, z, w = ql[3:7]
+        nq = math.sqrt(x * x + y * y + z * z + w * w)
         if abs(nq - 1.0) > 1e-3:
             raise ValueError(f"base quaternion not normalised (|q| = {nq:.6f})")
 
     def update_model(self, q: np.ndarray, v: np.ndarray) -> None:
-        """Kinematics and dynamics at (q, v): A (with rotor inertia), b + g, J_c, Jc-dot q-dot.
+        """Check the state, then kinematics and dynamics at (q, v): A (with rotor inertia),
+        b + g, J_c, Jc-dot q-dot.
 
         One pinocchio pass (computeAllTerms: crba, nle, joint Jacobians and the
         zero-acceleration kinematics that J-dot q-dot reads) plus frame placements; the
-        tasks read the same data afterwards."""
+        contact frames' Jacobians are `RobotModel.frame_motion`'s, which the tasks share."""
+        t0 = time.perf_counter()
+        self._check_state(q, v)
         r = self.robot
-        model, data = r.model, r.data
         r.update(q, v)
-        A = self._A
-        np.copyto(A, data.M)
-        flat = A.reshape(-1)  # crba fills the upper triangle; mirror it in place
-        flat[self._lower] = flat[self._upper]
-        Jc, jd = self._Jc, self._Jc_dot_qdot
-        for k, f in enumerate(r.contact_frames):
-            Jc[3 * k : 3 * k + 3] = pin.getFrameJacobian(model, data, f, WORLD_ALIGNED)[:3]
-            jd[3 * k : 3 * k + 3] = pin.getFrameClassicalAcceleration(
-                model, data, f, WORLD_ALIGNED
-            ).linear
+        # crba fills the upper triangle of M: A = its symmetric completion, one gather
+        np.take(self._M_flat, self._sym, out=self._A_flat)
+        np.copyto(self._h, self._nle)
+        for f, J_rows, a_rows in self._contact_rows:
+            J, a = r.frame_motion(f)
+            np.copyto(J_rows, J[:3])  # linear rows: the contact point
+            np.copyto(a_rows, a[:3])
+        self._model_state = (r.updates, q, v)
+        self._model_us = (time.perf_counter() - t0) * 1e6
 
     def _stance_jacobian(self, contact: tuple[bool, ...]) -> np.ndarray | None:
         """Rows of J_c of the feet in contact (KinWBC's N_0), None if none or disabled."""
         rows = self._stance_rows.get(contact)
         if rows is None:
-            rows = np.array(
-                [3 * k + i for k, c in enumerate(contact) if c for i in range(3)], dtype=int
-            )
+            idx = [3 * k + i for k, c in enumerate(contact) if c for i in range(3)]
+            contiguous = idx == list(range(idx[0], idx[0] + len(idx))) if idx else False
+            rows = slice(idx[0], idx[-1] + 1) if contiguous else np.array(idx, dtype=int)
             self._stance_rows[contact] = rows
-        if not self.cfg.wbc.contact_null_space or rows.size == 0:
+        if not self.cfg.wbc.contact_null_space or not contact.count(True):
             return None
         return self._Jc[rows]
 
-    def step(self, q: np.ndarray, v: np.ndarray, inp: WblcInput) -> WblcOutput:
+    def step(
+        self, q: np.ndarray, v: np.ndarray, inp: WblcInput, *, model_updated: bool = False
+    ) -> WblcOutput:
+        """One tick at (q, v). `model_updated=True`: `update_model(q, v)` was just called
+        with these very arrays (a caller that reads the updated model first, e.g. for the
+        stance feet's height) and is not repeated; its time is reported as `model_us`."""
         clock = time.perf_counter
-        t0 = clock()
-        self._check_state(q, v)
         r = self.robot
-        self.update_model(q, v)
-        t_model = clock()
+        if model_updated:
+            st = self._model_state
+            if st is None or st[0] != r.updates or st[1] is not q or st[2] is not v:
+                raise ValueError("step(model_updated=True) needs update_model(q, v) just before")
+            t_model = clock()
+            t0 = t_model - self._model_us * 1e-6
+        else:
+            t0 = clock()
+            self.update_model(q, v)
+            t_model = clock()
         b = inp.body
         bt = self.body_task
         target = (b.height, b.roll, b.pitch, b.yaw) if bt.yaw else (b.height, b.roll, b.pitch)
@@ -186,23 +219,23 @@ class WBLC:
             tasks.append(st)
         if self.joint_task is not None:
             jt = self.joint_task
-            names = [r.joint_names[i - 6] for i in jt.v_index]
             try:
-                jt.set_target([inp.joints[n] for n in names])
+                jt.set_target([inp.joints[n] for n in self._joint_targets])
             except KeyError as e:
                 raise ValueError(f"joint task needs a target for {e}") from None
             jt.compute(r, q)
             tasks.append(jt)
-        kin = self.kin.solve(q, v, tasks, self._stance_jacobian(tuple(inp.contact)))
+        contact = tuple(inp.contact)
+        kin = self.kin.solve(q, v, tasks, self._stance_jacobian(contact))
         qdd_cmd = acceleration_command(kin.qdd_des, kin.qd_des, v, kin.delta_q, self.kp, self.kd)
         t_kin = clock()
         dyn = self.dyn.solve(
-            qdd_cmd, self._A, r.data.nle, self._Jc, self._Jc_dot_qdot, inp.feet, inp.contact
+            qdd_cmd, self._A, self._h, self._Jc, self._Jc_dot_qdot, inp.feet, contact
         )
         t_dyn = clock()
         q_des = kin.q_des[self._q_joints]
         qd_des = kin.qd_des[6:]
-        ok = dyn.ok and math.isfinite(q_des.sum() + qd_des.sum())
+        ok = dyn.ok and math.isfinite(sum(q_des.tolist()) + sum(qd_des.tolist()))
         return WblcOutput(
             q_des=q_des,
             qd_des=qd_des,
