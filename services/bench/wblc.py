@@ -6,7 +6,9 @@ weights) and a mid-swing one (left foot lifted by IK, right foot in contact, swi
 with Fz_max = 0 on the left, a swing-foot target moving up and forward). Every tick adds a
 small seeded random perturbation to q and v and to the targets, so the QP's active set moves
 as in a real loop. The solvers run interleaved on the same states (tick by tick), at the
-config's tolerance (`wbc.qp_tolerance`; quadprog is exact), so load changes hit them alike.
+config's tolerance (`wbc.qp_tolerance`; quadprog is exact), so load changes hit them alike;
+the config's default (`wbc.solver`, daqp) runs first and is the reference of
+`max_rel_deviation_from_<default>` and of the top-level `total_us`.
 
 Sections (per tick, from `WblcOutput.timing_us`): `model_us` state check and pinocchio
 update (A with rotor inertia, b + g, J_c, Jc-dot q-dot); `kinwbc_us` task targets and
@@ -16,8 +18,10 @@ backend call; `dynwbc_us` all of DynWBC; `total_us` the whole `WBLC.step`, timed
 The machine's share: per tick, wall time and the thread's CPU time are both recorded; wall
 minus CPU (`descheduled_us`) is time the scheduler gave to someone else. CPU time itself
 swells when the sibling hyperthread or the hypervisor is busy, so a fixed reference kernel
-(`calibration`, ~20 us of small numpy work) is timed after every tick: its p50 / p99 over its
-min is the slowdown the machine imposed at that time, independently of the controller.
+(`calibration`, ten small matrix products, 20-50 us here) is timed after every tick: its
+p50 / p99 over its min is the slowdown the machine imposed at that time, independently of
+the controller. Compare runs by their calibration too: on a shared machine the same code
+measured 1.5-2x apart within an hour.
 """
 
 from __future__ import annotations

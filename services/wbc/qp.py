@@ -1,5 +1,5 @@
-"""A small dense-QP interface with interchangeable backends (piqp default; daqp, quadprog,
-proxsuite).
+"""A small dense-QP interface with interchangeable backends (daqp, the default of
+`cfg.wbc.solver`; piqp, quadprog, proxsuite).
 
 Problem (all backends):
 
@@ -222,6 +222,7 @@ class DaqpSolver(QPSolver):
 
         self._daqp = daqp
         self._buf: dict | None = None
+        self._status: dict[int, str] = {}
         self._settings = {
             "primal_tol": self.tolerance,
             "dual_tol": self.tolerance,
@@ -234,8 +235,9 @@ class DaqpSolver(QPSolver):
         if self._buf is None or self._buf["key"] != key:
             sense = np.zeros(nb + m, dtype=np.int32)
             sense[nb : nb + qp.n_eq] = 5
-            self._no_bounds = np.zeros(qp.n)  # zb without bounds (read-only, shared)
-            self._no_bounds.flags.writeable = False
+            # y, zb without equalities, bounds (read-only, shared by every result)
+            self._no_bounds, self._no_eq = np.zeros(qp.n), np.zeros(0)
+            self._no_bounds.flags.writeable = self._no_eq.flags.writeable = False
             self._buf = {
                 "key": key,
                 "A": np.zeros((m, qp.n)),
@@ -277,16 +279,15 @@ class DaqpSolver(QPSolver):
         x, _, flag, info = self._daqp.solve(P, qp.c, A, bu, bl, sense, **self._settings)
         dt = (time.perf_counter() - t0) * 1e6
         lam = info["lam"]  # a new array every call: views of it stay valid
-        return QPResult(
-            x=x,
-            y=lam[nb : nb + qp.n_eq],
-            z=lam[nb + qp.n_eq :],
-            zb=lam[:nb] if nb else self._no_bounds,
-            ok=flag == 1,
-            status=f"exitflag {flag}",
-            iterations=int(info["iterations"]),
-            solve_time_us=dt,
-        )
+        status = self._status.get(flag)
+        if status is None:
+            status = self._status[flag] = f"exitflag {flag}"
+        if nb == 0 and qp.n_eq == 0:
+            y, z, zb = self._no_eq, lam, self._no_bounds
+        else:
+            y, z = lam[nb : nb + qp.n_eq], lam[nb + qp.n_eq :]
+            zb = lam[:nb] if nb else self._no_bounds
+        return QPResult(x, y, z, zb, flag == 1, status, int(info["iterations"]), dt)
 
 
 class QuadprogSolver(QPSolver):

@@ -15,11 +15,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.planner.plan import Phase, Plan
 from wblc_hil.services.robot.model import RobotModel
-from wblc_hil.services.wbc.dynwbc import ContactModel, FootWeights, Formulation
+from wblc_hil.services.wbc.dynwbc import ContactModel, Formulation
 from wblc_hil.services.wbc.wblc import WBLC, BodyTarget, SwingTarget, WblcInput, WblcOutput
 
 SWING_PHASES = (Phase.SWING,)
@@ -77,38 +78,42 @@ class WalkingController:
         self._last_q_des = np.zeros(n)
         self._frozen: tuple[int, np.ndarray] | None = None  # (plan seq, swing leg q_des)
         self.last: WblcOutput | None = None
-
-    def _body_rate(self, dz: float) -> np.ndarray:
-        """A body-task rate with the height row set: the plan moves the height only."""
-        r = np.zeros(self.wblc.body_task.dim)
-        r[0] = dz
-        return r
+        self._zero_rate = [0.0] * (self.wblc.body_task.dim - 1)  # the plan moves the height only
+        self._pitch = self.cfg.wbc.body_pitch
 
     def step(self, t: float, q: np.ndarray, v: np.ndarray, plan: Plan) -> JointCommand:
-        """One tick. `q`, `v` in the control model's convention (services.robot.model)."""
-        r = self.robot
+        """One tick. `q`, `v` in the control model's convention (services.robot.model).
+
+        The model is updated once: the stance reference below reads the same update that
+        WBLC.step then uses (`model_updated=True`)."""
+        r, w = self.robot, self.wblc
         support = supporting(plan)
-        r.update(q, v)  # for the stance reference below; WBLC updates again with the same state
+        w.update_model(q, v)
+        data, model = r.data, r.model
         feet_z = [
-            r.data.oMf[f].translation[2]
+            pin.updateFramePlacement(model, data, f).translation[2]
             for f, c in zip(r.contact_frames, support, strict=True)
             if c
         ]
         h, hd, hdd = plan.body_height.at(t)
         body = BodyTarget(
-            height=float(np.mean(feet_z)) + h,
+            height=sum(feet_z) / len(feet_z) + h,
             roll=0.0,
-            pitch=self.cfg.wbc.body_pitch,
-            velocity=self._body_rate(hd),
-            acceleration=self._body_rate(hdd),
+            pitch=self._pitch,
+            velocity=[hd, *self._zero_rate],
+            acceleration=[hdd, *self._zero_rate],
         )
         swing = None
         if plan.phase in SWING_PHASES and plan.swing is not None:
             p, pd, pdd = plan.swing.sample(t)
             swing = SwingTarget(plan.swing_side, p, pd, pdd)
-        feet = tuple(FootWeights(w.w_r, w.w_c, w.fz_max) for w in plan.schedule.at(t))
-        out = self.wblc.step(
-            q, v, WblcInput(body=body, feet=feet, contact=support, swing=swing, joints=self._held)
+        # the planner's weights as they are: DynWBC reads w_r, w_c, fz_max of any object
+        feet = plan.schedule.at(t)
+        out = w.step(
+            q,
+            v,
+            WblcInput(body=body, feet=feet, contact=support, swing=swing, joints=self._held),
+            model_updated=True,
         )
         q_des = out.q_des.copy()
         blend = plan.touchdown_blend
@@ -116,8 +121,9 @@ class WalkingController:
             idx = self._side_joints[blend.side]
             if self._frozen is None or self._frozen[0] != plan.seq:
                 self._frozen = (plan.seq, self._last_q_des[idx].copy())
-            w = blend.weight(t)
-            q_des[idx] = w * self._frozen[1] + (1.0 - w) * q_des[idx]
+            bw = blend.weight(t)
+            q_des[idx] = bw * self._frozen[1] + (1.0 - bw) * q_des[idx]
         self._last_q_des = q_des
         self.last = out
-        return JointCommand(q_des, out.qd_des.copy(), out.tau_ff.copy(), out.ok)
+        # qd_des and tau_ff are new arrays every tick (WBLC.step): no copies needed
+        return JointCommand(q_des, out.qd_des, out.tau_ff, out.ok)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,6 +21,7 @@ from wblc_hil.services.wbc.dynwbc import (
     DynWBC,
     DynWBCResult,
     FootWeights,
+    FootWeightsLike,
     Formulation,
     acceleration_command,
 )
@@ -56,7 +57,7 @@ class WblcInput:
     """Everything one tick needs besides the state. Feet and contacts in cfg.sides order."""
 
     body: BodyTarget
-    feet: tuple[FootWeights, FootWeights]
+    feet: Sequence[FootWeightsLike]  # per foot: FootWeights or the planner's weights
     contact: tuple[bool, bool]  # feet in contact: KinWBC's N_0 and the hard-contact variant
     swing: SwingTarget | None = None
     joints: Mapping[str, float] = field(default_factory=dict)  # joint-hold targets, if any

@@ -11,7 +11,7 @@ import pytest
 from wblc_hil.services.config import RobotConfig, load_robot
 from wblc_hil.services.robot.model import RobotModel
 from wblc_hil.services.wbc.dynwbc import FootWeights
-from wblc_hil.services.wbc.qp import SOLVERS
+from wblc_hil.services.wbc.qp import SOLVERS, primal_residuals
 from wblc_hil.services.wbc.wblc import WBLC, BodyTarget, SwingTarget, WblcInput
 
 TOL = 1e-6
@@ -254,3 +254,112 @@ def test_draco_with_body_yaw(draco: RobotConfig, phase) -> None:
         bt = w.body_task
         np.testing.assert_allclose(bt.jacobian @ out.kin.qd_des, bt.desired_velocity, atol=1e-9)
         np.testing.assert_allclose(bt.jacobian @ out.kin.delta_q, bt.error, atol=1e-9)
+
+
+def _mixed_inputs(w: WBLC, rng: np.random.Generator, n: int):
+    """Ticks switching double support, left swing, right swing, with the weights ramping
+    between stance and swing values (Table 4) on some ticks."""
+    st, sw = FootWeights.from_config(w.cfg.wbc.stance), FootWeights.from_config(w.cfg.wbc.swing)
+    out = []
+    for i in range(n):
+        phase = ("double", "swing", "double", "right")[i % 4]
+        q, v, inp = _inputs(w, rng, "double" if phase == "double" else "swing")
+        s = float(rng.uniform(0.0, 1.0)) if rng.random() < 0.5 else 1.0
+        if phase == "right":  # mirror: the right foot swings
+            r = w.robot
+            r.update(q, v)
+            p = r.frame_position(r.contact_frames[0]) + np.array([0.02, 0.0, 0.05])
+            swing = SwingTarget("right", p, rng.normal(0, 0.3, 3), rng.normal(0, 2.0, 3))
+            inp = WblcInput(inp.body, (FootWeights.blend(st, sw, s), st), (False, True), swing)
+        elif phase == "swing":
+            inp = WblcInput(inp.body, (st, FootWeights.blend(st, sw, s)), inp.contact, inp.swing)
+        out.append((q, v, inp))
+    return out
+
+
+@pytest.mark.parametrize("contact_model", ["soft", "hard"])
+def test_cached_qp_structure_across_contact_switches(mercury: RobotConfig, contact_model) -> None:
+    """One long-lived WBLC (its cached weights, cone bounds, KinWBC stacks, QP arrays and
+    frame cache) against a fresh WBLC for every tick, over contact switches and weight
+    ramps: the same commands (daqp keeps no state between solves)."""
+    robot = RobotModel(mercury)
+    live = WBLC(mercury, robot, solver="daqp", contact_model=contact_model)
+    for q, v, inp in _mixed_inputs(live, np.random.default_rng(31), 24):
+        a = live.step(q, v, inp)
+        b = WBLC(mercury, robot, solver="daqp", contact_model=contact_model).step(q, v, inp)
+        assert a.ok and b.ok
+        for k in ("q_des", "qd_des", "tau_ff"):
+            np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("contact_model", ["soft", "hard"])
+def test_residuals_on_demand_are_the_reduced_qps(mercury: RobotConfig, contact_model) -> None:
+    """The reduced form's residuals are computed from the result when asked for; they equal
+    `primal_residuals` of the QP that was solved (read right after the solve), and do not
+    change when later ticks refill the QP."""
+    w = WBLC(mercury, solver="daqp", contact_model=contact_model)
+    rng = np.random.default_rng(41)
+    kept = []
+    for q, v, inp in _mixed_inputs(w, rng, 12):
+        out = w.step(q, v, inp)
+        red = w.dyn._problems[w.dyn._last_key].reduced
+        eager = primal_residuals(red, w.dyn.last_result.x)
+        kept.append((out.dyn, eager))
+    for dyn, eager in kept:  # read after all twelve solves
+        assert dyn.residuals.keys() == eager.keys()
+        for k in eager:
+            assert dyn.residuals[k] == pytest.approx(eager[k], abs=1e-9), k
+    assert max(e["inequality"] for _, e in kept) < 1e-7
+
+
+def test_model_buffers_filled_in_place_or_copied(mercury: RobotConfig) -> None:
+    """DynWBC.solve on arrays of the caller's (copied into its buffers) equals the WBLC's
+    in-place fill of `model_buffers`."""
+    w = WBLC(mercury, solver="daqp")
+    q, v, inp = _inputs(w, np.random.default_rng(6), "swing")
+    out = w.step(q, v, inp)
+    A, h, Jc, jd = _model_terms(w, q, v)
+    other = WBLC(mercury, solver="daqp")
+    k = out.kin
+    qdd_cmd = k.qdd_des + w.kd * (k.qd_des - v) + w.kp * k.delta_q
+    d = other.dyn.solve(qdd_cmd, A, h, Jc, jd, inp.feet, inp.contact)
+    np.testing.assert_allclose(d.tau, out.dyn.tau, atol=1e-8)
+    np.testing.assert_allclose(d.x, out.dyn.x, atol=1e-8)
+
+
+def test_daqp_reads_either_infinity(mercury: RobotConfig) -> None:
+    """QP arrays written with daqp's own infinity (1e30, no conversion per tick) and with
+    np.inf (converted on the way in) give the same solution."""
+    from wblc_hil.services.wbc.qp import DaqpSolver, DenseQP
+
+    w = WBLC(mercury, solver="daqp")
+    q, v, inp = _inputs(w, np.random.default_rng(8), "swing")
+    w.step(q, v, inp)
+    red = w.dyn._problems[()].reduced
+    assert red.inf == 1e30 and np.any(red.u == 1e30)
+    plain = DenseQP(red.n, red.n_eq, red.n_in)  # np.inf, Fortran order
+    for name in ("P", "c", "G", "l", "u"):
+        getattr(plain, name)[:] = getattr(red, name)
+    plain.u[plain.u >= 1e30] = np.inf
+    a, b = DaqpSolver().solve(red), DaqpSolver().solve(plain)
+    assert a.ok and b.ok
+    np.testing.assert_allclose(a.x, b.x, atol=1e-12)
+
+
+def test_step_on_an_updated_model(mercury: RobotConfig) -> None:
+    """`step(model_updated=True)` reuses `update_model(q, v)` of the same arrays (the
+    walking controller reads the stance feet in between) and refuses any other state."""
+    w = WBLC(mercury, solver="daqp")
+    q, v, inp = _inputs(w, np.random.default_rng(12), "swing")
+    ref = w.step(q, v, inp)
+    w.update_model(q, v)
+    out = w.step(q, v, inp, model_updated=True)
+    np.testing.assert_array_equal(out.tau_ff, ref.tau_ff)
+    np.testing.assert_array_equal(out.q_des, ref.q_des)
+    assert out.timing_us["model_us"] > 0
+    with pytest.raises(ValueError, match="update_model"):
+        w.step(q.copy(), v, inp, model_updated=True)  # another array
+    w.update_model(q, v)
+    w.robot.update(q, v)  # someone else moved the model on
+    with pytest.raises(ValueError, match="update_model"):
+        w.step(q, v, inp, model_updated=True)

@@ -92,3 +92,80 @@ def test_no_tasks_rejected(robot: RobotModel) -> None:
         KinWBC(robot.model, THR).solve(robot.neutral(), np.zeros(robot.nv), [])
     with pytest.raises(ValueError, match="svd_threshold"):
         KinWBC(robot.model, 0.0)
+
+
+def _task_sets(body, foot, joint):
+    return ([body], [body, foot], [body, foot, joint])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_cholesky_path_equals_svd_recursion(robot: RobotModel, seed: int) -> None:
+    """`solve`'s one-solve path (minimum-norm solution of the stacked system) gives the
+    thresholded-SVD recursion's result whenever it applies, with or without a contact."""
+    q, v, body, foot, joint, Jc = _setup(robot, seed)
+    kin = KinWBC(robot.model, THR)
+    paths = []
+    for tasks in _task_sets(body, foot, joint):
+        for contact in (None, Jc):
+            fast = kin.solve(q, v, tasks, contact)
+            paths.append(kin.last_path)
+            # trace(G^-1) < 0.5 / THR^2 is guaranteed above sqrt(2 m) THR, impossible under
+            # sqrt(2) THR (sigma: the stacked Jacobian's singular values)
+            stack = np.vstack([t.jacobian for t in tasks] + ([] if contact is None else [Jc]))
+            m = stack.shape[0]
+            s_min = np.linalg.svd(stack, compute_uv=False)[-1] if m <= robot.nv else 0.0
+            if s_min > np.sqrt(2 * m) * THR:
+                assert kin.last_path == "cholesky"
+            elif s_min < np.sqrt(2) * THR:
+                assert kin.last_path == "svd"
+            ref = kin.solve_svd(q, v, tasks, contact)
+            for a, b in ((fast.delta_q, ref.delta_q), (fast.qd_des, ref.qd_des)):
+                np.testing.assert_allclose(a, b, atol=1e-10)
+            np.testing.assert_allclose(fast.qdd_des, ref.qdd_des, atol=1e-8)
+            np.testing.assert_allclose(fast.q_des, ref.q_des, atol=1e-10)
+    assert "cholesky" in paths  # the fast path was exercised
+
+
+def test_thresholded_tasks_take_the_svd_path(robot: RobotModel) -> None:
+    """A task whose projected Jacobian has a singular value under the threshold (a copy of a
+    higher task: J N = 0; a direction scaled under the threshold) is not the minimum-norm
+    case: `solve` must hand it to the SVD recursion, which drops that direction."""
+    q, v, body, foot, _, Jc = _setup(robot, 3)
+    kin = KinWBC(robot.model, THR)
+    twin = BodyPostureTask(robot)
+    twin.set_target(body.position(robot, q) + 0.05, np.ones(3), np.ones(3))
+    twin.compute(robot, q)
+    out = kin.solve(q, v, [body, twin], Jc)
+    assert kin.last_path == "svd"
+    ref = kin.solve_svd(q, v, [body, twin], Jc)
+    np.testing.assert_array_equal(out.qd_des, ref.qd_des)
+    # the twin asks for other values in the same directions: the higher task wins
+    np.testing.assert_allclose(body.jacobian @ out.qd_des, body.desired_velocity, atol=1e-9)
+    # a foot task squeezed under the threshold in one direction (its singular value 1e-5
+    # times the original's): that direction is dropped, the others are still met exactly
+    weak = SwingFootTask(robot, "left")
+    weak.set_target(foot.position(robot, q) + 0.01, np.ones(3), np.zeros(3))
+    weak.compute(robot, q)
+    weak.jacobian[2] *= 1e-5
+    out = kin.solve(q, v, [body, weak], Jc)
+    assert kin.last_path == "svd"
+    np.testing.assert_allclose(out.qd_des, kin.solve_svd(q, v, [body, weak], Jc).qd_des, atol=1e-12)
+
+
+def test_stacks_survive_layout_switches(robot: RobotModel) -> None:
+    """KinWBC keeps one preallocated stacked system per task layout and solves in place;
+    switching layouts tick by tick (double support, single support either side, with and
+    without a joint task) gives what a fresh KinWBC gives for each call."""
+    kin = KinWBC(robot.model, THR)
+    rng = np.random.default_rng(21)
+    for i in range(24):
+        q, v, body, foot, joint, _ = _setup(robot, 100 + i, swing="left" if i % 2 else "right")
+        Jc_all = np.vstack([robot.frame_jacobian(f)[:3] for f in robot.contact_frames])
+        layouts = [([body], Jc_all), ([body, foot], Jc_all[:3] if i % 2 else Jc_all[3:])]
+        layouts += [([body, foot, joint], None), ([body], None)]
+        tasks, contact = layouts[int(rng.integers(len(layouts)))]
+        out = kin.solve(q, v, tasks, contact)
+        fresh = KinWBC(robot.model, THR).solve(q, v, tasks, contact)
+        np.testing.assert_array_equal(out.qd_des, fresh.qd_des)
+        np.testing.assert_array_equal(out.qdd_des, fresh.qdd_des)
+        np.testing.assert_array_equal(out.delta_q, fresh.delta_q)

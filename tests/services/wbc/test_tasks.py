@@ -148,3 +148,29 @@ def test_swing_tilt_velocity(robot: RobotModel) -> None:
     np.testing.assert_allclose(tilt.desired_velocity, expected, atol=1e-12)
     np.testing.assert_array_equal(tilt.jacobian, plain.jacobian)
     np.testing.assert_array_equal(tilt.jdot_qdot, plain.jdot_qdot)
+
+
+def test_frame_motion_cache_follows_the_state(robot: RobotModel) -> None:
+    """RobotModel.frame_motion computes a frame's J and J-dot q-dot once per `update` and
+    shares them (the WBLC's contact rows and the swing task read the same frame); a new
+    state, or frame_jdot_qdot's own kinematics pass, must drop them."""
+    rng = np.random.default_rng(5)
+    W = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    m = robot.model
+    f = robot.contact_frames[1]
+    for _ in range(4):
+        q, v = random_state(robot, rng)
+        robot.update(q, v)
+        J, a = robot.frame_motion(f)
+        assert robot.frame_motion(f)[0] is J  # shared until the next update
+        d = m.createData()
+        pin.forwardKinematics(m, d, q, v, np.zeros(m.nv))
+        pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacements(m, d)
+        np.testing.assert_allclose(J, pin.getFrameJacobian(m, d, f, W), atol=1e-12)
+        np.testing.assert_allclose(
+            a, pin.getFrameClassicalAcceleration(m, d, f, W).vector, atol=1e-12
+        )
+    q2, v2 = random_state(robot, rng)
+    robot.frame_jdot_qdot(f, q2, v2)
+    assert robot.frame_motion(f)[0] is not J
