@@ -235,12 +235,14 @@ class DynWBC:
         # sqrt of the cost weights per row of E (the torque rows carry none)
         self._sqrt_w = np.zeros((E.shape[0], 1))
         self._S = np.zeros_like(E)
+        self._Sz, self._S1 = self._S[:, :nz], self._S[:, nz]
         self._set_sqrt_w()
         # right-hand sides of (15)'s base rows for E_base: [-A_bj, Jc_b', -(A qdd_cmd + h)_b]
         self._rhs = np.zeros((6, nz + 1), order="F")  # LAPACK's layout: no copy in dposv
         self._rhs_j, self._rhs_F = self._rhs[:, :nj], self._rhs[:, nj:nz]
         self._rhs_0 = self._rhs[:, nz]
         self._z1 = np.ones(nz + 1)  # [z; 1]
+        self._z = self._z1[:nz]
         self._y_views = (slice(0, nv), slice(nv, nv + nf), r_tau, r_xc)
         self._inputs: tuple | None = None
         self._full_ready = False
@@ -366,9 +368,8 @@ class DynWBC:
             t1 = clock()
             res = solver.solve(reduced)
             t2 = clock()
-            z1 = self._z1
-            z1[:-1] = res.x
-            y = self._E @ z1  # [delta_qdd; F_r; tau; xdd_c]
+            np.copyto(self._z, res.x)
+            y = self._E @ self._z1  # [delta_qdd; F_r; tau; xdd_c]
             i_dq, i_F, i_tau, i_xc = self._y_views
             dq, F, tau, xc = y[i_dq], y[i_F], y[i_tau], y[i_xc]
             qdd = qdd_cmd + dq
@@ -477,10 +478,9 @@ class DynWBC:
         self._tail_off += AJq[6:]  # + [A qdd_cmd + h]_joints, + [J_c qdd_cmd + Jc-dot q-dot]
         self._tau_F -= Jc[:, 6:].T  # (18): - J_c,joints' F_r
         # (11): 1/2 x' diag(p) x = 1/2 [z; 1]' S'S [z; 1] with S = diag(sqrt p) E
-        S = np.multiply(self._E, self._sqrt_w, out=self._S)
-        H = S.T @ S
-        red.P[:] = H[:nz, :nz]
-        red.c[:] = H[:nz, nz]
+        np.multiply(self._E, self._sqrt_w, out=self._S)
+        np.matmul(self._Sz.T, self._Sz, out=red.P)  # P_z = S_z'S_z
+        np.matmul(self._Sz.T, self._S1, out=red.c)  # c_z = S_z' s_1
         # (18) torque rows: tau_min <= T [z; 1] <= tau_max
         pr.G_tau[:] = self._E_tau
         np.subtract(self.tau_min, self._tau_off, out=pr.l_tau)
