@@ -152,7 +152,11 @@ wbc:
   swing:  {w_r: [5.0, 5.0, 0.5], w_c: 0.001, fz_max: 0.0}
   mu: 0.3
   qp_torque_limit: 200.0
-  solver: piqp
+  # daqp (dual active set, exact at convergence): `wblc-hil bench wblc --robot draco
+  # --solvers daqp piqp`, quiet machine (reference kernel p50 x1.03): tick p50 185 / 213 us
+  # (double support / swing), its QP call 22-27 us (1 iteration); piqp 261 / 270 us, 86-98
+  # us (11-14 interior-point iterations, stopping at its tolerance).
+  solver: daqp
   body_yaw: true  # DRACO's body task also holds yaw (paper section 7, simulation)
   # The swing foot task's Jacobian has its floating-base columns zeroed (paper 6.2), so
   # KinWBC's joint velocity for the swing leg (eq. 9) is the one that would move the foot along

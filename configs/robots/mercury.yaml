@@ -124,7 +124,12 @@ wbc:
   swing:  {w_r: [5.0, 5.0, 0.5], w_c: 0.001, fz_max: 0.0}
   mu: 0.3
   qp_torque_limit: 100.0
-  solver: piqp
+  # daqp (dual active set, exact at convergence): `wblc-hil bench wblc --robot mercury` on
+  # the shared 2-core machine, quiet (reference kernel p50 x1.03-1.07): tick p50 191-230 us,
+  # p99 231-335 us, its QP call 24-30 us (1 iteration); piqp 238-279 / 280-413 us, 73-82 us
+  # (10-11 interior-point iterations, stopping at its tolerance). The 100-trial ball-impact
+  # sweep came out trial for trial equal with either.
+  solver: daqp
 
 planner:
   height: 0.9

@@ -42,7 +42,11 @@ class Wbc(Strict):
     swing: ContactWeights
     mu: float = Field(gt=0, description="friction pyramid coefficient, eq. (12)")
     qp_torque_limit: float = Field(gt=0, description="|tau| bound in eq. (18), N m")
-    solver: Literal["piqp", "daqp", "quadprog", "proxsuite"] = "piqp"
+    solver: Literal["piqp", "daqp", "quadprog", "proxsuite"] = Field(
+        default="daqp",
+        description="DynWBC's QP backend: daqp (dual active set, exact, fastest here), piqp, "
+        "quadprog or proxsuite (services.wbc.qp)",
+    )
     qp_tolerance: float = Field(default=1e-8, gt=0, lt=1e-2)
     qp_max_iter: int = Field(default=200, ge=1, description="QP iteration limit")
     formulation: Literal["full", "reduced"] = Field(

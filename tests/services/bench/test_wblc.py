@@ -20,7 +20,7 @@ def test_bench_json_layout(tmp_path) -> None:
     args = p.parse_args(["--ticks", "15", "--warmup", "3", "--out", str(out)])
     assert bench.run(args) == 0
     r = json.loads(out.read_text())
-    assert r["default_solver"] == "piqp" and r["robot"] == "mercury"
+    assert r["default_solver"] == "daqp" and r["robot"] == "mercury"
     solvers = bench.installed_solvers()
     for phase in ("double_support", "swing"):
         assert set(r[phase]["total_us"]) >= {"p50", "p99", "max"}
@@ -30,7 +30,7 @@ def test_bench_json_layout(tmp_path) -> None:
             for key in ("total_us", "kinwbc_us", "model_us", "dynwbc_build_us", "dynwbc_solve_us"):
                 assert sec[key]["n"] == 15 and sec[key]["p50"] > 0, (phase, s, key)
             assert sec["failed_ticks"] == 0
-            assert sec["max_rel_deviation_from_piqp"] < 1e-5
+            assert sec["max_rel_deviation_from_daqp"] < 1e-5
         assert r[phase]["calibration"]["slowdown_p50"] >= 1.0
 
 
