@@ -2,12 +2,22 @@
 `python -m wblc_hil.services.bench.estimator`
 or `wblc-hil bench estimator`.
 
-Feeds a synthetic standing-and-swaying robot (IMU every tick, MoCap at its own rate with
-LED occlusions, alternating stance feet) through
-- `BaseEstimator.update` (the Kalman filter and orientation),
-- `StateEstimator.step` (+ leg kinematics, contacts, joint checks and the pinocchio (q, v)),
+Inputs are recorded from the real plant (firmware_sim Plant + SensorSuite, seeded) with the base
+on its support, the joints held by the boards' PD law and the torso swayed by seeded pushes:
+IMU every tick, MoCap at its own rate (500 Hz: a frame every 3rd tick at 1.5 kHz) with the
+sensor model's occlusions, both feet in stance (two kinematic rows every tick, the steady state
+that costs most) and the SEA spring torques for the force test behind the switches. Recording
+is outside the timing. Timed:
+- `BaseEstimator.update` (the Kalman filter and orientation; feet from the kinematics,
+  precomputed), over all ticks and over MoCap ticks only;
+- `StateEstimator.step` (+ leg kinematics, the leg-force contact test, switches, joint checks
+  and the pinocchio (q, v)): the full tick, called as the service calls it;
 - the `EstimatorService` tick over an in-process bus (+ validation and decoding of the four
   input messages, encoding and publishing of BaseEstimate).
+`--profile` adds the cost of each part of the full tick (orientation, kinematics, filter
+predict / update, MoCap handling, contact detection): the part's methods wrapped in a timer
+(~0.1 us of wrapper each), per tick and per call.
+
 Prints p50/p99/max in microseconds, wall clock and the thread's CPU time (`*_cpu_us`: what the
 estimator itself costs, without the time a shared machine takes the core away), garbage
 collector off while timing, and writes JSON (default bench-results/estimator.json).
@@ -20,14 +30,17 @@ import gc
 import os
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 
+from wblc_hil.firmware_sim.plant import ForceWindow, Plant
+from wblc_hil.firmware_sim.sensors import SensorSuite
 from wblc_hil.services import msgs
 from wblc_hil.services.config import load_robot
 from wblc_hil.services.config.deployment import load_deployment
 from wblc_hil.services.estimator.base import BaseEstimator, MocapFrame
+from wblc_hil.services.estimator.joints import LegKinematics
 from wblc_hil.services.estimator.pipeline import StateEstimator
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.keys import Keys
@@ -42,34 +55,59 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="mercury")
     p.add_argument("--ticks", type=int, default=6000, help=f"timed ticks (after {WARMUP} warm-up)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--profile", action="store_true", help="also time each part of the tick")
     p.add_argument("--json", action="store_true", help="print the JSON result")
     p.add_argument("--out", default=None, help="JSON file (default bench-results/estimator.json)")
 
 
-def _inputs(cfg, n: int, seed: int):
-    """Per-tick sensor inputs of a base swaying about the standing pose."""
+@dataclass
+class Tick:
+    """One control tick's sensor readings, as the service hands them to the estimator."""
+
+    t: float
+    q: np.ndarray  # absolute joint encoders
+    motor_qd: np.ndarray  # joint-referred motor rates
+    gyro: np.ndarray
+    accel: np.ndarray
+    closed: np.ndarray  # contact switches
+    tau: np.ndarray  # SEA spring torques
+    frame: MocapFrame | None  # a new MoCap frame, else None
+    frame_no: int  # number of the latest frame (service messages)
+    capture_k: int  # the tick it was captured at
+
+
+def _inputs(cfg, n: int, seed: int) -> list[Tick]:
+    """n ticks of the held, swayed plant (module docstring)."""
+    period = 1.0 / cfg.wbc.rate_hz
+    plant = Plant(cfg, seed=seed)
+    sensors = SensorSuite(plant, cfg.sensors, seed=seed, period=period)
+    plant.set_support(True)
+    nj = len(cfg.joint_names)
+    act = [cfg.actuator_of(j) for j in cfg.joint_names]
+    kp, kd = np.array([a.kp for a in act]), np.array([a.kd for a in act])
+    plant.set_motor_command(plant.joint_position(), np.zeros(nj), kp, kd, np.zeros(nj))
     rng = np.random.default_rng(seed)
-    rate = cfg.wbc.rate_hz
-    every = max(1, round(rate / cfg.sensors.mocap.rate_hz))
-    leds = np.array(cfg.body.base.mocap_leds)
-    g = pin.Model().gravity.linear
-    ticks = []
+    freq, phase = rng.uniform(0.7, 1.8, 3), rng.uniform(0, 2 * np.pi, 3)
+    amp = 150.0 * np.array([1.0, 0.7, 0.5])
+    w = 0.01
+    for t0 in np.arange(0.0, n * period + w, w):
+        f = amp * np.sin(2 * np.pi * freq * t0 + phase)
+        plant.add_force(ForceWindow(cfg.body.base.name, f, float(t0), w, point=np.r_[0, 0, 0.3]))
+    out, frame_no, capture_k = [], 0, 0
     for k in range(n):
-        t = k / rate
-        p = np.array([0.02 * np.sin(3 * t), 0.03 * np.sin(5 * t), 0.9])
-        R = pin.rpy.rpyToMatrix(0.01 * np.sin(5 * t), 0.06, 0.0)
-        gyro = np.array([0.05 * np.cos(5 * t), 0.0, 0.0]) + rng.normal(0, 1e-3, 3)
-        accel = R.T @ (np.array([-0.18 * np.sin(3 * t), -0.75 * np.sin(5 * t), 0]) - g)
-        phase = (t % 0.8) / 0.8
-        contacts = np.array([phase < 0.55, phase >= 0.45])
-        feet = R.T @ (np.array([[p[0], -0.1, 0.0], [p[0], 0.1, 0.0]]) - p).T
+        s = sensors.sample()
+        tau = plant.spring_torque().copy()
+        m = s.mocap
         frame = None
-        if k % every == 0:
-            vis = rng.random(len(leds)) > 0.05
-            pos = p + leds @ R.T + rng.normal(0, cfg.sensors.mocap.position_noise, leds.shape)
-            frame = MocapFrame(t=t, positions=pos, visible=vis)
-        ticks.append((t, gyro, accel, contacts, feet.T.copy(), frame))
-    return ticks
+        if m.new:
+            frame_no, capture_k = frame_no + 1, k
+            frame = MocapFrame(m.t, m.positions.copy(), ~m.occluded)
+        e = s.encoders
+        out.append(Tick(s.imu.t, e.q_joint.copy(), e.qd_motor.copy(), s.imu.gyro.copy(),
+                        s.imu.accel.copy(), s.contacts.copy(), tau, frame, frame_no,
+                        capture_k))  # fmt: skip
+        plant.step(cfg.substeps)
+    return out
 
 
 def _timed(fn: Callable[[int], object], n: int) -> tuple[list[float], list[float]]:
@@ -94,30 +132,41 @@ def _stats(name: str, timed: tuple[list[float], list[float]]) -> dict:
     return {f"{name}_us": percentiles_us(timed[0]), f"{name}_cpu_us": percentiles_us(timed[1])}
 
 
-def _service_messages(cfg, ticks, qj: np.ndarray) -> list[list[tuple[K.Topic, msgs.Message]]]:
-    """The four input messages of each tick, as the plant and the bridge send them."""
+def _only(timed: tuple[list[float], list[float]], keep: list[bool]):
+    return tuple([s for s, k in zip(x, keep, strict=True) if k] for x in timed)
+
+
+def _service_messages(ticks: list[Tick], period_ns: int) -> list[list[tuple[K.Topic, object]]]:
+    """The four input messages of each tick, as the plant and the bridge send them, tick k
+    stamped (k + 1) period (0 reads as no stamp). MoCap every tick: the latest frame with its
+    number and capture stamp; occluded LEDs flagged, value 0."""
     out = []
-    n = len(qj)
 
     def v3(a) -> msgs.Vec3:
         return msgs.Vec3(x=a[0], y=a[1], z=a[2])
 
-    for _, gyro, accel, contacts, _, frame in ticks:
-        tick = [(K.IMU, msgs.Imu(gyro=v3(gyro), accel=v3(accel)))]
-        if frame is not None:
-            m = msgs.Mocap()
-            for p, vis in zip(frame.positions, frame.visible, strict=True):
+    last = None
+    for tk in ticks:
+        last = tk.frame or last
+        m = msgs.Mocap(frame=tk.frame_no, capture_stamp_ns=(tk.capture_k + 1) * period_ns)
+        if last is not None:
+            for p, vis in zip(last.positions, last.visible, strict=True):
                 m.leds.add(position=v3(p if vis else np.zeros(3)), occluded=not vis)
-            tick.append((K.MOCAP, m))
-        tick.append((K.CONTACTS, msgs.ContactSwitches(closed=contacts.tolist())))
-        js = msgs.JointState(q=qj, qd=np.zeros(n), motor_q=qj, motor_qd=np.zeros(n),
-                             fresh=[True] * n)  # fmt: skip
-        tick.append((K.JOINT_STATE, js))
-        out.append(tick)
+        n = len(tk.q)
+        js = msgs.JointState(q=tk.q, qd=tk.motor_qd, motor_q=tk.q, motor_qd=tk.motor_qd,
+                             tau=tk.tau, fresh=[True] * n)  # fmt: skip
+        out.append(
+            [
+                (K.IMU, msgs.Imu(gyro=v3(tk.gyro), accel=v3(tk.accel))),
+                (K.MOCAP, m),
+                (K.CONTACTS, msgs.ContactSwitches(closed=tk.closed.tolist())),
+                (K.JOINT_STATE, js),
+            ]
+        )
     return out
 
 
-def bench_service(cfg, ticks, qj: np.ndarray) -> tuple[list[float], list[float]]:
+def bench_service(cfg, ticks: list[Tick]) -> tuple[list[float], list[float]]:
     """One EstimatorService tick: inputs published on an in-process bus, step() publishes."""
     from wblc_hil.services.estimator.service import EstimatorService
 
@@ -131,7 +180,7 @@ def bench_service(cfg, ticks, qj: np.ndarray) -> tuple[list[float], list[float]]
     period = msgs.period_ns(cfg.wbc.rate_hz)
     # Stamped and serialised once, outside the timing: the plant's and the bridge's work.
     payloads = []
-    for k, tick in enumerate(_service_messages(cfg, ticks, qj), start=1):
+    for k, tick in enumerate(_service_messages(ticks, period), start=1):
         for _, m in tick:
             m.header.stamp_ns, m.header.seq, m.header.source = k * period, k, "plant"
         payloads.append([(topic, m.SerializeToString()) for topic, m in tick])
@@ -148,48 +197,142 @@ def bench_service(cfg, ticks, qj: np.ndarray) -> tuple[list[float], list[float]]
     return samples
 
 
+def _step_fn(pipe: StateEstimator, ticks: list[Tick]) -> Callable[[int], object]:
+    fresh = np.ones(len(ticks[0].q), dtype=bool)
+
+    def step(i: int) -> None:
+        tk = ticks[i]
+        pipe.step(tk.t, tk.q, tk.motor_qd, tk.gyro, tk.accel, tk.closed, tk.frame, fresh,
+                  joint_torque=tk.tau)  # fmt: skip
+
+    return step
+
+
+# The parts of the full tick, as (label, object path from the StateEstimator, method): the
+# profile wraps each method in a timer. Nested parts (the filter's predict inside propagate)
+# are reported on their own and are included in their parent's time too. A part the estimator
+# does not have (the filterpy calls once replaced) is left out of the report.
+PARTS = (
+    ("joint checks", "", "_joints"),
+    ("leg forces (contact test)", "leg_load", "update"),
+    ("contact switches", "contact", "update"),
+    ("leg kinematics", "kinematics", "foot_in_base"),
+    ("base: input checks + all below", "base", "update"),
+    ("base: propagate (gyro, accel)", "base", "_propagate"),
+    ("base: filter predict", "base", "_predict"),
+    ("base: filter predict (filterpy)", "base.kf", "predict"),
+    ("base: touchdown clones", "base", "_contacts"),
+    ("base: correct (feet + MoCap)", "base", "_correct"),
+    ("base: MoCap rows (+ orientation)", "base", "_mocap_rows"),
+    ("base: orientation from LEDs", "base", "_orientation_from_triad"),
+    ("base: filter update", "base", "_update"),
+    ("base: filter update (filterpy)", "base.kf", "update"),
+    ("base: state out", "base", "state"),
+    ("(q, v) and Estimate", "", "_output"),
+)
+
+
+def profile(cfg, ticks: list[Tick], start) -> dict:
+    """Per part of the full tick: mean us per tick and p50 per call (module docstring)."""
+    pipe = StateEstimator(cfg, motor_velocity_is_joint_referred=True)
+    pipe.base.initialize(*start)
+    clock = time.perf_counter_ns
+    spent: dict[str, list[int]] = {}
+    for label, path, name in PARTS:
+        obj = pipe
+        for a in filter(None, path.split(".")):
+            obj = getattr(obj, a, None)
+        inner = getattr(obj, name, None)
+        if inner is None:  # a part this version of the estimator does not have
+            continue
+        calls = spent.setdefault(label, [])
+
+        def timed(*a, _f=inner, _c=calls, **kw):
+            s = clock()
+            r = _f(*a, **kw)
+            _c.append(clock() - s)
+            return r
+
+        setattr(obj, name, timed)
+    step = _step_fn(pipe, ticks)
+    for i in range(WARMUP):
+        step(i)
+    for calls in spent.values():
+        calls.clear()
+    n = len(ticks) - WARMUP
+    gc.disable()
+    try:
+        for i in range(WARMUP, len(ticks)):
+            step(i)
+    finally:
+        gc.enable()
+    return {
+        label: {
+            "us_per_tick": sum(c) * 1e-3 / n,
+            "calls_per_tick": len(c) / n,
+            "p50_us_per_call": float(np.median(c)) * 1e-3 if c else 0.0,
+        }
+        for label, c in spent.items()
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = load_robot(args.robot)
     n = WARMUP + args.ticks
-    ticks = _inputs(cfg, n, args.seed)
-    t0, _, _, _, _, f0 = ticks[0]
-    start = (t0, f0.positions.mean(0) - np.mean(cfg.body.base.mocap_leds, 0), np.r_[0, 0, 0, 1.0])
+    ticks = _inputs(cfg, n + 1, args.seed)
+    f0 = ticks[0].frame
+    start = (ticks[0].t, f0.positions.mean(0) - np.mean(cfg.body.base.mocap_leds, 0),
+             np.r_[0, 0, 0, 1.0])  # fmt: skip
+    on_mocap = [tk.frame is not None for tk in ticks[1 + WARMUP :]]
 
+    kin = LegKinematics(StateEstimator(cfg).robot)
+    feet = [kin.foot_in_base(tk.q) for tk in ticks]
     est = BaseEstimator(cfg)
     est.initialize(*start)
-    base = _timed(lambda i: est.update(*ticks[i + 1]), n - 1)
-    on_mocap = [tk[5] is not None for tk in ticks[1 + WARMUP :]]
-    mocap_ticks = tuple([s for s, m in zip(b, on_mocap, strict=True) if m] for b in base)
 
-    pipe = StateEstimator(cfg)
+    def base_update(i: int) -> None:
+        tk = ticks[i + 1]
+        est.update(tk.t, tk.gyro, tk.accel, tk.closed, feet[i + 1], tk.frame)
+
+    base = _timed(base_update, n)
+
+    pipe = StateEstimator(cfg, motor_velocity_is_joint_referred=True)
     pipe.base.initialize(*start)
-    qj = pipe.robot.neutral()[pipe.robot.q_index]
-    z = np.zeros(len(qj))
-
-    def step(i: int) -> None:
-        t, gyro, accel, contacts, _, frame = ticks[i + 1]
-        pipe.step(t, qj, z, gyro, accel, contacts, frame)
+    step = _step_fn(pipe, ticks)
+    full = _timed(lambda i: step(i + 1), n)
 
     result = {
         "benchmark": "estimator",
         "robot": cfg.name,
         "ticks": args.ticks,
+        "inputs": "held, swayed plant (seeded): IMU every tick, MoCap every 3rd, both feet loaded",
         "machine": {"cpus": os.cpu_count(), "loadavg": list(os.getloadavg())},
         **_stats("base_update", base),
-        **_stats("base_update_mocap_ticks", mocap_ticks),
-        **_stats("full_step", _timed(step, n - 1)),
-        **_stats("service_tick", bench_service(cfg, ticks, qj)),
-        "rejected": dict(est.rejected),
+        **_stats("base_update_mocap_ticks", _only(base, on_mocap)),
+        **_stats("full_step", full),
+        **_stats("full_step_mocap_ticks", _only(full, on_mocap)),
+        **_stats("full_step_other_ticks", _only(full, [not m for m in on_mocap])),
+        **_stats("service_tick", bench_service(cfg, ticks)),
+        "rejected": {"base": dict(est.rejected), "full_step": dict(pipe.rejected)},
     }
+    if args.profile:
+        result["profile"] = profile(cfg, ticks, start)
     if not args.json:
         for key, label in (
             ("base_update", "BaseEstimator.update"),
             ("base_update_mocap_ticks", "BaseEstimator.update, MoCap ticks"),
-            ("full_step", "StateEstimator.step (+ kinematics, q, v)"),
+            ("full_step", "StateEstimator.step (full tick)"),
+            ("full_step_mocap_ticks", "StateEstimator.step, MoCap ticks"),
+            ("full_step_other_ticks", "StateEstimator.step, other ticks"),
             ("service_tick", "EstimatorService tick (+ messages)"),
         ):
             print(format_us(label, result[f"{key}_us"]))
             print(format_us(label + ", CPU", result[f"{key}_cpu_us"]))
+        for label, p in result.get("profile", {}).items():
+            per_tick, calls, per_call = p["us_per_tick"], p["calls_per_tick"], p["p50_us_per_call"]
+            print(f"  {label:<36s} {per_tick:7.2f} us/tick", end="")
+            print(f" {calls:5.2f} calls/tick {per_call:7.2f} us/call")
+        print(f"rejected: {result['rejected']}")
     write_result(result, args.out, args.json, "estimator")
     return 0
 
