@@ -20,7 +20,9 @@ predict / update, MoCap handling, contact detection): the part's methods wrapped
 
 Prints p50/p99/max in microseconds, wall clock and the thread's CPU time (`*_cpu_us`: what the
 estimator itself costs, without the time a shared machine takes the core away), garbage
-collector off while timing, and writes JSON (default bench-results/estimator.json).
+collector off while timing, and writes JSON (default bench-results/estimator.json). A fixed
+reference kernel timed after each full step gives the machine's slowdown at the time (its
+p50 and p99 over its minimum): on a shared machine read the full step's numbers with it.
 """
 
 from __future__ import annotations
@@ -110,8 +112,26 @@ def _inputs(cfg, n: int, seed: int) -> list[Tick]:
     return out
 
 
-def _timed(fn: Callable[[int], object], n: int) -> tuple[list[float], list[float]]:
-    """(wall, thread CPU) seconds of fn(i) for i in 0..n-1, the first WARMUP calls untimed."""
+_CAL_V = np.arange(12.0)
+
+
+def _calibration_kernel() -> None:
+    """Fixed work in the estimator tick's op mix (float arithmetic on tuples, a few small
+    numpy calls), ~10 us: timed after each tick, its p50 / p99 over its min is the slowdown
+    the machine imposed at the time (a busy sibling hyperthread or hypervisor swells CPU
+    time too), independently of the estimator."""
+    a, b, c = 0.1, 0.2, 0.3
+    for _ in range(40):
+        a, b, c = b * c - a * 0.5, c * a + b * 0.25, a * b - c * 0.125
+    v = np.array((a, b, c, a, b, c))
+    (_CAL_V[:6] + v).tolist()
+
+
+def _timed(
+    fn: Callable[[int], object], n: int, calibration: list[float] | None = None
+) -> tuple[list[float], list[float]]:
+    """(wall, thread CPU) seconds of fn(i) for i in 0..n-1, the first WARMUP calls untimed;
+    `calibration`: also time the reference kernel after each call (seconds appended)."""
     clock, cpu = time.perf_counter_ns, time.thread_time_ns
     wall, own = [], []
     gc.disable()  # a collection pause is real but not the estimator's
@@ -123,6 +143,11 @@ def _timed(fn: Callable[[int], object], n: int) -> tuple[list[float], list[float
             if i >= WARMUP:
                 wall.append((s1 - s) * 1e-9)
                 own.append((c1 - c) * 1e-9)
+            if calibration is not None:
+                s = clock()
+                _calibration_kernel()
+                if i >= WARMUP:
+                    calibration.append((clock() - s) * 1e-9)
     finally:
         gc.enable()
     return wall, own
@@ -210,30 +235,30 @@ def _step_fn(pipe: StateEstimator, ticks: list[Tick]) -> Callable[[int], object]
 
 # The parts of the full tick, as (label, object path from the StateEstimator, method): the
 # profile wraps each method in a timer. Nested parts (the filter's predict inside propagate)
-# are reported on their own and are included in their parent's time too. A part the estimator
-# does not have (the filterpy calls once replaced) is left out of the report.
+# are reported on their own and are included in their parent's time too. A method this
+# estimator lacks is left out (the list is of the current code; the numbers of the code before
+# issue 11 are in its commit message).
 PARTS = (
     ("joint checks", "", "_joints"),
-    ("leg forces (contact test)", "leg_load", "update"),
-    ("contact switches", "contact", "update"),
-    ("leg kinematics", "kinematics", "foot_in_base"),
-    ("base: input checks + all below", "base", "update"),
+    ("leg forces + kinematics (contact test)", "leg_load", "update_lists"),
+    ("contact switches", "contact", "update_list"),
+    ("leg kinematics (no force test)", "kinematics", "foot_in_base_list"),
+    ("base: all below", "base", "_step"),
     ("base: propagate (gyro, accel)", "base", "_propagate"),
     ("base: filter predict", "base", "_predict"),
-    ("base: filter predict (filterpy)", "base.kf", "predict"),
     ("base: touchdown clones", "base", "_contacts"),
     ("base: correct (feet + MoCap)", "base", "_correct"),
     ("base: MoCap rows (+ orientation)", "base", "_mocap_rows"),
     ("base: orientation from LEDs", "base", "_orientation_from_triad"),
     ("base: filter update", "base", "_update"),
-    ("base: filter update (filterpy)", "base.kf", "update"),
     ("base: state out", "base", "state"),
-    ("(q, v) and Estimate", "", "_output"),
 )
 
 
 def profile(cfg, ticks: list[Tick], start) -> dict:
-    """Per part of the full tick: mean us per tick and p50 per call (module docstring)."""
+    """Per part of the full tick: mean us per tick and p50 per call (module docstring). The
+    parts are this version's methods; a tick's rest (input conversion, (q, v), the Estimate) is
+    the full step minus the top-level parts."""
     pipe = StateEstimator(cfg, motor_velocity_is_joint_referred=True)
     pipe.base.initialize(*start)
     clock = time.perf_counter_ns
@@ -299,7 +324,10 @@ def run(args: argparse.Namespace) -> int:
     pipe = StateEstimator(cfg, motor_velocity_is_joint_referred=True)
     pipe.base.initialize(*start)
     step = _step_fn(pipe, ticks)
-    full = _timed(lambda i: step(i + 1), n)
+    cal: list[float] = []
+    full = _timed(lambda i: step(i + 1), n, cal)
+    c = percentiles_us(cal)
+    c["min"] = min(cal) * 1e6
 
     result = {
         "benchmark": "estimator",
@@ -313,6 +341,11 @@ def run(args: argparse.Namespace) -> int:
         **_stats("full_step_mocap_ticks", _only(full, on_mocap)),
         **_stats("full_step_other_ticks", _only(full, [not m for m in on_mocap])),
         **_stats("service_tick", bench_service(cfg, ticks)),
+        "calibration": {
+            "kernel_us": c,
+            "slowdown_p50": c["p50"] / c["min"],
+            "slowdown_p99": c["p99"] / c["min"],
+        },
         "rejected": {"base": dict(est.rejected), "full_step": dict(pipe.rejected)},
     }
     if args.profile:
@@ -332,6 +365,12 @@ def run(args: argparse.Namespace) -> int:
             per_tick, calls, per_call = p["us_per_tick"], p["calls_per_tick"], p["p50_us_per_call"]
             print(f"  {label:<36s} {per_tick:7.2f} us/tick", end="")
             print(f" {calls:5.2f} calls/tick {per_call:7.2f} us/call")
+        k = result["calibration"]
+        load = ", ".join(f"{x:.2f}" for x in result["machine"]["loadavg"])
+        print(
+            f"machine during the full step: reference kernel slowdown p50 {k['slowdown_p50']:.2f}x"
+            f", p99 {k['slowdown_p99']:.2f}x (min {k['kernel_us']['min']:.1f} us); load {load}"
+        )
         print(f"rejected: {result['rejected']}")
     write_result(result, args.out, args.json, "estimator")
     return 0

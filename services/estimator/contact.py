@@ -11,11 +11,14 @@ Contacts are reported per side in `cfg.sides` order.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
 from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.config.estimator import Estimator
+from wblc_hil.services.estimator.scalar import all_finite, mat_t_vec, quat_xyzw
 from wblc_hil.services.robot.model import RobotModel
 
 
@@ -27,9 +30,14 @@ class ContactDetector:
         if close_s < 0 or open_s < 0:
             raise ValueError(f"debounce times must be >= 0, got close {close_s}, open {open_s}")
         self.n, self.close_s, self.open_s = n, close_s, open_s
-        self.state = np.full(n, initial, dtype=bool)
-        self._since = np.full(n, np.nan)  # time the raw reading started to disagree
+        self._state = [bool(initial)] * n
+        self._since: list[float | None] = [None] * n  # time the raw reading started to disagree
         self.rejected = 0
+
+    @property
+    def state(self) -> np.ndarray:
+        """The debounced contact states (a copy)."""
+        return np.array(self._state, dtype=bool)
 
     @classmethod
     def from_config(cls, cfg: RobotConfig, params: Estimator | None = None) -> ContactDetector:
@@ -38,31 +46,37 @@ class ContactDetector:
             len(cfg.sides), cfg.sensors.contact_switch.debounce_s, params.contact.release_debounce_s
         )
 
-    def update(self, t: float, closed, loaded: np.ndarray | None = None) -> np.ndarray:
+    def update(self, t: float, closed, loaded=None) -> np.ndarray:
         """Feed the raw switch readings at time t (and, optionally, per side whether the leg
         carries load, LegForceEstimator: closed or loaded counts as closed); returns the
         debounced contact states."""
+        return np.array(self.update_list(t, closed, loaded), dtype=bool)
+
+    def update_list(self, t: float, closed, loaded=None) -> list[bool]:
+        """`update`, the states as a list (the estimator's tick: no array round trip)."""
         raw = np.asarray(closed)
         if raw.shape != (self.n,):
             raise ValueError(f"switches: expected shape ({self.n},), got {raw.shape}")
-        if raw.dtype != bool:
+        if raw.dtype.kind != "b":  # (`dtype != bool` builds a dtype per call: 1-2 us)
             if not np.all(np.isin(raw, (0, 1))):
                 self.rejected += 1  # not a switch reading: keep the last states
-                return self.state.copy()
+                return self._state[:]
             raw = raw.astype(bool)
+        reading = raw.tolist()
         if loaded is not None:
-            raw = raw | np.asarray(loaded, dtype=bool)
-        for i in range(self.n):
-            if raw[i] == self.state[i]:
-                self._since[i] = np.nan
+            reading = [r or bool(f) for r, f in zip(reading, loaded, strict=True)]
+        state, since = self._state, self._since
+        for i, r in enumerate(reading):
+            if r == state[i]:
+                since[i] = None
                 continue
-            if np.isnan(self._since[i]):
-                self._since[i] = t
-            hold = self.close_s if raw[i] else self.open_s
-            if t - self._since[i] >= hold:
-                self.state[i] = raw[i]
-                self._since[i] = np.nan
-        return self.state.copy()
+            if since[i] is None:
+                since[i] = t
+            hold = self.close_s if r else self.open_s
+            if t - since[i] >= hold:
+                state[i] = r
+                since[i] = None
+        return state[:]
 
 
 class AnkleVelocityContactDetector:
@@ -137,6 +151,16 @@ class LegForceEstimator:
             for s in robot.cfg.sides
         ]
         self._vi = [robot.v_index[leg] for leg in self.legs]
+        # Per leg: its joints (indices into the joint vector) and its velocity columns as a
+        # slice when contiguous (a view: 0.3 us; fancy indexing costs 2 us per call).
+        self._legs_t = [tuple(leg.tolist()) for leg in self.legs]
+        self._pairs = [  # (joint, velocity column) per leg
+            tuple(zip(leg.tolist(), vi.tolist(), strict=True))
+            for leg, vi in zip(self.legs, self._vi, strict=True)
+        ]
+        self._cols = [_as_slice(vi) for vi in self._vi]
+        self._q_slice = _as_slice(self._qi)
+        self._kinematics_valid = False
 
     def forces(
         self, rotation: np.ndarray, joint_position: np.ndarray, joint_torque: np.ndarray
@@ -150,28 +174,82 @@ class LegForceEstimator:
             raise ValueError(
                 f"expected {n} joint positions and torques, got {qj.shape}, {tau.shape}"
             )
-        out = np.full((len(self.frames), 3), np.nan)
-        finite = np.isfinite(qj) & np.isfinite(tau)
-        if not np.isfinite(rotation).all():
-            return out
-        self._q[3:7] = pin.Quaternion(np.asarray(rotation, dtype=float)).coeffs()
-        self._q[self._qi] = np.where(finite, qj, 0.0)
+        R = np.asarray(rotation, dtype=float)
+        if not np.isfinite(R).all():
+            return np.full((len(self.frames), 3), np.nan)
+        return np.array(self.forces_lists(tuple(R.ravel().tolist()), qj.tolist(), tau.tolist()))
+
+    def forces_lists(self, R9, qj: list, tau: list) -> list[list[float]]:
+        """`forces` on lists: R9 a finite row-major rotation, qj and tau per joint. Leaves the
+        kinematics of this pass for `foot_in_base` (valid when every joint is finite).
+
+        A non-finite joint is set to 0 for the pass: each leg's rows of g and J depend on that
+        leg's own chain only (a tree), so the other leg's force and foot are unaffected."""
+        nan = math.nan
+        q = self._q
+        q[3:7] = quat_xyzw(R9)
+        q_ok = all_finite(qj)
+        qv = qj if q_ok else [v if math.isfinite(v) else 0.0 for v in qj]
+        if self._q_slice is not None:
+            q[self._q_slice] = qv
+        else:
+            q[self._qi] = qv
         m, d = self.model, self.data
-        g = pin.computeGeneralizedGravity(m, d, self._q)
-        pin.computeJointJacobians(m, d, self._q)
-        pin.updateFramePlacements(m, d)
-        for s, (leg, vi) in enumerate(zip(self.legs, self._vi, strict=True)):
-            if not finite[leg].all():
+        g = pin.computeGeneralizedGravity(m, d, q).tolist()
+        pin.computeJointJacobians(m, d, q)  # (getFrameJacobian places its frame from these)
+        self._R9 = R9
+        self._kinematics_valid = q_ok
+        all_ok = q_ok and all_finite(tau)
+        out = []
+        for s, (leg, vi, cols) in enumerate(zip(self._legs_t, self._vi, self._cols, strict=True)):
+            f = self.frames[s]
+            if not (all_ok or all(math.isfinite(qj[j]) and math.isfinite(tau[j]) for j in leg)):
+                pin.updateFramePlacement(m, d, f)  # the foot, for foot_in_base
+                out.append([nan, nan, nan])
                 continue
-            Jt = pin.getFrameJacobian(m, d, self.frames[s], pin.LOCAL_WORLD_ALIGNED)[:3, vi].T
-            rhs = g[vi] - tau[leg]
+            J = pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED)
+            Jl = J[:3, cols] if cols is not None else J[:3, vi]
+            rhs = [g[c] - tau[j] for j, c in self._pairs[s]]
             # a 3-joint leg (Mercury) is square: solve; longer legs (DRACO): least squares
-            out[s] = (
-                np.linalg.solve(Jt, rhs)
-                if Jt.shape == (3, 3)
-                else np.linalg.lstsq(Jt, rhs, rcond=None)[0]
-            )
+            if Jl.shape == (3, 3):
+                out.append(_solve3_transposed(Jl.tolist(), rhs))
+            else:
+                out.append(np.linalg.lstsq(Jl.T, np.array(rhs), rcond=None)[0].tolist())
         return out
+
+    def foot_in_base(self) -> list[list[float]] | None:
+        """Contact points in the base frame from the last `forces_lists` pass (the base at the
+        origin, so the frame placement is R p_foot^base); None if a joint was not finite."""
+        if not self._kinematics_valid:
+            return None
+        R9, oMf = self._R9, self.data.oMf
+        return [list(mat_t_vec(R9, oMf[f].translation.tolist())) for f in self.frames]
+
+
+def _as_slice(idx: np.ndarray) -> slice | None:
+    """idx as a slice if it is a contiguous increasing run, else None."""
+    a = idx.tolist()
+    if a and a == list(range(a[0], a[0] + len(a))):
+        return slice(a[0], a[0] + len(a))
+    return None
+
+
+def _solve3_transposed(J: list, b: list) -> list[float]:
+    """F with J^T F = b for a 3x3 J (rows: force axes, columns: joints), by cofactors
+    (Cramer's rule): ~40 flops on floats, 1-2 us where np.linalg.solve costs 8. A leg at a
+    singular posture (det 0) raises like numpy's solve."""
+    (a, b_, c), (d, e, f), (g, h, i) = J  # J^T = [[a, d, g], [b_, e, h], [c, f, i]]
+    # cofactors C_rc of J^T (A, B, C the first row's ...); F = C^T b / det
+    A, B, C = e * i - f * h, -(b_ * i - c * h), b_ * f - c * e
+    det = a * A + d * B + g * C
+    if det == 0.0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    D, E, F = -(d * i - f * g), a * i - c * g, -(a * f - c * d)
+    G, H, I_ = d * h - e * g, -(a * h - b_ * g), a * e - b_ * d
+    u, v, w = b
+    inv = 1.0 / det
+    return [(A * u + D * v + G * w) * inv, (B * u + E * v + H * w) * inv,
+            (C * u + F * v + I_ * w) * inv]  # fmt: skip
 
 
 class LegLoadContact:
@@ -200,6 +278,12 @@ class LegLoadContact:
         fz = self.estimator.forces(rotation, joint_position, joint_torque)[:, 2]
         return self.detector.update(t, fz)
 
+    def update_lists(self, t: float, R9, qj: list, tau: list) -> list[bool]:
+        """`update` on lists (the estimator's tick), R9 a finite row-major rotation."""
+        return self.detector.update_list(
+            t, [f[2] for f in self.estimator.forces_lists(R9, qj, tau)]
+        )
+
 
 class LoadDetector:
     """Per side: the leg has carried more than `threshold_n` of normal force (LegForceEstimator)
@@ -211,12 +295,23 @@ class LoadDetector:
         if threshold_n <= 0 or hold_s < 0:
             raise ValueError(f"need threshold > 0 and hold >= 0, got {threshold_n}, {hold_s}")
         self.threshold, self.hold = float(threshold_n), float(hold_s)
-        self._since = np.full(n, np.nan)  # start of the current run above the threshold
+        self._since: list[float | None] = [None] * n  # start of the current run above
 
-    def update(self, t: float, normal_force: np.ndarray) -> np.ndarray:
+    def update(self, t: float, normal_force) -> np.ndarray:
         """Feed the per-side normal forces at time t (NaN: no reading, breaks a run)."""
-        above = np.nan_to_num(np.asarray(normal_force, dtype=float), nan=-np.inf) > self.threshold
-        self._since[~above] = np.nan
-        start = above & np.isnan(self._since)
-        self._since[start] = t
-        return above & (t - np.nan_to_num(self._since, nan=np.inf) >= self.hold - 1e-12)
+        return np.array(
+            self.update_list(t, np.asarray(normal_force, dtype=float).tolist()), dtype=bool
+        )
+
+    def update_list(self, t: float, normal_force: list) -> list[bool]:
+        """`update` on a list of floats (NaN compares false: below the threshold)."""
+        out, since, thr, hold = [], self._since, self.threshold, self.hold - 1e-12
+        for i, f in enumerate(normal_force):
+            if not f > thr:
+                since[i] = None
+                out.append(False)
+                continue
+            if since[i] is None:
+                since[i] = t
+            out.append(t - since[i] >= hold)
+        return out

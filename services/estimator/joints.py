@@ -17,6 +17,7 @@ import pinocchio as pin
 
 from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.estimator.base import BaseState
+from wblc_hil.services.estimator.scalar import mat_t_vec
 from wblc_hil.services.robot.model import RobotModel
 
 
@@ -52,8 +53,16 @@ def build_configuration(
         raise ValueError(f"joint_position: expected a 1-D array, got shape {qj.shape}")
     if vj.shape != qj.shape:
         raise ValueError(f"joint_velocity: expected shape {qj.shape}, got {vj.shape}")
-    q = np.concatenate((state.position, state.quat_xyzw, qj))
-    v = np.concatenate((state.rotation.T @ state.velocity, state.angular_velocity, vj))
+    return configuration_lists(state, qj.tolist(), vj.tolist())
+
+
+def configuration_lists(state: BaseState, qj: list, vj: list) -> tuple[np.ndarray, np.ndarray]:
+    """`build_configuration` from joint lists: one array each for q and v (the tick's cost is
+    numpy calls, not arithmetic)."""
+    R9 = state.rotation.ravel().tolist()
+    q = np.array(state.position.tolist() + state.quat_xyzw.tolist() + qj)
+    v_body = mat_t_vec(R9, state.velocity.tolist())
+    v = np.array([*v_body, *state.angular_velocity.tolist(), *vj])
     return q, v
 
 
@@ -75,8 +84,11 @@ class LegKinematics:
             raise ValueError(f"joint_position: expected shape ({len(self._qi)},), got {qj.shape}")
         if not np.all(np.isfinite(qj)):
             return np.full((len(self.frames), 3), np.nan)  # the filter rejects and counts it
+        return np.array(self.foot_in_base_list(qj.tolist()))
+
+    def foot_in_base_list(self, qj: list) -> list[list[float]]:
+        """`foot_in_base` for a list of finite joint positions."""
         self._q[self._qi] = qj
-        pin.forwardKinematics(self.model, self.data, self._q)
-        return np.array(
-            [pin.updateFramePlacement(self.model, self.data, f).translation for f in self.frames]
-        )
+        m, d = self.model, self.data
+        pin.forwardKinematics(m, d, self._q)
+        return [pin.updateFramePlacement(m, d, f).translation.tolist() for f in self.frames]

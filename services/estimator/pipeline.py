@@ -9,6 +9,7 @@ measurement that tick (counted `joint_stale`) and q keeps its last fresh value.
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass
 
@@ -22,12 +23,8 @@ from wblc_hil.services.estimator.contact import (
     ContactDetector,
     LegLoadContact,
 )
-from wblc_hil.services.estimator.joints import (
-    LegKinematics,
-    build_configuration,
-    joint_velocity_from_motor,
-    transmission_ratios,
-)
+from wblc_hil.services.estimator.joints import LegKinematics, transmission_ratios
+from wblc_hil.services.estimator.scalar import all_finite, mat_t_vec, mat_vec
 from wblc_hil.services.robot.model import RobotModel
 
 
@@ -60,6 +57,7 @@ class StateEstimator:
         # Plant/bridge may already report the motor rate divided by the ratio.
         ratios = transmission_ratios(cfg)
         self.ratios = np.ones_like(ratios) if motor_velocity_is_joint_referred else ratios
+        self._ratios = self.ratios.tolist()
         if params.contact.method == "switch":
             self.contact: ContactDetector | AnkleVelocityContactDetector = (
                 ContactDetector.from_config(cfg, params)
@@ -67,14 +65,17 @@ class StateEstimator:
         else:
             self.contact = AnkleVelocityContactDetector.from_config(cfg, params)
         self.leg_load = LegLoadContact.from_config(cfg, self.robot, params)
-        self._rotation = np.eye(3)  # for the leg forces: the last estimate's (upright at start)
+        # for the leg forces: the last estimate's orientation (upright at start)
+        self._rotation = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         n = len(cfg.joint_names)
+        self.n_joints = n
         # side_of[s, j]: joint j belongs to the leg of side s (joint names are "<side>_...")
         self.side_of = np.array(
             [[j.startswith(f"{s}_") for j in cfg.joint_names] for s in cfg.sides], dtype=bool
         )
-        self._qj = np.full(n, np.nan)  # last valid joint positions
-        self._vj = np.zeros(n)  # last valid joint rates
+        self._side_joints = [tuple(np.flatnonzero(row).tolist()) for row in self.side_of]
+        self._qj = [math.nan] * n  # last valid joint positions
+        self._vj = [0.0] * n  # last valid joint rates
         self._rejected: Counter[str] = Counter()
 
     @property
@@ -85,40 +86,57 @@ class StateEstimator:
             out["contact_input"] = self.contact.rejected
         return out
 
-    def _joints(self, joint_position, motor_velocity, joint_fresh) -> np.ndarray:
+    def _joints(self, joint_position, motor_velocity, joint_fresh) -> list[bool]:
         """Update the held joint state; return the per-joint 'usable as new' mask."""
-        n = len(self._qj)
+        n = self.n_joints
         qj = np.asarray(joint_position, dtype=float)
         if qj.shape != (n,):
             raise ValueError(f"joint_position: expected shape ({n},), got {qj.shape}")
-        vj = joint_velocity_from_motor(motor_velocity, self.ratios)
-        ok_q, ok_v = np.isfinite(qj), np.isfinite(vj)
-        if not ok_q.all():
-            self._rejected["joint_nan"] += int(n - ok_q.sum())
-        if not ok_v.all():
-            self._rejected["joint_velocity_nan"] += int(n - ok_v.sum())
+        w = np.asarray(motor_velocity, dtype=float)
+        if w.shape != (n,):
+            raise ValueError(f"motor_velocity: expected shape ({n},), got {w.shape}")
+        q = qj.tolist()
+        vj = [a / r for a, r in zip(w.tolist(), self._ratios, strict=True)]  # paper 6.3
+        ok_q = [math.isfinite(a) for a in q]
+        ok_v = [math.isfinite(a) for a in vj]
+        if not all(ok_q):
+            self._rejected["joint_nan"] += ok_q.count(False)
+        if not all(ok_v):
+            self._rejected["joint_velocity_nan"] += ok_v.count(False)
         usable = ok_q
         if joint_fresh is not None:
             fresh = np.asarray(joint_fresh, dtype=bool)
             if fresh.shape != (n,):
                 raise ValueError(f"joint_fresh: expected shape ({n},), got {fresh.shape}")
-            self._rejected["joint_stale"] += int(n - fresh.sum())
-            usable, ok_v = usable & fresh, ok_v & fresh
-        self._qj[usable] = qj[usable]
-        self._vj[ok_v] = vj[ok_v]
+            fresh = fresh.tolist()
+            if not all(fresh):
+                self._rejected["joint_stale"] += fresh.count(False)
+                usable = [a and b for a, b in zip(usable, fresh, strict=True)]
+                ok_v = [a and b for a, b in zip(ok_v, fresh, strict=True)]
+        held_q, held_v = self._qj, self._vj
+        for i in range(n):
+            if usable[i]:
+                held_q[i] = q[i]
+            if ok_v[i]:
+                held_v[i] = vj[i]
         return usable
 
-    def _loaded(self, t: float, joint_torque, usable: np.ndarray) -> np.ndarray:
+    def _loaded(self, t: float, joint_torque, usable: list[bool]):
         """Per side: the leg carries load (LegLoadContact). A leg with a stale or non-finite
-        joint reading says nothing that tick (counted `joint_torque_nan`)."""
+        joint reading says nothing that tick (counted `joint_torque_nan`). Also returns the
+        feet in the base frame from the same pinocchio pass (None if it could not give them)."""
         tau = np.asarray(joint_torque, dtype=float)
-        if tau.shape != self._qj.shape:
-            raise ValueError(f"joint_torque: expected shape {self._qj.shape}, got {tau.shape}")
-        ok = usable & np.isfinite(tau)
-        if not ok.all():
-            self._rejected["joint_torque_nan"] += int((~np.isfinite(tau)).sum())
-        tau = np.where(ok, tau, np.nan)
-        return self.leg_load.update(t, self._rotation, self._qj, tau)
+        if tau.shape != (self.n_joints,):
+            raise ValueError(f"joint_torque: expected shape ({self.n_joints},), got {tau.shape}")
+        tau = tau.tolist()
+        bad = sum(not math.isfinite(a) for a in tau)
+        if bad:
+            self._rejected["joint_torque_nan"] += bad
+        tau = [a if u else math.nan for a, u in zip(tau, usable, strict=True)]
+        if not all_finite(self._rotation):
+            return self.leg_load.detector.update_list(t, [math.nan] * len(self._side_joints)), None
+        loaded = self.leg_load.update_lists(t, self._rotation, self._qj, tau)
+        return loaded, self.leg_load.estimator.foot_in_base()
 
     def step(
         self,
@@ -137,26 +155,70 @@ class StateEstimator:
         spring torques, for the force test that backs up the switches (None: switches only).
         Returns None until the base filter has started (first MoCap frame with 3 LEDs) and
         every joint has read once."""
-        usable = self._joints(joint_position, motor_velocity, joint_fresh)
-        if self.leg_load is not None and joint_torque is not None:
-            loaded = self._loaded(t, joint_torque, usable)
-            contacts = self.contact.update(t, contact_input, loaded=loaded)
+        if gyro is not None and accel is not None:  # checked before anything changes
+            gyro = tuple(_vec3("gyro", gyro))
+            accel = tuple(_vec3("accel", accel))
         else:
-            contacts = self.contact.update(t, contact_input)
-        feet = self.kinematics.foot_in_base(self._qj)  # NaN while a joint never read
-        kin_feet = feet.copy()  # last usable joints: the planner's foot positions
-        feet[(self.side_of & ~usable).any(axis=1)] = np.nan  # no new measurement from that leg
-        base = self.base.update(t, gyro, accel, contacts, feet, mocap)
-        if base is None or not np.isfinite(self._qj).all():
+            gyro = accel = None
+        usable = self._joints(joint_position, motor_velocity, joint_fresh)
+        feet = None  # contact points in the base frame, from the joints
+        if self.leg_load is not None and joint_torque is not None:
+            loaded, feet = self._loaded(t, joint_torque, usable)
+            contacts = self._switches(t, contact_input, loaded)
+        else:
+            contacts = self._switches(t, contact_input, None)
+        qj = self._qj
+        joints_known = all_finite(qj)
+        if not joints_known:
+            feet = [[math.nan] * 3 for _ in self._side_joints]  # a joint never read
+        elif feet is None:
+            feet = self.kinematics.foot_in_base_list(qj)
+        kin_feet = feet  # last usable joints: the planner's foot positions
+        meas = [
+            [math.nan] * 3 if not all(usable[j] for j in js) else f  # no new measurement
+            for f, js in zip(feet, self._side_joints, strict=True)
+        ]
+        base = self.base._step(t, gyro, accel, contacts, meas, mocap)
+        if base is None or not joints_known:
             return None
-        self._rotation = base.rotation
-        q, v = build_configuration(base, self._qj.copy(), self._vj.copy())
-        feet_world = base.position + kin_feet @ base.rotation.T
+        self._rotation = self.base._R
+        return self._estimate(base, kin_feet)
+
+    def _estimate(self, base: BaseState, kin_feet: list) -> Estimate:
+        """(q, v) and the feet in the world from the base filter's floats: one array holds q, v
+        and the feet (each field a view of its slice), one numpy call instead of five."""
+        p, vel, quat, R9, w = self.base._out
+        qj, vj = self._qj, self._vj
+        vals = [*p, *quat, *qj, *mat_t_vec(R9, vel), *w, *vj]
+        px, py, pz = p
+        for f in kin_feet:
+            rx, ry, rz = mat_vec(R9, f)
+            vals += (px + rx, py + ry, pz + rz)
+        a = np.array(vals)
+        nq = 7 + len(qj)
+        nv = 6 + len(vj)
+        q, v = a[:nq], a[nq : nq + nv]
         return Estimate(
             base=base,
             joint_position=q[7:],
             joint_velocity=v[6:],
             q=q,
             v=v,
-            foot_positions=feet_world,
+            foot_positions=a[nq + nv :].reshape(len(kin_feet), 3),
         )
+
+    def _switches(self, t: float, contact_input, loaded) -> list[bool]:
+        c = self.contact
+        if isinstance(c, ContactDetector):
+            return c.update_list(t, contact_input, loaded=loaded)
+        states = c.update(t, contact_input)
+        if len(states) != self.base.n_feet:
+            raise ValueError(f"contacts: expected shape ({self.base.n_feet},)")
+        return [bool(x) for x in states.tolist()]
+
+
+def _vec3(name: str, x) -> list[float]:
+    a = np.asarray(x, dtype=float)
+    if a.shape != (3,):
+        raise ValueError(f"{name}: expected shape (3,), got {a.shape}")
+    return a.tolist()

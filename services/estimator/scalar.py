@@ -1,0 +1,104 @@
+"""3-vector and rotation math on Python floats, for the estimator's 1.5 kHz tick.
+
+Why not numpy: on 3-vectors and 3x3 matrices numpy's per-call overhead (~1 us for `a + b`,
+~2 us for `R @ R`, ~3 us for `np.isfinite(a).all()` on this machine) is many times the
+arithmetic; the same operations on floats cost tens of ns each. A rotation is a flat
+row-major 9-tuple (r00, r01, r02, r10, ..., r22), a vector a 3-tuple (or list).
+"""
+
+from __future__ import annotations
+
+import math
+
+
+def mat_vec(R, v) -> tuple[float, float, float]:
+    """R v."""
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = R
+    x, y, z = v
+    return (r0 * x + r1 * y + r2 * z, r3 * x + r4 * y + r5 * z, r6 * x + r7 * y + r8 * z)
+
+
+def mat_t_vec(R, v) -> tuple[float, float, float]:
+    """R^T v."""
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = R
+    x, y, z = v
+    return (r0 * x + r3 * y + r6 * z, r1 * x + r4 * y + r7 * z, r2 * x + r5 * y + r8 * z)
+
+
+def mat_mul(A, B) -> tuple[float, ...]:
+    """A B of two row-major 3x3."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = A
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = B
+    return (
+        a0 * b0 + a1 * b3 + a2 * b6,
+        a0 * b1 + a1 * b4 + a2 * b7,
+        a0 * b2 + a1 * b5 + a2 * b8,
+        a3 * b0 + a4 * b3 + a5 * b6,
+        a3 * b1 + a4 * b4 + a5 * b7,
+        a3 * b2 + a4 * b5 + a5 * b8,
+        a6 * b0 + a7 * b3 + a8 * b6,
+        a6 * b1 + a7 * b4 + a8 * b7,
+        a6 * b2 + a7 * b5 + a8 * b8,
+    )
+
+
+def exp3(wx: float, wy: float, wz: float) -> tuple[float, ...]:
+    """exp([w]x) (Rodrigues): I + a [w]x + b [w]x^2, a = sin t / t, b = (1 - cos t) / t^2,
+    t = |w|; b written as 2 sin^2(t/2) / t^2 (no cancellation at the ~1e-3 rad of one tick),
+    Taylor series below 1e-4 rad where sin t / t itself loses digits."""
+    t2 = wx * wx + wy * wy + wz * wz
+    if t2 < 1e-8:
+        a = 1.0 - t2 / 6.0
+        b = 0.5 - t2 / 24.0
+    else:
+        t = math.sqrt(t2)
+        h = math.sin(0.5 * t)
+        a = math.sin(t) / t
+        b = 2.0 * h * h / t2
+    xy, xz, yz = b * wx * wy, b * wx * wz, b * wy * wz
+    xx, yy, zz = b * wx * wx, b * wy * wy, b * wz * wz
+    ax, ay, az = a * wx, a * wy, a * wz
+    return (
+        1.0 - yy - zz,
+        xy - az,
+        xz + ay,
+        xy + az,
+        1.0 - xx - zz,
+        yz - ax,
+        xz - ay,
+        yz + ax,
+        1.0 - xx - yy,
+    )
+
+
+def quat_xyzw(R) -> tuple[float, float, float, float]:
+    """Unit quaternion (x, y, z, w) of a rotation with w >= 0: Eigen's (pinocchio's)
+    matrix-to-quaternion (Shepperd: the largest of w, x, y, z is taken from the diagonal)."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = R
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0)
+        w = 0.5 * s
+        s = 0.5 / s
+        x, y, z = (m21 - m12) * s, (m02 - m20) * s, (m10 - m01) * s
+    elif m00 >= m11 and m00 >= m22:
+        s = math.sqrt(m00 - m11 - m22 + 1.0)
+        x = 0.5 * s
+        s = 0.5 / s
+        w, y, z = (m21 - m12) * s, (m10 + m01) * s, (m20 + m02) * s
+    elif m11 >= m22:
+        s = math.sqrt(m11 - m22 - m00 + 1.0)
+        y = 0.5 * s
+        s = 0.5 / s
+        w, z, x = (m02 - m20) * s, (m21 + m12) * s, (m01 + m10) * s
+    else:
+        s = math.sqrt(m22 - m00 - m11 + 1.0)
+        z = 0.5 * s
+        s = 0.5 / s
+        w, x, y = (m10 - m01) * s, (m02 + m20) * s, (m12 + m21) * s
+    return (-x, -y, -z, -w) if w < 0.0 else (x, y, z, w)
+
+
+def all_finite(values) -> bool:
+    """Every value finite (a NaN or inf anywhere makes the sum non-finite)."""
+    return math.isfinite(sum(values))
