@@ -164,6 +164,22 @@ estimator:
   accel_noise_density: 0.05        # m/s^2/sqrt(Hz): accelerometer input incl. lever-arm/tilt error
   mocap: {occlusion: skip, max_age_s: 0.01, orientation_time_constant_s: 2.0}
   leg: {position_noise: 0.002, foot_slip_noise: 0.002}
+  # Innovation gate (services/estimator/gate.py): an LED or a stance foot whose innovation
+  # d^2 = |y|^2 / s exceeds chi-square(3 dof) 1 - 1e-6 (30.66) is refused. Nominal LED d^2
+  # is chi-square as the model says (20 s stepping in place on the plant: mean 2.99, p99
+  # 11.4, max 27.2 of 28,687; the legs, whose 2 mm noise is conservative, max 3.3), so at
+  # 30.66 the gate refused none there, while an LED read 0.3 m off scores ~3000 (it had
+  # moved the estimate 5.1-5.9 cm in 20 frames; now 1.3 mm). A frame is a consistent triad
+  # (rigid-body fit residual, same quantile) or it never starts nor resets the filter. The
+  # gate acts 100 frames (0.2 s) after a start from one triad: until the triad's running mean
+  # has settled the filter is overconfident (position error up to 30 sigma in seeded walks).
+  # Recovery: 25 frames (50 ms at 500 Hz) with every LED refused, then the next consistent
+  # frame resets the base: a burst of outliers shorter than that is ridden through on the
+  # legs and IMU (which drift ~1 mm in 50 ms), a drifted or moved filter is back within
+  # ~52 ms (10 cm knock: tested). A foot refused 15 ticks (10 ms) running is re-anchored,
+  # as at touchdown (a real slip; a clone moves no estimate).
+  gate: {enabled: true, mocap_chi2: 30.66, leg_chi2: 30.66, rigid_chi2: 30.66, arm_frames: 100,
+         mocap_recovery_frames: 25, leg_recovery_ticks: 15}
   # The switch is at the front of the line foot (Fig. 2e): a heel-first landing on the edge of a
   # foam block carried up to 870 N with it open for 90 ms, the swing kept descending and pushed
   # the robot off the ground (terrain at friction 0.7). A leg whose SEA torques imply more than

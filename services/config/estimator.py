@@ -90,6 +90,63 @@ class ContactDetection(Strict):
         return self
 
 
+# chi-square quantiles, 3 degrees of freedom (one 3-axis innovation): 99% and 1 - 1e-6
+CHI2_3DOF_99 = 11.34
+CHI2_3DOF_1E6 = 30.66
+
+
+class InnovationGate(Strict):
+    """Mahalanobis (chi-square) gate on the MoCap and leg-kinematics updates, and the recovery
+    that keeps it from locking a drifted filter out (services.estimator.gate has the design).
+
+    Thresholds are on d^2 = |y|^2 / s of one 3-axis innovation y with per-axis variance s
+    (the filter's own prediction, HPH^T + r): chi-square with 3 degrees of freedom if the
+    filter's model holds. At 30.66 a good measurement is refused with probability 1e-6."""
+
+    enabled: bool = Field(
+        default=True, description="False: every finite measurement is fused (no gate, no recovery)"
+    )
+    mocap_chi2: float = Field(
+        default=CHI2_3DOF_1E6,
+        ge=CHI2_3DOF_99,
+        description="per LED: a fresh LED with a larger d^2 is refused ('mocap_gate'); below "
+        "the chi-square 99% quantile (11.34) the gate would refuse > 1% of good LEDs",
+    )
+    leg_chi2: float = Field(
+        default=CHI2_3DOF_1E6,
+        ge=CHI2_3DOF_99,
+        description="per stance foot: kinematics with a larger d^2 is refused ('leg_gate')",
+    )
+    rigid_chi2: float = Field(
+        default=CHI2_3DOF_1E6,
+        ge=CHI2_3DOF_99,
+        description="a frame's LEDs are a consistent triad if the rigid-body (Kabsch) fit of "
+        "the body LEDs to them leaves sum |residual|^2 / sigma_LED^2 at most this; for 3 LEDs "
+        "(3 dof: 9 coordinates, 6 pose); with more LEDs, the quantile of the same tail "
+        "probability at 3n - 6 dof. Only a consistent frame starts the filter or resets it",
+    )
+    arm_frames: int = Field(
+        default=100,
+        ge=0,
+        description="the gate acts once the orientation is worth this many MoCap frames since "
+        "a start from one triad (before that the position filter, which takes the orientation "
+        "as exact, is overconfident: services.estimator.gate); a trusted start is armed at once",
+    )
+    mocap_recovery_frames: int = Field(
+        default=25,
+        ge=1,
+        description="after this many consecutive frames in which every LED was refused, the "
+        "next consistent frame (>= 3 LEDs) resets the base position (and the orientation if "
+        "the LEDs contradict it) with the initial covariance ('mocap' in `recovered`)",
+    )
+    leg_recovery_ticks: int = Field(
+        default=15,
+        ge=1,
+        description="after this many consecutive refused ticks a stance foot is re-anchored "
+        "from the base estimate and its kinematics, as at touchdown ('leg' in `recovered`)",
+    )
+
+
 class StreamBounds(Strict):
     """The estimator service (services.estimator.service): how long it waits for a tick's
     inputs and how long it rides through a missing stream before it stops publishing (the
@@ -146,5 +203,6 @@ class Estimator(Strict):
     )
     mocap: MocapFusion = MocapFusion()
     leg: LegKinematicsFusion = LegKinematicsFusion()
+    gate: InnovationGate = InnovationGate()
     contact: ContactDetection = ContactDetection()
     streams: StreamBounds = StreamBounds()

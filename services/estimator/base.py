@@ -23,7 +23,10 @@ variance 1 / sum(1 / r_i), the exact equivalent of stacking them.
 The orientation comes from integrating the gyro (tactical grade, paper Fig. 2a), initialised
 from the LED triad (or given) and pulled slowly toward the triad (complementary filter).
 Bad input never reaches the filter: NaN samples and stale frames are rejected and counted
-in `rejected`; wrong shapes raise ValueError naming the input.
+in `rejected`; wrong shapes raise ValueError naming the input. A finite outlier (an LED
+swapped or reflected, a foot's kinematics off) is refused by the innovation gate, which also
+recovers a filter that has drifted (services.estimator.gate; counted in `rejected` and
+`recovered`).
 
 The tick's math is on Python floats (services.estimator.scalar: rotations as row-major
 9-tuples); numpy arrays are made only for the returned BaseState.
@@ -33,7 +36,6 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -41,66 +43,35 @@ import pinocchio as pin
 from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.config.estimator import Estimator
 from wblc_hil.services.estimator import kalman
-from wblc_hil.services.estimator.orientation import rotation_from_quat_xyzw, triad_rotation
+from wblc_hil.services.estimator.gate import Gate
+from wblc_hil.services.estimator.orientation import (
+    TriadCorrection,
+    rotation_from_quat_xyzw,
+    triad_rotation,
+)
 from wblc_hil.services.estimator.scalar import (
     all_finite,
     exp3,
+    lever_arm_free,
     mat_mul,
     mat_t_vec,
     mat_vec,
     quat_xyzw,
+    rot9,
 )
+from wblc_hil.services.estimator.state import BaseState, MocapFrame
 
 _FUTURE_TOLERANCE_S = 1e-6  # a capture stamp this far after the tick is refused
+_RESET = object()  # _mocap_rows: this frame reset the base (the gate's recovery)
 
 P, V = 0, 1  # state rows; feet follow at 2 + side index
-_I3 = np.eye(3)
+__all__ = ["BaseEstimator", "BaseState", "MocapFrame"]
 
 
 def _within(values, bound: float) -> bool:
-    """Every entry in [-bound, bound] (a plain loop: cheaper than numpy for 3 values)."""
-    return all(-bound <= x <= bound for x in values)
-
-
-@dataclass(frozen=True)
-class MocapFrame:
-    """One MoCap frame: world LED positions (n_leds, 3) and which LEDs were seen.
-
-    An occluded LED's position is meaningless (zero, stale or NaN) and is never used.
-    """
-
-    t: float
-    positions: np.ndarray
-    visible: np.ndarray
-
-
-@dataclass(slots=True)
-class BaseState:
-    """Estimated base state at time t (world frame unless stated)."""
-
-    t: float
-    position: np.ndarray  # (3,) base origin
-    velocity: np.ndarray  # (3,) world
-    quat_xyzw: np.ndarray  # (4,) base orientation
-    rotation: np.ndarray  # (3, 3) base -> world
-    angular_velocity: np.ndarray  # (3,) in the BASE frame (gyro)
-    covariance_axis: np.ndarray  # (2, 2) of [p, v] along each world axis (all three equal)
-    contacts: tuple[bool, ...]  # per side, cfg.sides order
-    stance_foot: str | None  # side in contact longest; None if no contact
-    foot_positions: np.ndarray  # (n_sides, 3) estimated contact points (valid in stance)
-    base_point_position: np.ndarray  # (3,) paper 6.3's CoM stand-in
-    base_point_velocity: np.ndarray  # (3,)
-    mocap_leds_used: int = 0  # LEDs of the latest MoCap frame used (0: none within max_age_s)
-    mocap_t: float = -math.inf  # time of the latest frame with at least one LED used
-
-    @property
-    def covariance(self) -> np.ndarray:
-        """(6, 6) covariance of [position; velocity] (axes independent, equal per axis)."""
-        return (self.covariance_axis[:, None, :, None] * _I3[None, :, None, :]).reshape(6, 6)
-
-    @property
-    def angular_velocity_world(self) -> np.ndarray:
-        return self.rotation @ self.angular_velocity
+    """Every entry of a 3-vector in [-bound, bound] (unrolled: a generator costs ~1 us)."""
+    x, y, z = values
+    return -bound <= x <= bound and -bound <= y <= bound and -bound <= z <= bound
 
 
 def _vec(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
@@ -108,27 +79,6 @@ def _vec(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
     if a.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
     return a
-
-
-def _lever_arm_free(f, w, w_prev, dt: float, r) -> tuple[float, float, float]:
-    """Specific force at the base origin from the IMU's at r (base frame):
-    f - alpha x r - w x (w x r), with alpha = (w - w_prev) / dt."""
-    fx, fy, fz = f
-    wx, wy, wz = w
-    px, py, pz = w_prev
-    rx, ry, rz = r
-    ax, ay, az = (wx - px) / dt, (wy - py) / dt, (wz - pz) / dt
-    wr = wx * rx + wy * ry + wz * rz
-    ww = wx * wx + wy * wy + wz * wz
-    return (
-        fx - (ay * rz - az * ry) - (wx * wr - rx * ww),
-        fy - (az * rx - ax * rz) - (wy * wr - ry * ww),
-        fz - (ax * ry - ay * rx) - (wz * wr - rz * ww),
-    )
-
-
-def _r9(R: np.ndarray) -> tuple[float, ...]:
-    return tuple(np.asarray(R, dtype=float).ravel().tolist())
 
 
 class BaseEstimator:
@@ -150,6 +100,7 @@ class BaseEstimator:
         self.leds = np.array(base.mocap_leds, dtype=float)
         self.n_leds = len(self.leds)
         self._leds_t = [tuple(b) for b in self.leds.tolist()]
+        self._b2 = [bx * bx + by * by + bz * bz for bx, by, bz in self._leds_t]
         self.imu_pos = np.array(base.imu_pos, dtype=float)
         self._imu_pos_t = tuple(float(c) for c in base.imu_pos)
         self.base_point = np.array(base.base_point, dtype=float)
@@ -167,11 +118,23 @@ class BaseEstimator:
         self.q_accel = params.accel_noise_density**2
         self.q_slip = params.leg.foot_slip_noise**2
         self.rejected: Counter[str] = Counter()
+        # the innovation gate and its recovery (services.estimator.gate); None: no gate
+        self.gate = (
+            Gate(params.gate, self.n_feet, self.leds, self.mocap_var)
+            if params.gate.enabled
+            else None
+        )
+        self.recovered: Counter[str] = Counter()  # resets by the gate's recovery, by kind
         self.n = 2 + self.n_feet
         self._dt_cached = -1.0
         self._model: tuple[float, ...] = ()
-        self._leds_centered = self.leds - self.leds.mean(axis=0)
-        self._orient_period = 1.0 / params.mocap.orientation_rate_hz
+        self._triad = TriadCorrection(
+            self.leds,
+            params.mocap.orientation_time_constant_s,
+            params.mocap.orientation_rate_hz,
+            self.mocap_period,
+            self.mocap_var,
+        )
         self.initialized = False
 
     # ---- initialisation -------------------------------------------------------------
@@ -189,7 +152,7 @@ class BaseEstimator:
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
             raise ValueError("initialize: position and velocity must be finite")
         # trusted: constant gain only
-        self._start(t, p.tolist(), _r9(R), v.tolist(), n_orientation_frames=10**9)
+        self._start(t, p.tolist(), rot9(R), v.tolist(), n_orientation_frames=10**9)
 
     def _start(self, t: float, p, R9, v, n_orientation_frames):
         n = self.n
@@ -208,7 +171,7 @@ class BaseEstimator:
         self._omega = (0.0, 0.0, 0.0)
         g = self._g
         self._accel_body = mat_t_vec(R9, (-g[0], -g[1], -g[2]))  # at rest until a sample
-        self._n_orient = n_orientation_frames
+        self._triad.start(n_orientation_frames)
         self._frame_t = -np.inf
         self._leds_used = 0
         self._mocap_t = t  # the start counts as a fix (MoCap or a trusted pose)
@@ -216,10 +179,10 @@ class BaseEstimator:
         self._in_contact = [False] * self.n_feet
         self._needs_clone = [False] * self.n_feet
         self._cloned = [False] * self.n_feet
+        self._clone_var = [0.0] * self.n_feet  # orientation variance when each foot was cloned
         self._touchdown_t = [math.inf] * self.n_feet
-        self._orient_t = -math.inf
-        self._win = [[0.0, 0.0, 0.0] for _ in range(self.n_leds)]
-        self._n_win = 0
+        if self.gate is not None:
+            self.gate.reset(n_orientation_frames)
         self.initialized = True
 
     def _try_start_from_mocap(self, t: float, frame: MocapFrame) -> bool:
@@ -231,8 +194,13 @@ class BaseEstimator:
         except ValueError:  # the visible LEDs read collinear (a bad frame): wait for another
             self.rejected["mocap_triad"] += 1
             return False
+        if self.gate is not None and not self.gate.consistent(
+            self.leds[ok], frame.positions[ok], R
+        ):
+            self.rejected["mocap_rigid"] += 1  # not the body's triad (a swapped LED): wait
+            return False
         p = np.mean(frame.positions[ok] - self.leds[ok] @ R.T, axis=0)
-        self._start(t, p.tolist(), _r9(R), [0.0, 0.0, 0.0], n_orientation_frames=1)
+        self._start(t, p.tolist(), rot9(R), [0.0, 0.0, 0.0], n_orientation_frames=1)
         self._frame_t = frame.t
         for i in np.flatnonzero(ok).tolist():
             self._held_leds[i] = tuple(frame.positions[i].tolist())
@@ -339,7 +307,7 @@ class BaseEstimator:
         h = 0.5 * dt  # midpoint rate over the step
         wx, wy, wz = (h * (a + b) for a, b in zip(w_prev, omega, strict=True))
         R = self._R = mat_mul(self._R, exp3(wx, wy, wz))
-        f_base = _lever_arm_free(self._accel_body, omega, w_prev, dt, self._imu_pos_t)
+        f_base = lever_arm_free(self._accel_body, omega, w_prev, dt, self._imu_pos_t)
         fx, fy, fz = mat_vec(R, f_base)
         g = self._g
         acc = (fx + g[0], fy + g[1], fz + g[2])
@@ -365,6 +333,8 @@ class BaseEstimator:
             elif not c:
                 self._needs_clone[i] = False
                 self._touchdown_t[i] = math.inf
+                if self.gate is not None:
+                    self.gate.leg_out[i] = 0
             self._in_contact[i] = c
             if not self._needs_clone[i]:
                 continue
@@ -375,6 +345,7 @@ class BaseEstimator:
             kalman.clone(self._x, self._P, 2 + i, P, mat_vec(self._R, fb), self.leg_var)
             self._needs_clone[i] = False
             self._cloned[i] = True
+            self._clone_var[i] = self._triad.variance()
 
     def _correct(self, t, contacts: list[bool], feet: list, frame) -> None:
         """This tick's measurements: the stance feet (in the world with the orientation before
@@ -387,20 +358,59 @@ class BaseEstimator:
             if not all_finite(fb):
                 self.rejected["kinematics_nan"] += 1
                 continue
-            rows.append((2 + i, P, mat_vec(self._R, fb), self.leg_var))
+            z = mat_vec(self._R, fb)
+            if self.gate is None or not self.gate.armed or self._leg_passes(i, z):
+                rows.append((2 + i, P, z, self.leg_var))
         if frame is not None:
             led = self._mocap_rows(t, frame)
+            if led is _RESET:  # the gate's recovery reset the base from this frame: the feet
+                self._reanchor(contacts, feet)  # (anchored to the old base) follow, no update
+                return
             if led is not None:
                 rows.append((P, -1, *led))
         self._update(rows)
+
+    def _reanchor(self, contacts: list[bool], feet: list) -> None:
+        """After a reset of the base: every stance foot cloned anew from it (no information
+        enters; a foot without valid kinematics now is cloned when it has some)."""
+        for i, c in enumerate(contacts):
+            if not c:
+                continue
+            if all_finite(feet[i]):
+                kalman.clone(self._x, self._P, 2 + i, P, mat_vec(self._R, feet[i]), self.leg_var)
+                self._clone_var[i] = self._triad.variance()
+            else:
+                self._needs_clone[i] = True
+            self.gate.leg_out[i] = 0
+
+    def _leg_passes(self, i: int, z) -> bool:
+        """The leg gate on foot i's measurement z (services.estimator.gate); a foot refused
+        `leg_recovery_ticks` times in a row is re-anchored (cloned) instead."""
+        g = self.gate
+        # + the orientation's part: R's error now and when the foot was cloned, times |z|
+        r = self.leg_var + (self._triad.variance() + self._clone_var[i]) * (
+            z[0] * z[0] + z[1] * z[1] + z[2] * z[2]
+        )
+        if kalman.d2_difference(self._x, self._P, 2 + i, P, z, r) <= g.leg_chi2:
+            g.leg_out[i] = 0
+            return True
+        self.rejected["leg_gate"] += 1
+        g.leg_out[i] += 1
+        if g.leg_out[i] >= g.params.leg_recovery_ticks:
+            kalman.clone(self._x, self._P, 2 + i, P, z, self.leg_var)
+            self._clone_var[i] = self._triad.variance()
+            self.recovered["leg"] += 1
+            g.leg_out[i] = 0
+        return False
 
     def _update(self, rows: list) -> None:
         """The filter's update: independent measurements fused one after another (exact)."""
         kalman.update_rows(self._x, self._P, rows)
 
-    def _mocap_rows(self, t: float, frame) -> tuple | None:
+    def _mocap_rows(self, t: float, frame):
         """This frame's LEDs as one measurement of p, (z, variance): the inverse-variance
-        weighted mean of the LEDs' p_led - R b_led (module docstring); None if none is usable."""
+        weighted mean of the LEDs' p_led - R b_led (module docstring); None if none is usable,
+        _RESET if the frame reset the base instead (the gate's recovery)."""
         tf, pos, vis = frame
         age = t - tf
         if math.isfinite(tf) and age < -_FUTURE_TOLERANCE_S:
@@ -415,11 +425,18 @@ class BaseEstimator:
         ok = [v and all_finite(p) for p, v in zip(pos, vis, strict=True)]
         n_ok = sum(ok)
         n_bad = sum(vis) - n_ok
+        if n_bad:
+            self.rejected["mocap_nan"] += n_bad  # a visible LED that reads NaN/inf
+        if self.gate is not None:
+            self.gate.frames += 1
+        if self.gate is not None and self.gate.armed and n_ok:
+            ok = self._leds_passing(ok, pos)
+            if ok is None:  # the frame reset the filter (recovery): nothing more to fuse
+                return _RESET
+            n_ok = sum(ok)
         self._leds_used = n_ok
         if n_ok:
             self._mocap_t = tf
-        if n_bad:
-            self.rejected["mocap_nan"] += n_bad  # a visible LED that reads NaN/inf
         all_ok = n_ok == self.n_leds
         if n_ok >= 3:
             self._orientation_from_triad(tf, pos, all_ok)
@@ -445,52 +462,74 @@ class BaseEstimator:
         # weights relative to a fresh LED's: z = sum w_i z_i / sum w_i, r = r_fresh / sum w_i
         return (sx / sw, sy / sw, sz / sw), self.mocap_var / sw
 
-    def _orientation_from_triad(self, tf: float, world: list, all_ok: bool) -> None:
-        """Complementary correction toward the LED-triad orientation.
+    def _leds_passing(self, ok: list, pos: list) -> list | None:
+        """The LED gate: `ok` with the LEDs refused by it cleared (services.estimator.gate);
+        None if this frame reset the filter instead (the recovery)."""
+        g = self.gate
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = self._R  # the prediction: before any correction
+        px, py, pz = self._x[P]
+        s = self._P[P][P] + self.mocap_var
+        var_r = self._triad.variance()  # + the orientation's part, times |b_led|^2
+        passing = ok[:]
+        for i, (bx, by, bz) in enumerate(self._leds_t):
+            if not ok[i]:
+                continue
+            w = pos[i]
+            ex = w[0] - (r0 * bx + r1 * by + r2 * bz) - px
+            ey = w[1] - (r3 * bx + r4 * by + r5 * bz) - py
+            ez = w[2] - (r6 * bx + r7 * by + r8 * bz) - pz
+            if (ex * ex + ey * ey + ez * ez) / (s + var_r * self._b2[i]) > g.mocap_chi2:
+                passing[i] = False
+                self.rejected["mocap_gate"] += 1
+        if any(passing):
+            g.mocap_out = 0
+            return passing
+        g.mocap_out += 1
+        if g.mocap_out >= g.params.mocap_recovery_frames and sum(ok) >= 3 and self._reset(ok, pos):
+            return None
+        return passing
 
-        Every full frame adds its LEDs, seen in the estimated base frame and centred, to a
-        window; at `orientation_rate_hz` the window mean is fitted to the body LED positions
-        (Kabsch: the orientation error M = R_est^T R_true) and R moves toward R M with the
-        gain of a running mean over the first frames, then of the time constant
-        `orientation_time_constant_s`. Averaging every frame but fitting at 50 Hz keeps the
-        500 Hz frames cheap without throwing their information away.
-        """
-        tau = self.params.mocap.orientation_time_constant_s
-        if (tau == 0 and self._n_orient >= 1) or not all_ok:
-            return  # tau 0: gyro only after the first frame; partial frames: too few LEDs
-        r0, r1, r2, r3, r4, r5, r6, r7, r8 = R = self._R
-        y = [
-            (r0 * a + r3 * b + r6 * c, r1 * a + r4 * b + r7 * c, r2 * a + r5 * b + r8 * c)
-            for a, b, c in world
-        ]  # the LEDs in the estimated base frame: world @ R
-        n = len(y)
-        mx = sum(c[0] for c in y) / n
-        my = sum(c[1] for c in y) / n
-        mz = sum(c[2] for c in y) / n
-        for acc, (a, b, c) in zip(self._win, y, strict=True):
-            acc[0] += a - mx
-            acc[1] += b - my
-            acc[2] += c - mz
-        self._n_win += 1
-        total = self._n_orient + self._n_win
-        mean_phase = tau > 0 and total < tau / self.mocap_period
-        if not mean_phase and tf - self._orient_t < self._orient_period:
-            return
-        win = np.array(self._win) / self._n_win
+    def _reset(self, ok: list, pos: list) -> bool:
+        """Recovery: reset the base position (and the orientation if the LEDs contradict it)
+        from a consistent frame (services.estimator.gate). False if the frame is not one."""
+        idx = np.flatnonzero(ok)
+        world = np.array([pos[i] for i in idx.tolist()])
         try:
-            M = triad_rotation(self._leds_centered, win, body_centered=True)
+            R_fit, p_fit, consistent = self.gate.rigid_fit(idx, world)
         except ValueError:
             self.rejected["mocap_triad"] += 1
+            return False
+        if not consistent:
+            self.rejected["mocap_rigid"] += 1  # e.g. a swapped LED: never a reset
+            return False
+        body = self.leds[idx]
+        R = self.R
+        if self.gate.consistent(body, world, R):  # the orientation explains the frame: keep it
+            p_new = np.mean(world - body @ R.T, axis=0)
+        else:  # the orientation is off too: the fit's, and its running mean restarts
+            p_new = p_fit
+            self._R = rot9(R_fit)
+            self._triad.start(1)
+            self.gate.reset(1)  # one triad's orientation: the gate waits for it to settle
+        kalman.reset(self._x, self._P, P, p_new.tolist(), self.params.initial_position_std**2)
+        kalman.inflate(self._P, V, self.params.initial_velocity_std**2)
+        for i in idx.tolist():
+            self._held_leds[i] = pos[i]
+        self._leds_used = len(idx)
+        self._mocap_t = self._frame_t
+        self.recovered["mocap"] += 1
+        self.gate.mocap_out = 0
+        return True
+
+    def _orientation_from_triad(self, tf: float, world: list, all_ok: bool) -> None:
+        """Complementary correction toward the LED-triad orientation (orientation.py's
+        TriadCorrection); only full frames (every LED used) feed it."""
+        if not all_ok:
             return
-        gain = self._n_win / total
-        if tau > 0:
-            gain = max(gain, min(1.0, self._n_win * self.mocap_period / tau))
-        self._R = _r9(np.array(R).reshape(3, 3) @ pin.exp3(gain * pin.log3(M)))
-        self._n_orient = total
-        for acc in self._win:
-            acc[0] = acc[1] = acc[2] = 0.0
-        self._n_win = 0
-        self._orient_t = tf
+        try:
+            self._R = self._triad.add(tf, self._R, world)
+        except ValueError:
+            self.rejected["mocap_triad"] += 1
 
     # ---- output -------------------------------------------------------------------------
     def state(self) -> BaseState:

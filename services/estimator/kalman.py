@@ -140,3 +140,34 @@ def update_rows(x: list, P: list, rows) -> None:
     P[2][:] = (p02, p12, p22, p23)
     P[3][:] = (p03, p13, p23, p33)
     x[0], x[1], x[2], x[3] = [x0, y0, z0], [x1, y1, z1], [x2, y2, z2], [x3, y3, z3]
+
+
+def d2_difference(x: list, P: list, a: int, b: int, z, r: float) -> float:
+    """Mahalanobis d^2 = |y|^2 / s of a measurement z of x[a] - x[b] (b < 0: of x[a]) with
+    variance r per axis, against the current state: the innovation gate's statistic."""
+    xa, Pa = x[a], P[a]
+    if b < 0:
+        ex, ey, ez = z[0] - xa[0], z[1] - xa[1], z[2] - xa[2]
+        s = Pa[a] + r
+    else:
+        xb = x[b]
+        ex, ey, ez = z[0] - xa[0] + xb[0], z[1] - xa[1] + xb[1], z[2] - xa[2] + xb[2]
+        s = Pa[a] - 2.0 * Pa[b] + P[b][b] + r
+    return (ex * ex + ey * ey + ez * ez) / s
+
+
+def reset(x: list, P: list, k: int, value, var: float) -> None:
+    """Set state k to `value` with variance var per axis, uncorrelated with the rest (a reset
+    from an independent fix; P stays positive semi-definite: a principal block of it is kept)."""
+    x[k] = [float(value[0]), float(value[1]), float(value[2])]
+    for m in range(len(P)):
+        P[k][m] = 0.0
+        P[m][k] = 0.0
+    P[k][k] = var
+
+
+def inflate(P: list, k: int, var: float) -> None:
+    """Raise state k's variance to at least var, correlations kept (adding to the diagonal
+    keeps P positive semi-definite)."""
+    if P[k][k] < var:
+        P[k][k] = var

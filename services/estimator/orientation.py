@@ -7,6 +7,8 @@ orientation used to initialise it and, slowly, to pull it back.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -62,3 +64,88 @@ def rotation_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
         raise ValueError(f"orientation: quaternion norm {n:.6g} is not 1")
     x, y, z, w = q / n
     return pin.Quaternion(w, x, y, z).toRotationMatrix()
+
+
+class TriadCorrection:
+    """Complementary correction of the gyro-integrated orientation toward the LED triad's
+    (paper 6.3: the gyro holds the orientation, the MoCap triad pulls it back slowly).
+
+    Every full frame adds its LEDs, seen in the estimated base frame and centred, to a window;
+    at `rate_hz` the window mean is fitted to the body LED positions (Kabsch: the orientation
+    error M = R_est^T R_true) and R moves toward R M with the gain of a running mean over the
+    first frames, then of the time constant `tau`. Averaging every frame but fitting at 50 Hz
+    keeps the 500 Hz frames cheap without throwing their information away. Rotations are
+    row-major 9-tuples (services.estimator.scalar).
+
+    `variance()`: the orientation error's variance per axis (rad^2), for the innovation gate
+    (the position filter takes R as exact). One frame's triad has variance sigma_1^2 =
+    sigma_LED^2 / lambda_min(sum_i |c_i|^2 I - c_i c_i^T) on its worst axis (c_i the centred
+    body LEDs; the small-angle least-squares information); the running mean of n frames
+    sigma_1^2 / n; the time constant's exponential mean at most as good as 2 tau / frame
+    period frames. Gyro drift between fits (STIM-300 class, ~1e-5 rad/s) is neglected.
+    """
+
+    def __init__(
+        self,
+        leds: np.ndarray,
+        tau: float,
+        rate_hz: float,
+        frame_period: float,
+        led_variance: float = 0.0,
+    ):
+        c = self._leds_centered = leds - leds.mean(axis=0)
+        self.tau, self.period, self.frame_period = tau, 1.0 / rate_hz, frame_period
+        info = np.sum(c * c) * np.eye(3) - c.T @ c
+        self._var1 = led_variance / float(np.linalg.eigvalsh(info)[0])
+        self._n_eff = 2.0 * tau / frame_period if tau > 0 else math.inf
+        self.start(0)
+
+    def variance(self) -> float:
+        """Orientation error variance per axis, rad^2 (class docstring)."""
+        return self._var1 / max(1.0, min(self.n, self._n_eff))
+
+    def start(self, n_frames: int) -> None:
+        """Restart with the orientation worth `n_frames` frames (1: one triad; a trusted
+        pose: many, so the gain is the time constant's from the start)."""
+        self.n = n_frames
+        self._win = [[0.0, 0.0, 0.0] for _ in self._leds_centered]
+        self._n_win = 0
+        self._t = -math.inf
+
+    def add(self, tf: float, R9, world: list):
+        """A full frame at time tf (world LED positions, body order): the corrected R9 (R9
+        itself between fits). Raises ValueError if the window's LEDs read collinear (the
+        window is kept)."""
+        tau = self.tau
+        if tau == 0 and self.n >= 1:
+            return R9  # tau 0: gyro only after the first frame
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = R9
+        y = [
+            (r0 * a + r3 * b + r6 * c, r1 * a + r4 * b + r7 * c, r2 * a + r5 * b + r8 * c)
+            for a, b, c in world
+        ]  # the LEDs in the estimated base frame: world @ R
+        n = len(y)
+        mx = sum(c[0] for c in y) / n
+        my = sum(c[1] for c in y) / n
+        mz = sum(c[2] for c in y) / n
+        for acc, (a, b, c) in zip(self._win, y, strict=True):
+            acc[0] += a - mx
+            acc[1] += b - my
+            acc[2] += c - mz
+        self._n_win += 1
+        total = self.n + self._n_win
+        mean_phase = tau > 0 and total < tau / self.frame_period
+        if not mean_phase and tf - self._t < self.period:
+            return R9
+        win = np.array(self._win) / self._n_win
+        M = triad_rotation(self._leds_centered, win, body_centered=True)
+        gain = self._n_win / total
+        if tau > 0:
+            gain = max(gain, min(1.0, self._n_win * self.frame_period / tau))
+        R = np.array(R9).reshape(3, 3) @ pin.exp3(gain * pin.log3(M))
+        self.n = total
+        for acc in self._win:
+            acc[0] = acc[1] = acc[2] = 0.0
+        self._n_win = 0
+        self._t = tf
+        return tuple(R.ravel().tolist())

@@ -86,6 +86,12 @@ class StateEstimator:
             out["contact_input"] = self.contact.rejected
         return out
 
+    @property
+    def recovered(self) -> Counter[str]:
+        """Resets by the innovation gate's recovery so far, by kind ('mocap', 'leg';
+        services.estimator.gate)."""
+        return Counter(self.base.recovered)
+
     def _joints(self, joint_position, motor_velocity, joint_fresh) -> list[bool]:
         """Update the held joint state; return the per-joint 'usable as new' mask."""
         n = self.n_joints

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 
 def mat_vec(R, v) -> tuple[float, float, float]:
     """R v."""
@@ -102,3 +104,25 @@ def quat_xyzw(R) -> tuple[float, float, float, float]:
 def all_finite(values) -> bool:
     """Every value finite (a NaN or inf anywhere makes the sum non-finite)."""
     return math.isfinite(sum(values))
+
+
+def lever_arm_free(f, w, w_prev, dt: float, r) -> tuple[float, float, float]:
+    """Specific force at the base origin from the IMU's at r (base frame):
+    f - alpha x r - w x (w x r), with alpha = (w - w_prev) / dt."""
+    fx, fy, fz = f
+    wx, wy, wz = w
+    px, py, pz = w_prev
+    rx, ry, rz = r
+    ax, ay, az = (wx - px) / dt, (wy - py) / dt, (wz - pz) / dt
+    wr = wx * rx + wy * ry + wz * rz
+    ww = wx * wx + wy * wy + wz * wz
+    return (
+        fx - (ay * rz - az * ry) - (wx * wr - rx * ww),
+        fy - (az * rx - ax * rz) - (wy * wr - ry * ww),
+        fz - (ax * ry - ay * rx) - (wz * wr - rz * ww),
+    )
+
+
+def rot9(R: np.ndarray) -> tuple[float, ...]:
+    """A (3, 3) rotation as a row-major 9-tuple of floats."""
+    return tuple(np.asarray(R, dtype=float).ravel().tolist())
