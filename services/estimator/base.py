@@ -52,6 +52,7 @@ from wblc_hil.services.estimator.orientation import (
 from wblc_hil.services.estimator.scalar import (
     all_finite,
     exp3,
+    led_minus_body,
     lever_arm_free,
     mat_mul,
     mat_t_vec,
@@ -258,9 +259,11 @@ class BaseEstimator:
             raise ValueError(f"mocap.visible: expected shape ({self.n_leds},), got {vis.shape}")
         return float(mocap.t), pos.tolist(), vis.tolist()
 
-    def _step(self, t, gyro, accel, contacts: list, feet: list, mocap) -> BaseState | None:
+    def _step(
+        self, t, gyro, accel, contacts: list, feet: list, mocap, extra=None
+    ) -> BaseState | None:
         """`update` on checked inputs: gyro/accel 3-tuples of floats or None, contacts a list
-        of bools, feet a list of [x, y, z] per side (base frame)."""
+        of bools, feet a list of [x, y, z] per side (base frame); `extra`: see `state`."""
         frame = None if mocap is None else self._mocap_lists(mocap)
         t = float(t)
         if not math.isfinite(t):
@@ -277,7 +280,7 @@ class BaseEstimator:
         dt = t - self.t
         if dt < 0 or (dt == 0 and self._ticked):
             self.rejected["time"] += 1  # out of order: never integrate backwards
-            return self.state()
+            return self.state(extra)
         if dt > self.params.max_gap_s:
             self.rejected["time_gap"] += 1  # still propagated; the covariance grows
 
@@ -299,14 +302,18 @@ class BaseEstimator:
         self._ticked = True
         self._contacts(t, contacts, feet)
         self._correct(t, contacts, feet, frame)
-        return self.state()
+        return self.state(extra)
 
     def _propagate(self, dt: float) -> None:
         omega = self._omega
         w_prev = omega if self._omega_prev is None else self._omega_prev
         h = 0.5 * dt  # midpoint rate over the step
-        wx, wy, wz = (h * (a + b) for a, b in zip(w_prev, omega, strict=True))
-        R = self._R = mat_mul(self._R, exp3(wx, wy, wz))
+        R = self._R = mat_mul(
+            self._R,
+            exp3(
+                h * (w_prev[0] + omega[0]), h * (w_prev[1] + omega[1]), h * (w_prev[2] + omega[2])
+            ),
+        )
         f_base = lever_arm_free(self._accel_body, omega, w_prev, dt, self._imu_pos_t)
         fx, fy, fz = mat_vec(R, f_base)
         g = self._g
@@ -351,6 +358,8 @@ class BaseEstimator:
         """This tick's measurements: the stance feet (in the world with the orientation before
         this frame's triad correction, as they were taken), then the frame's LEDs."""
         rows = []  # (state a, state b, z, variance)
+        gate = self.gate is not None and self.gate.armed
+        var_r = self._triad.variance() if gate else 0.0
         for i, c in enumerate(contacts):
             if not c or self._cloned[i] or self._needs_clone[i]:
                 continue  # a foot is not measured on the tick it was cloned (same data)
@@ -359,7 +368,7 @@ class BaseEstimator:
                 self.rejected["kinematics_nan"] += 1
                 continue
             z = mat_vec(self._R, fb)
-            if self.gate is None or not self.gate.armed or self._leg_passes(i, z):
+            if not gate or self._leg_passes(i, z, var_r):
                 rows.append((2 + i, P, z, self.leg_var))
         if frame is not None:
             led = self._mocap_rows(t, frame)
@@ -383,14 +392,13 @@ class BaseEstimator:
                 self._needs_clone[i] = True
             self.gate.leg_out[i] = 0
 
-    def _leg_passes(self, i: int, z) -> bool:
+    def _leg_passes(self, i: int, z, var_r: float) -> bool:
         """The leg gate on foot i's measurement z (services.estimator.gate); a foot refused
-        `leg_recovery_ticks` times in a row is re-anchored (cloned) instead."""
+        `leg_recovery_ticks` times in a row is re-anchored (cloned) instead. var_r: the
+        orientation's error variance now."""
         g = self.gate
         # + the orientation's part: R's error now and when the foot was cloned, times |z|
-        r = self.leg_var + (self._triad.variance() + self._clone_var[i]) * (
-            z[0] * z[0] + z[1] * z[1] + z[2] * z[2]
-        )
+        r = self.leg_var + (var_r + self._clone_var[i]) * (z[0] * z[0] + z[1] * z[1] + z[2] * z[2])
         if kalman.d2_difference(self._x, self._P, 2 + i, P, z, r) <= g.leg_chi2:
             g.leg_out[i] = 0
             return True
@@ -427,57 +435,56 @@ class BaseEstimator:
         n_bad = sum(vis) - n_ok
         if n_bad:
             self.rejected["mocap_nan"] += n_bad  # a visible LED that reads NaN/inf
+        R = self._R  # the prediction's orientation: before this frame's triad correction
+        z = led_minus_body(R, self._leds_t, pos, ok)  # per LED p_led - R b_led (None: not usable)
         if self.gate is not None:
             self.gate.frames += 1
-        if self.gate is not None and self.gate.armed and n_ok:
-            ok = self._leds_passing(ok, pos)
-            if ok is None:  # the frame reset the filter (recovery): nothing more to fuse
-                return _RESET
-            n_ok = sum(ok)
+            if self.gate.armed and n_ok:
+                ok = self._leds_passing(ok, pos, z)
+                if ok is None:  # the frame reset the filter (recovery): nothing more to fuse
+                    return _RESET
+                n_ok = sum(ok)
         self._leds_used = n_ok
         if n_ok:
             self._mocap_t = tf
         all_ok = n_ok == self.n_leds
         if n_ok >= 3:
             self._orientation_from_triad(tf, pos, all_ok)
+            if self._R is not R:  # corrected: the LEDs again, with the new orientation
+                z = led_minus_body(self._R, self._leds_t, pos, ok)
         held = self._held_leds
-        r0, r1, r2, r3, r4, r5, r6, r7, r8 = self._R  # after this frame's triad correction
         sx = sy = sz = sw = 0.0
-        for i, (bx, by, bz) in enumerate(self._leds_t):
+        for i, zi in enumerate(z):
             if ok[i]:
-                pi = held[i] = pos[i]
+                held[i] = pos[i]
                 w = 1.0
             elif self._inflate and not vis[i] and held[i] is not None:
                 # The authors' trick: an occluded LED's last valid position, variance x 1e5.
-                pi = held[i]
+                zi = led_minus_body(self._R, self._leds_t[i : i + 1], [held[i]], [True])[0]
                 w = self.mocap_var / self.held_var
             else:
                 continue
-            sx += w * (pi[0] - (r0 * bx + r1 * by + r2 * bz))
-            sy += w * (pi[1] - (r3 * bx + r4 * by + r5 * bz))
-            sz += w * (pi[2] - (r6 * bx + r7 * by + r8 * bz))
+            sx += w * zi[0]
+            sy += w * zi[1]
+            sz += w * zi[2]
             sw += w
         if not sw:
             return None
         # weights relative to a fresh LED's: z = sum w_i z_i / sum w_i, r = r_fresh / sum w_i
         return (sx / sw, sy / sw, sz / sw), self.mocap_var / sw
 
-    def _leds_passing(self, ok: list, pos: list) -> list | None:
-        """The LED gate: `ok` with the LEDs refused by it cleared (services.estimator.gate);
-        None if this frame reset the filter instead (the recovery)."""
+    def _leds_passing(self, ok: list, pos: list, z: list) -> list | None:
+        """The LED gate on the LEDs' z = p_led - R b_led: `ok` with the LEDs refused by it
+        cleared (services.estimator.gate); None if this frame reset the filter instead."""
         g = self.gate
-        r0, r1, r2, r3, r4, r5, r6, r7, r8 = self._R  # the prediction: before any correction
         px, py, pz = self._x[P]
         s = self._P[P][P] + self.mocap_var
         var_r = self._triad.variance()  # + the orientation's part, times |b_led|^2
         passing = ok[:]
-        for i, (bx, by, bz) in enumerate(self._leds_t):
-            if not ok[i]:
+        for i, zi in enumerate(z):
+            if zi is None:
                 continue
-            w = pos[i]
-            ex = w[0] - (r0 * bx + r1 * by + r2 * bz) - px
-            ey = w[1] - (r3 * bx + r4 * by + r5 * bz) - py
-            ez = w[2] - (r6 * bx + r7 * by + r8 * bz) - pz
+            ex, ey, ez = zi[0] - px, zi[1] - py, zi[2] - pz
             if (ex * ex + ey * ey + ez * ez) / (s + var_r * self._b2[i]) > g.mocap_chi2:
                 passing[i] = False
                 self.rejected["mocap_gate"] += 1
@@ -532,43 +539,51 @@ class BaseEstimator:
             self.rejected["mocap_triad"] += 1
 
     # ---- output -------------------------------------------------------------------------
-    def state(self) -> BaseState:
+    def state(self, extra=None) -> BaseState:
         """The estimate as arrays. One array holds every field (each a view of its own slice):
-        one numpy call instead of nine. `self._out` keeps (p, v, quat, R, omega) as floats for
-        the pipeline's (q, v)."""
+        one numpy call instead of nine. `extra(p, v, quat, R, omega)` (floats): a list of
+        floats to hold in the same array right after the quaternion (the pipeline's joints, so
+        that [p, quat, joints] is pinocchio's q as one view); the array is left in
+        `self.buffer`, the extra floats from index 7."""
         x, Pm, R = self._x, self._P, self._R
         p, v = x[P], x[V]
         w = self._omega
         wx, wy, wz = mat_vec(R, w)
         rx, ry, rz = mat_vec(R, self._bp_t)
         q = quat_xyzw(R)
-        self._out = (p, v, q, R, w)
         td = self._touchdown_t
-        first = min(range(self.n_feet), key=td.__getitem__)
+        if self.n_feet == 2:  # min()'s first minimum, without its key calls
+            first = 1 if td[1] < td[0] else 0
+        else:
+            first = min(range(self.n_feet), key=td.__getitem__)
         stance = self.sides[first] if math.isfinite(td[first]) else None
-        fresh_frame = self.t - self._frame_t <= self.params.mocap.max_age_s
+        fresh_frame = self.t - self._frame_t <= self.max_frame_age
         P0, P1 = Pm[P], Pm[V]
-        vals = [
-            *p, *v, *q, *R, *w, P0[P], P0[V], P1[P], P1[V],
+        vals = [*p, *q]
+        if extra is not None:
+            vals += extra(p, v, q, R, w)
+        i = len(vals)
+        vals += [
+            *v, *R, *w, P0[P], P0[V], P1[P], P1[V],
             p[0] + rx, p[1] + ry, p[2] + rz,
             v[0] + (wy * rz - wz * ry), v[1] + (wz * rx - wx * rz), v[2] + (wx * ry - wy * rx),
         ]  # fmt: skip
         for f in x[2:]:
             vals += f
-        a = np.array(vals)
+        a = self.buffer = np.array(vals)
         return BaseState(
             t=self.t,
             position=a[0:3],
-            velocity=a[3:6],
-            quat_xyzw=a[6:10],
-            rotation=a[10:19].reshape(3, 3),
-            angular_velocity=a[19:22],
-            covariance_axis=a[22:26].reshape(2, 2),
+            velocity=a[i : i + 3],
+            quat_xyzw=a[3:7],
+            rotation=a[i + 3 : i + 12].reshape(3, 3),
+            angular_velocity=a[i + 12 : i + 15],
+            covariance_axis=a[i + 15 : i + 19].reshape(2, 2),
             contacts=tuple(self._in_contact),
             stance_foot=stance,
-            foot_positions=a[32:].reshape(self.n_feet, 3),
-            base_point_position=a[26:29],
-            base_point_velocity=a[29:32],
+            foot_positions=a[i + 25 :].reshape(self.n_feet, 3),
+            base_point_position=a[i + 19 : i + 22],
+            base_point_velocity=a[i + 22 : i + 25],
             mocap_leds_used=self._leds_used if fresh_frame else 0,
             mocap_t=self._mocap_t,
         )

@@ -66,6 +66,8 @@ class ContactDetector:
         if loaded is not None:
             reading = [r or bool(f) for r, f in zip(reading, loaded, strict=True)]
         state, since = self._state, self._since
+        if reading == state and since.count(None) == self.n:
+            return state[:]  # the usual tick: nothing changes, nothing pending
         for i, r in enumerate(reading):
             if r == state[i]:
                 since[i] = None
@@ -151,16 +153,16 @@ class LegForceEstimator:
             for s in robot.cfg.sides
         ]
         self._vi = [robot.v_index[leg] for leg in self.legs]
-        # Per leg: its joints (indices into the joint vector) and its velocity columns as a
-        # slice when contiguous (a view: 0.3 us; fancy indexing costs 2 us per call).
-        self._legs_t = [tuple(leg.tolist()) for leg in self.legs]
-        self._pairs = [  # (joint, velocity column) per leg
-            tuple(zip(leg.tolist(), vi.tolist(), strict=True))
-            for leg, vi in zip(self.legs, self._vi, strict=True)
-        ]
-        self._cols = [_as_slice(vi) for vi in self._vi]
-        self._q_slice = _as_slice(self._qi)
-        self._kinematics_valid = False
+        # Per leg, for the tick: (contact frame, its joints (indices into the joint vector),
+        # (joint, velocity column) pairs, the velocity columns as a slice when contiguous (a
+        # view: 0.3 us; fancy indexing costs 2 us), square (3 joints: solve, else lstsq)).
+        self._legs = [
+            (f, tuple(leg.tolist()), tuple(zip(leg.tolist(), vi.tolist(), strict=True)),
+             _as_slice(vi) or vi, len(leg) == 3)
+            for f, leg, vi in zip(self.frames, self.legs, self._vi, strict=True)
+        ]  # fmt: skip
+        self._q_tail = self._qi.tolist() == list(range(7, self.model.nq))
+        self._feet: list | None = None
 
     def forces(
         self, rotation: np.ndarray, joint_position: np.ndarray, joint_torque: np.ndarray
@@ -179,51 +181,52 @@ class LegForceEstimator:
             return np.full((len(self.frames), 3), np.nan)
         return np.array(self.forces_lists(tuple(R.ravel().tolist()), qj.tolist(), tau.tolist()))
 
-    def forces_lists(self, R9, qj: list, tau: list) -> list[list[float]]:
-        """`forces` on lists: R9 a finite row-major rotation, qj and tau per joint. Leaves the
-        kinematics of this pass for `foot_in_base` (valid when every joint is finite).
+    def forces_lists(self, R9, qj: list, tau: list, feet: bool = False) -> list[list[float]]:
+        """`forces` on lists: R9 a finite row-major rotation, qj and tau per joint. `feet`: also
+        keep the contact points in the base frame from this pass, for `foot_in_base` (every
+        joint finite; else None).
 
         A non-finite joint is set to 0 for the pass: each leg's rows of g and J depend on that
         leg's own chain only (a tree), so the other leg's force and foot are unaffected."""
         nan = math.nan
         q = self._q
-        q[3:7] = quat_xyzw(R9)
         q_ok = all_finite(qj)
         qv = qj if q_ok else [v if math.isfinite(v) else 0.0 for v in qj]
-        if self._q_slice is not None:
-            q[self._q_slice] = qv
+        if self._q_tail:  # the joints right after the base quaternion: one assignment
+            q[3:] = (*quat_xyzw(R9), *qv)
         else:
+            q[3:7] = quat_xyzw(R9)
             q[self._qi] = qv
         m, d = self.model, self.data
         g = pin.computeGeneralizedGravity(m, d, q).tolist()
         pin.computeJointJacobians(m, d, q)  # (getFrameJacobian places its frame from these)
-        self._R9 = R9
-        self._kinematics_valid = q_ok
         all_ok = q_ok and all_finite(tau)
         out = []
-        for s, (leg, vi, cols) in enumerate(zip(self._legs_t, self._vi, self._cols, strict=True)):
-            f = self.frames[s]
+        for f, leg, pairs, cols, square in self._legs:
             if not (all_ok or all(math.isfinite(qj[j]) and math.isfinite(tau[j]) for j in leg)):
-                pin.updateFramePlacement(m, d, f)  # the foot, for foot_in_base
                 out.append([nan, nan, nan])
                 continue
-            J = pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED)
-            Jl = J[:3, cols] if cols is not None else J[:3, vi]
-            rhs = [g[c] - tau[j] for j, c in self._pairs[s]]
+            J = pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED)[:3, cols]
+            rhs = [g[c] - tau[j] for j, c in pairs]
             # a 3-joint leg (Mercury) is square: solve; longer legs (DRACO): least squares
-            if Jl.shape == (3, 3):
-                out.append(_solve3_transposed(Jl.tolist(), rhs))
+            if square:
+                out.append(_solve3_transposed(J.tolist(), rhs))
             else:
-                out.append(np.linalg.lstsq(Jl.T, np.array(rhs), rcond=None)[0].tolist())
+                out.append(np.linalg.lstsq(J.T, np.array(rhs), rcond=None)[0].tolist())
+        self._feet = None
+        if feet and q_ok:
+            # the base at the origin: a frame's placement is R p_foot^base. updateFramePlacement
+            # returns the placement getFrameJacobian set (1.0 us; data.oMf[f] copies: 1.4)
+            self._feet = [
+                list(mat_t_vec(R9, pin.updateFramePlacement(m, d, f).translation.tolist()))
+                for f in self.frames
+            ]
         return out
 
     def foot_in_base(self) -> list[list[float]] | None:
-        """Contact points in the base frame from the last `forces_lists` pass (the base at the
-        origin, so the frame placement is R p_foot^base); None if a joint was not finite."""
-        if not self._kinematics_valid:
-            return None
-        R9, oMf = self._R9, self.data.oMf
-        return [list(mat_t_vec(R9, oMf[f].translation.tolist())) for f in self.frames]
+        """Contact points in the base frame from the last `forces_lists(..., feet=True)`; None
+        if a joint was not finite."""
+        return self._feet
 
 
 def _as_slice(idx: np.ndarray) -> slice | None:
@@ -279,10 +282,10 @@ class LegLoadContact:
         return self.detector.update(t, fz)
 
     def update_lists(self, t: float, R9, qj: list, tau: list) -> list[bool]:
-        """`update` on lists (the estimator's tick), R9 a finite row-major rotation."""
-        return self.detector.update_list(
-            t, [f[2] for f in self.estimator.forces_lists(R9, qj, tau)]
-        )
+        """`update` on lists (the estimator's tick), R9 a finite row-major rotation; the feet
+        of the same pinocchio pass are then in `estimator.foot_in_base()`."""
+        forces = self.estimator.forces_lists(R9, qj, tau, feet=True)
+        return self.detector.update_list(t, [f[2] for f in forces])
 
 
 class LoadDetector:

@@ -58,6 +58,7 @@ class StateEstimator:
         ratios = transmission_ratios(cfg)
         self.ratios = np.ones_like(ratios) if motor_velocity_is_joint_referred else ratios
         self._ratios = self.ratios.tolist()
+        self._unit_ratios = all(r == 1.0 for r in self._ratios)
         if params.contact.method == "switch":
             self.contact: ContactDetector | AnkleVelocityContactDetector = (
                 ContactDetector.from_config(cfg, params)
@@ -76,6 +77,8 @@ class StateEstimator:
         self._side_joints = [tuple(np.flatnonzero(row).tolist()) for row in self.side_of]
         self._qj = [math.nan] * n  # last valid joint positions
         self._vj = [0.0] * n  # last valid joint rates
+        self._usable_all = [True] * n  # (read only: the mask of a tick with every joint usable)
+        self._all_usable = True
         self._rejected: Counter[str] = Counter()
 
     @property
@@ -93,7 +96,8 @@ class StateEstimator:
         return Counter(self.base.recovered)
 
     def _joints(self, joint_position, motor_velocity, joint_fresh) -> list[bool]:
-        """Update the held joint state; return the per-joint 'usable as new' mask."""
+        """Update the held joint state; return the per-joint 'usable as new' mask (and set
+        `_all_usable`)."""
         n = self.n_joints
         qj = np.asarray(joint_position, dtype=float)
         if qj.shape != (n,):
@@ -102,7 +106,21 @@ class StateEstimator:
         if w.shape != (n,):
             raise ValueError(f"motor_velocity: expected shape ({n},), got {w.shape}")
         q = qj.tolist()
-        vj = [a / r for a, r in zip(w.tolist(), self._ratios, strict=True)]  # paper 6.3
+        if self._unit_ratios:  # already joint-referred: a / 1.0 is a
+            vj = w.tolist()
+        else:
+            vj = [a / r for a, r in zip(w.tolist(), self._ratios, strict=True)]  # paper 6.3
+        fresh = None
+        if joint_fresh is not None:
+            f = np.asarray(joint_fresh, dtype=bool)
+            if f.shape != (n,):
+                raise ValueError(f"joint_fresh: expected shape ({n},), got {f.shape}")
+            fresh = f.tolist()
+        if (fresh is None or all(fresh)) and all_finite(q) and all_finite(vj):
+            self._qj[:] = q  # the usual tick: everything read and finite
+            self._vj[:] = vj
+            self._all_usable = True
+            return self._usable_all
         ok_q = [math.isfinite(a) for a in q]
         ok_v = [math.isfinite(a) for a in vj]
         if not all(ok_q):
@@ -110,21 +128,17 @@ class StateEstimator:
         if not all(ok_v):
             self._rejected["joint_velocity_nan"] += ok_v.count(False)
         usable = ok_q
-        if joint_fresh is not None:
-            fresh = np.asarray(joint_fresh, dtype=bool)
-            if fresh.shape != (n,):
-                raise ValueError(f"joint_fresh: expected shape ({n},), got {fresh.shape}")
-            fresh = fresh.tolist()
-            if not all(fresh):
-                self._rejected["joint_stale"] += fresh.count(False)
-                usable = [a and b for a, b in zip(usable, fresh, strict=True)]
-                ok_v = [a and b for a, b in zip(ok_v, fresh, strict=True)]
+        if fresh is not None and not all(fresh):
+            self._rejected["joint_stale"] += fresh.count(False)
+            usable = [a and b for a, b in zip(usable, fresh, strict=True)]
+            ok_v = [a and b for a, b in zip(ok_v, fresh, strict=True)]
         held_q, held_v = self._qj, self._vj
         for i in range(n):
             if usable[i]:
                 held_q[i] = q[i]
             if ok_v[i]:
                 held_v[i] = vj[i]
+        self._all_usable = all(usable)
         return usable
 
     def _loaded(self, t: float, joint_torque, usable: list[bool]):
@@ -135,10 +149,10 @@ class StateEstimator:
         if tau.shape != (self.n_joints,):
             raise ValueError(f"joint_torque: expected shape ({self.n_joints},), got {tau.shape}")
         tau = tau.tolist()
-        bad = sum(not math.isfinite(a) for a in tau)
-        if bad:
-            self._rejected["joint_torque_nan"] += bad
-        tau = [a if u else math.nan for a, u in zip(tau, usable, strict=True)]
+        if not all_finite(tau):
+            self._rejected["joint_torque_nan"] += sum(not math.isfinite(a) for a in tau)
+        if not self._all_usable:
+            tau = [a if u else math.nan for a, u in zip(tau, usable, strict=True)]
         if not all_finite(self._rotation):
             return self.leg_load.detector.update_list(t, [math.nan] * len(self._side_joints)), None
         loaded = self.leg_load.update_lists(t, self._rotation, self._qj, tau)
@@ -180,29 +194,39 @@ class StateEstimator:
         elif feet is None:
             feet = self.kinematics.foot_in_base_list(qj)
         kin_feet = feet  # last usable joints: the planner's foot positions
-        meas = [
-            [math.nan] * 3 if not all(usable[j] for j in js) else f  # no new measurement
-            for f, js in zip(feet, self._side_joints, strict=True)
-        ]
-        base = self.base._step(t, gyro, accel, contacts, meas, mocap)
-        if base is None or not joints_known:
+        meas = feet
+        if not self._all_usable:
+            meas = [
+                [math.nan] * 3 if not all(usable[j] for j in js) else f  # no new measurement
+                for f, js in zip(feet, self._side_joints, strict=True)
+            ]
+        if not joints_known:
+            self.base._step(t, gyro, accel, contacts, meas, mocap)
+            return None
+        self._kin_feet = kin_feet
+        base = self.base._step(t, gyro, accel, contacts, meas, mocap, self._estimate_floats)
+        if base is None:
             return None
         self._rotation = self.base._R
-        return self._estimate(base, kin_feet)
+        return self._estimate(base, len(kin_feet))
 
-    def _estimate(self, base: BaseState, kin_feet: list) -> Estimate:
-        """(q, v) and the feet in the world from the base filter's floats: one array holds q, v
-        and the feet (each field a view of its slice), one numpy call instead of five."""
-        p, vel, quat, R9, w = self.base._out
+    def _estimate_floats(self, p, vel, quat, R9, w) -> list[float]:
+        """The Estimate's floats after [p, quat] (so that q is one view): joints, v (base-frame
+        linear, angular, joint rates), the feet in the world from the leg kinematics."""
         qj, vj = self._qj, self._vj
-        vals = [*p, *quat, *qj, *mat_t_vec(R9, vel), *w, *vj]
+        vals = [*qj, *mat_t_vec(R9, vel), *w, *vj]
         px, py, pz = p
-        for f in kin_feet:
+        for f in self._kin_feet:
             rx, ry, rz = mat_vec(R9, f)
             vals += (px + rx, py + ry, pz + rz)
-        a = np.array(vals)
-        nq = 7 + len(qj)
-        nv = 6 + len(vj)
+        return vals
+
+    def _estimate(self, base: BaseState, n_feet: int) -> Estimate:
+        """(q, v) and the feet in the world: views of the base state's array (one numpy call
+        for the whole tick's output; BaseEstimator.state)."""
+        a = self.base.buffer
+        nq = 7 + len(self._qj)
+        nv = 6 + len(self._vj)
         q, v = a[:nq], a[nq : nq + nv]
         return Estimate(
             base=base,
@@ -210,7 +234,7 @@ class StateEstimator:
             joint_velocity=v[6:],
             q=q,
             v=v,
-            foot_positions=a[nq + nv :].reshape(len(kin_feet), 3),
+            foot_positions=a[nq + nv : nq + nv + 3 * n_feet].reshape(n_feet, 3),
         )
 
     def _switches(self, t: float, contact_input, loaded) -> list[bool]:

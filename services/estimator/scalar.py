@@ -126,3 +126,20 @@ def lever_arm_free(f, w, w_prev, dt: float, r) -> tuple[float, float, float]:
 def rot9(R: np.ndarray) -> tuple[float, ...]:
     """A (3, 3) rotation as a row-major 9-tuple of floats."""
     return tuple(np.asarray(R, dtype=float).ravel().tolist())
+
+
+def led_minus_body(R, body: list, world: list, ok: list) -> list:
+    """Per LED p_led - R b_led (the base position each LED implies), None where not ok."""
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = R
+    out = []
+    for (bx, by, bz), w, k in zip(body, world, ok, strict=True):
+        out.append(
+            (
+                w[0] - (r0 * bx + r1 * by + r2 * bz),
+                w[1] - (r3 * bx + r4 * by + r5 * bz),
+                w[2] - (r6 * bx + r7 * by + r8 * bz),
+            )
+            if k
+            else None
+        )
+    return out
