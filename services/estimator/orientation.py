@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
+from wblc_hil.services.estimator.scalar import exp3, kabsch, log3, mat_mul, rot9
 from wblc_hil.services.util.geometry import cross3
 
 
@@ -94,6 +95,7 @@ class TriadCorrection:
         led_variance: float = 0.0,
     ):
         c = self._leds_centered = leds - leds.mean(axis=0)
+        self._leds_c = c.tolist()
         self.tau, self.period, self.frame_period = tau, 1.0 / rate_hz, frame_period
         info = np.sum(c * c) * np.eye(3) - c.T @ c
         self._var1 = led_variance / float(np.linalg.eigvalsh(info)[0])
@@ -137,15 +139,19 @@ class TriadCorrection:
         mean_phase = tau > 0 and total < tau / self.frame_period
         if not mean_phase and tf - self._t < self.period:
             return R9
-        win = np.array(self._win) / self._n_win
-        M = triad_rotation(self._leds_centered, win, body_centered=True)
-        gain = self._n_win / total
+        nw = self._n_win
+        win = [[a / nw, b / nw, c / nw] for a, b, c in self._win]
+        M = kabsch(self._leds_c, win)  # on floats; the SVD where it cannot (degenerate sets)
+        if M is None:
+            M = rot9(triad_rotation(self._leds_centered, np.array(win), body_centered=True))
+        gain = nw / total
         if tau > 0:
-            gain = max(gain, min(1.0, self._n_win * self.frame_period / tau))
-        R = np.array(R9).reshape(3, 3) @ pin.exp3(gain * pin.log3(M))
+            gain = max(gain, min(1.0, nw * self.frame_period / tau))
+        wx, wy, wz = log3(M)
+        R = mat_mul(R9, exp3(gain * wx, gain * wy, gain * wz))
         self.n = total
         for acc in self._win:
             acc[0] = acc[1] = acc[2] = 0.0
         self._n_win = 0
         self._t = tf
-        return tuple(R.ravel().tolist())
+        return R

@@ -143,3 +143,93 @@ def led_minus_body(R, body: list, world: list, ok: list) -> list:
             else None
         )
     return out
+
+
+def kabsch(body: list, world: list) -> tuple[float, ...] | None:
+    """Least-squares rotation M with world_i ~ M body_i (both point sets centred), as
+    orientation.triad_rotation, on floats: the orthogonal polar factor of H^T, H = sum_i
+    b_i w_i^T (Kabsch's V U^T for H = U S V^T). Three points span a plane, so H has rank 2:
+    its null directions are the planes' normals, and H + s n_b n_w^T (n = the normalised cross
+    product of the triangle's edges, which a rotation carries onto each other) has the same
+    polar factor with full rank. None where the SVD path is needed (a reflection, a nearly
+    collinear or degenerate set, no convergence): the caller takes it."""
+    H = [0.0] * 9
+    for (bx, by, bz), (wx, wy, wz) in zip(body, world, strict=True):
+        H[0] += bx * wx
+        H[1] += bx * wy
+        H[2] += bx * wz
+        H[3] += by * wx
+        H[4] += by * wy
+        H[5] += by * wz
+        H[6] += bz * wx
+        H[7] += bz * wy
+        H[8] += bz * wz
+    if len(body) == 3:
+        nb, nw = _normal(body), _normal(world)
+        if nb is None or nw is None:
+            return None
+        s = math.sqrt(sum(h * h for h in H) / 2.0)
+        for r in range(3):
+            for c in range(3):
+                H[3 * r + c] += s * nb[r] * nw[c]
+    return polar_rotation(H)
+
+
+def _normal(pts) -> tuple[float, float, float] | None:
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = pts
+    ux, uy, uz, vx, vy, vz = bx - ax, by - ay, bz - az, cx - ax, cy - ay, cz - az
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    n = math.sqrt(nx * nx + ny * ny + nz * nz)
+    return None if n == 0.0 else (nx / n, ny / n, nz / n)
+
+
+def polar_rotation(H) -> tuple[float, ...] | None:
+    """The rotation M maximising tr(M H) (M = V U^T for H = U S V^T) as the orthogonal polar
+    factor of H^T, by Newton's iteration with Frobenius scaling (Higham 1986):
+    X <- (g X + (g X)^-T) / 2, quadratic, ~6 steps to machine precision (unrolled on floats).
+    None when H is not well inside det > 0 (a reflection, or rank-deficient), or without
+    convergence in 30 steps."""
+    a, d, g, b, e, h, c, f, i = H  # X = H^T, row-major
+    for k in range(30):
+        A, B, C = e * i - f * h, f * g - d * i, d * h - e * g  # cofactors: X^-T = cof / det
+        det = a * A + b * B + c * C
+        n2 = a * a + b * b + c * c + d * d + e * e + f * f + g * g + h * h + i * i
+        if k == 0 and not det > 1e-6 * n2 * math.sqrt(n2):
+            return None
+        D, E, F = c * h - b * i, a * i - c * g, b * g - a * h
+        G, H_, I_ = b * f - c * e, c * d - a * f, a * e - b * d
+        if k < 8:
+            cof2 = A * A + B * B + C * C + D * D + E * E + F * F + G * G + H_ * H_ + I_ * I_
+            sc = (cof2 / (det * det * n2)) ** 0.25
+        else:
+            sc = 1.0
+        p, q = 0.5 * sc, 0.5 / (sc * det)
+        na, nb, nc = p * a + q * A, p * b + q * B, p * c + q * C
+        nd, ne, nf = p * d + q * D, p * e + q * E, p * f + q * F
+        ng, nh, ni = p * g + q * G, p * h + q * H_, p * i + q * I_
+        step = ((na - a) ** 2 + (nb - b) ** 2 + (nc - c) ** 2 + (nd - d) ** 2 + (ne - e) ** 2
+                + (nf - f) ** 2 + (ng - g) ** 2 + (nh - h) ** 2 + (ni - i) ** 2)  # fmt: skip
+        a, b, c, d, e, f, g, h, i = na, nb, nc, nd, ne, nf, ng, nh, ni
+        if step < 1e-22:  # the next step's error is ~ this one's square: below rounding
+            return polar_step(a, b, c, d, e, f, g, h, i)
+    return None
+
+
+def polar_step(a, b, c, d, e, f, g, h, i) -> tuple[float, ...]:
+    """One unscaled Newton step (X + X^-T) / 2 of `polar_rotation`."""
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
+    q = 0.5 / (a * A + b * B + c * C)
+    return (
+        0.5 * a + q * A, 0.5 * b + q * B, 0.5 * c + q * C,
+        0.5 * d + q * (c * h - b * i), 0.5 * e + q * (a * i - c * g), 0.5 * f + q * (b * g - a * h),
+        0.5 * g + q * (b * f - c * e), 0.5 * h + q * (c * d - a * f), 0.5 * i + q * (a * e - b * d),
+    )  # fmt: skip
+
+
+def log3(R) -> tuple[float, float, float]:
+    """log of a rotation as a rotation vector (through its quaternion: accurate for small
+    angles, where acos of the trace loses digits)."""
+    x, y, z, w = quat_xyzw(R)
+    s = math.sqrt(x * x + y * y + z * z)
+    k = 2.0 * math.atan2(s, w) / s if s > 1e-12 else 2.0 / w
+    return (k * x, k * y, k * z)

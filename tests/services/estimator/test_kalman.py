@@ -9,9 +9,11 @@ import pinocchio as pin
 import pytest
 from filterpy.kalman import KalmanFilter
 
+from wblc_hil.services.config import load_robot
 from wblc_hil.services.estimator import kalman
 from wblc_hil.services.estimator.contact import _solve3_transposed
-from wblc_hil.services.estimator.scalar import exp3, mat_mul, quat_xyzw
+from wblc_hil.services.estimator.orientation import triad_rotation
+from wblc_hil.services.estimator.scalar import exp3, kabsch, log3, mat_mul, quat_xyzw
 
 N = 4  # p, v, two feet
 
@@ -160,3 +162,31 @@ def test_leg_force_solve_equals_numpy():
         np.testing.assert_allclose(got, np.linalg.solve(J.T, b), rtol=1e-9, atol=1e-9)
     with pytest.raises(np.linalg.LinAlgError):
         _solve3_transposed([[1.0, 2, 3], [2, 4, 6], [0, 0, 1]], [1.0, 2, 3])
+
+
+@pytest.mark.parametrize("robot", ["mercury", "draco"])
+def test_kabsch_on_floats_equals_the_svd_triad_fit(robot):
+    """scalar.kabsch (Newton polar factor, the 3-LED plane completed by its normal) against
+    orientation.triad_rotation (numpy's SVD) on seeded noisy LED sets at small and large
+    angles (a mirrored triangle too: three points are matched by a proper rotation); a
+    collinear set is left to the SVD path (None), which raises."""
+    leds = np.array(load_robot(robot).body.base.mocap_leds)
+    c = leds - leds.mean(axis=0)
+    rng = np.random.default_rng(21)
+    for _ in range(300):
+        M = pin.exp3(rng.normal(size=3) * rng.choice([1e-4, 1e-2, 0.3, 3.0]))
+        w = c @ M.T + rng.normal(0, 0.005 / np.sqrt(rng.integers(1, 50)), c.shape)
+        w -= w.mean(axis=0)
+        got = kabsch(c.tolist(), w.tolist())
+        ref = triad_rotation(c, w, body_centered=True)
+        np.testing.assert_allclose(np.reshape(got, (3, 3)), ref, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(log3(tuple(ref.ravel())), pin.log3(ref), rtol=0, atol=1e-10)
+    mirror = c * [1.0, 1.0, -1.0]
+    got = kabsch(c.tolist(), mirror.tolist())
+    want = triad_rotation(c, mirror, body_centered=True)
+    np.testing.assert_allclose(np.reshape(got, (3, 3)), want, rtol=0, atol=1e-14)
+    line = np.outer(np.arange(3.0) - 1.0, [0.1, 0.0, 0.0])
+    assert kabsch(c.tolist(), line.tolist()) is None  # collinear: the SVD path raises
+    for a in (1e-9, 1e-5, 1e-2):  # small angles: log through the quaternion is exact
+        w = rng.normal(size=3) * a
+        np.testing.assert_allclose(log3(exp3(*w)), w, rtol=1e-12, atol=0)
