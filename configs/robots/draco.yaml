@@ -224,8 +224,9 @@ estimator:
   leg: {position_noise: 0.002, foot_slip_noise: 0.002}
   # Innovation gate (services/estimator/gate.py; the numbers are Mercury's, whose LEDs and
   # noise DRACO shares: synthetic DRACO walks give LED d^2 mean 3.0-3.1, max 28.5, legs
-  # max 3.7): chi-square(3 dof) 1 - 1e-6 for LEDs, feet and the rigid triad test; reset
-  # after 25 frames (50 ms) of refused LEDs, a foot re-anchored after 15 refused ticks.
+  # max 3.7): chi-square(3 dof) 1 - 1e-6 for LEDs, feet and the rigid triad test, acting
+  # 100 frames (0.2 s) after a start from one triad; reset after 25 frames (50 ms) of refused
+  # LEDs, a foot re-anchored after 15 refused ticks.
   gate: {enabled: true, mocap_chi2: 30.66, leg_chi2: 30.66, rigid_chi2: 30.66, arm_frames: 100,
          mocap_recovery_frames: 25, leg_recovery_ticks: 15}
   contact: {method: switch}

@@ -167,17 +167,18 @@ estimator:
   # Innovation gate (services/estimator/gate.py): an LED or a stance foot whose innovation
   # d^2 = |y|^2 / s exceeds chi-square(3 dof) 1 - 1e-6 (30.66) is refused. Nominal LED d^2
   # is chi-square as the model says (20 s stepping in place on the plant: mean 2.99, p99
-  # 11.4, max 27.2 of 28,687; the legs, whose 2 mm noise is conservative, max 3.3), so at
-  # 30.66 the gate refused none there, while an LED read 0.3 m off scores ~3000 (it had
-  # moved the estimate 5.1-5.9 cm in 20 frames; now 1.3 mm). A frame is a consistent triad
-  # (rigid-body fit residual, same quantile) or it never starts nor resets the filter. The
-  # gate acts 100 frames (0.2 s) after a start from one triad: until the triad's running mean
-  # has settled the filter is overconfident (position error up to 30 sigma in seeded walks).
-  # Recovery: 25 frames (50 ms at 500 Hz) with every LED refused, then the next consistent
-  # frame resets the base: a burst of outliers shorter than that is ridden through on the
-  # legs and IMU (which drift ~1 mm in 50 ms), a drifted or moved filter is back within
-  # ~52 ms (10 cm knock: tested). A foot refused 15 ticks (10 ms) running is re-anchored,
-  # as at touchdown (a real slip; a clone moves no estimate).
+  # 11.4, max 27.2 of 28,393 LEDs; the legs, whose 2 mm noise is conservative, max 0.2 of
+  # 34,946), so at 30.66 the gate refused none there, while an LED read 0.3 m off scores
+  # ~3000 (it had moved the estimate 5.1-5.9 cm in 20 frames; now 1.3 mm). A frame is a
+  # consistent triad (rigid-body fit residual, same quantile) or it never starts nor resets
+  # the filter. The gate acts 100 frames (0.2 s) after a start from one triad: until the
+  # triad's running mean has settled the filter is overconfident (position error up to 30
+  # sigma in seeded walks). Recovery: 25 frames (50 ms at 500 Hz) with every LED refused,
+  # then the next consistent frame resets the base: a burst of outliers shorter than that is
+  # ridden through on the legs and IMU (a 48 ms burst of every LED 10 cm off left the error
+  # at its 1-2 mm in seeded walks), a drifted or moved filter is back within ~52 ms (10 cm
+  # knock: 47 ms, tested). A foot refused 15 ticks (10 ms) running is re-anchored, as at
+  # touchdown (a real slip; a clone moves no estimate).
   gate: {enabled: true, mocap_chi2: 30.66, leg_chi2: 30.66, rigid_chi2: 30.66, arm_frames: 100,
          mocap_recovery_frames: 25, leg_recovery_ticks: 15}
   # The switch is at the front of the line foot (Fig. 2e): a heel-first landing on the edge of a
