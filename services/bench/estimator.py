@@ -162,32 +162,31 @@ def _only(timed: tuple[list[float], list[float]], keep: list[bool]):
 
 
 def _service_messages(ticks: list[Tick], period_ns: int) -> list[list[tuple[K.Topic, object]]]:
-    """The four input messages of each tick, as the plant and the bridge send them, tick k
-    stamped (k + 1) period (0 reads as no stamp). MoCap every tick: the latest frame with its
-    number and capture stamp; occluded LEDs flagged, value 0."""
+    """The two input messages of each tick, as the plant and the bridge send them: the
+    SensorFrame (IMU, MoCap every tick: the latest frame with its number and capture stamp,
+    occluded LEDs flagged, value 0; the contact switches) and the JointState, tick k stamped
+    (k + 1) period (0 reads as no stamp)."""
     out = []
 
-    def v3(a) -> msgs.Vec3:
-        return msgs.Vec3(x=a[0], y=a[1], z=a[2])
+    def v3(dst, a) -> None:
+        dst.x, dst.y, dst.z = float(a[0]), float(a[1]), float(a[2])
 
     last = None
-    for tk in ticks:
+    for i, tk in enumerate(ticks):
         last = tk.frame or last
-        m = msgs.Mocap(frame=tk.frame_no, capture_stamp_ns=(tk.capture_k + 1) * period_ns)
+        f = msgs.SensorFrame(tick=i + 1, period_ns=period_ns)
+        v3(f.imu.gyro, tk.gyro)
+        v3(f.imu.accel, tk.accel)
+        f.mocap.frame, f.mocap.capture_stamp_ns = tk.frame_no, (tk.capture_k + 1) * period_ns
         if last is not None:
             for p, vis in zip(last.positions, last.visible, strict=True):
-                m.leds.add(position=v3(p if vis else np.zeros(3)), occluded=not vis)
+                led = f.mocap.leds.add(occluded=not vis)
+                v3(led.position, p if vis else np.zeros(3))
+        f.contacts.closed.extend(tk.closed.tolist())
         n = len(tk.q)
         js = msgs.JointState(q=tk.q, qd=tk.motor_qd, motor_q=tk.q, motor_qd=tk.motor_qd,
                              tau=tk.tau, fresh=[True] * n)  # fmt: skip
-        out.append(
-            [
-                (K.IMU, msgs.Imu(gyro=v3(tk.gyro), accel=v3(tk.accel))),
-                (K.MOCAP, m),
-                (K.CONTACTS, msgs.ContactSwitches(closed=tk.closed.tolist())),
-                (K.JOINT_STATE, js),
-            ]
-        )
+        out.append([(K.SENSORS, f), (K.JOINT_STATE, js)])
     return out
 
 

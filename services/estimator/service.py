@@ -38,6 +38,7 @@ contacts, and the LEDs used from the latest MoCap frame.
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter
 
 import numpy as np
@@ -65,22 +66,45 @@ def _part(frame: msgs.SensorFrame | None, name: str):
     return getattr(frame, name) if frame is not None and frame.HasField(name) else None
 
 
-def base_estimate(b: BaseState, foot_positions: np.ndarray) -> msgs.BaseEstimate:
-    """The message of one estimate (header stamped by the publisher); `foot_positions`:
-    the contact points from leg kinematics at the estimated base pose, world, per side."""
-    m = msgs.BaseEstimate(state_dim=6, mocap_leds_used=b.mocap_leds_used)
-    msgs.set_vec3(m.position, b.base_point_position)
-    msgs.set_vec3(m.velocity, b.base_point_velocity)
-    m.covariance.extend(b.covariance.ravel().tolist())
+def _covariance_6x6(pp: float, pv: float, vp: float, vv: float) -> list[float]:
+    """Row-major 6x6 of [position xyz; velocity xyz] from the per-axis 2x2 (axes independent,
+    equal): as BaseState.covariance, without the arrays."""
+    out = [0.0] * 36
+    for i in range(3):
+        out[i * 6 + i], out[i * 6 + 3 + i] = pp, pv
+        out[(3 + i) * 6 + i], out[(3 + i) * 6 + 3 + i] = vp, vv
+    return out
+
+
+def base_estimate(
+    b: BaseState, foot_positions: np.ndarray, m: msgs.BaseEstimate | None = None
+) -> msgs.BaseEstimate:
+    """The message of one estimate (header stamped by the publisher), written into `m` if
+    given (one message reused tick after tick); `foot_positions`: the contact points from leg
+    kinematics at the estimated base pose, world, per side."""
+    m = msgs.BaseEstimate(state_dim=6) if m is None else m
+    m.state_dim, m.mocap_leds_used = 6, b.mocap_leds_used
+    for dst, v in (
+        (m.position, b.base_point_position),
+        (m.velocity, b.base_point_velocity),
+        (m.angular_velocity, b.angular_velocity_world),
+        (m.origin_position, b.position),
+        (m.origin_velocity, b.velocity),
+    ):
+        dst.x, dst.y, dst.z = v.tolist()
+    (pp, pv), (vp, vv) = b.covariance_axis.tolist()  # the 6x6 [p; v] with equal axes
+    m.covariance[:] = _covariance_6x6(pp, pv, vp, vv)
     m.stance_foot = _SIDE.get(b.stance_foot, msgs.Side.SIDE_NONE)
-    m.contacts.extend(b.contacts)
+    m.contacts[:] = b.contacts
     o = m.orientation
-    o.x, o.y, o.z, o.w = (float(x) for x in b.quat_xyzw)
-    msgs.set_vec3(m.angular_velocity, b.angular_velocity_world)
-    msgs.set_vec3(m.origin_position, b.position)
-    msgs.set_vec3(m.origin_velocity, b.velocity)
-    for f in foot_positions:
-        msgs.set_vec3(m.foot_positions.add(), f)
+    o.x, o.y, o.z, o.w = b.quat_xyzw.tolist()
+    feet = foot_positions.tolist()
+    if len(m.foot_positions) != len(feet):
+        del m.foot_positions[:]
+        for _ in feet:
+            m.foot_positions.add()
+    for dst, f in zip(m.foot_positions, feet, strict=True):
+        dst.x, dst.y, dst.z = f
     return m
 
 
@@ -118,6 +142,8 @@ class EstimatorService(Service):
         self.counts: Counter[str] = Counter()  # published, withheld, late, incomplete_<stream>
         self.withholding: dict[str, str] = {}  # why the latest estimate was withheld
         self.last: msgs.BaseEstimate | None = None
+        self._out = msgs.BaseEstimate(state_dim=6)  # the published message, reused
+        self._fresh = np.ones(n, dtype=bool)
 
     def setup(self) -> None:
         self.inputs = {s: self.queue(topic) for s, topic in STREAMS.items()}
@@ -185,7 +211,9 @@ class EstimatorService(Service):
     # -- one tick -------------------------------------------------------------------------
     def _imu(self, m: msgs.Imu | None, t: float) -> None:
         if m is not None:
-            self._gyro, self._accel = np.array(msgs.xyz(m.gyro)), np.array(msgs.xyz(m.accel))
+            g, a = m.gyro, m.accel
+            self._gyro = np.array((g.x, g.y, g.z))
+            self._accel = np.array((a.x, a.y, a.z))
             self._seen[IMU] = t
 
     def _contacts(self, m: msgs.ContactSwitches | None, t: float) -> None:
@@ -194,7 +222,7 @@ class EstimatorService(Service):
         if len(m.closed) != len(self._closed):
             self._reject(CONTACTS, "schema", f"{len(m.closed)} switches")
             return
-        self._closed = np.array(m.closed, dtype=bool)
+        self._closed = np.array(list(m.closed), dtype=bool)
         self._seen[CONTACTS] = t
 
     def _joints(self, m: msgs.JointState | None, t: float) -> np.ndarray:
@@ -212,14 +240,17 @@ class EstimatorService(Service):
                 JOINTS, "schema", f"{len(m.q)} positions, {len(m.tau)} torques for {n} joints"
             )
             return np.zeros(n, dtype=bool)
-        fresh = np.array(m.fresh, dtype=bool) if len(m.fresh) else np.ones(n, dtype=bool)
-        if not fresh.all():
-            self._reject(JOINTS, "stale", f"{int(n - fresh.sum())} joints not fresh")
-        self._q, self._motor_qd = np.array(m.q), np.array(m.motor_qd)
+        fresh = self._fresh
+        flags = list(m.fresh)
+        fresh[:] = flags if flags else True
+        if not all(flags):
+            self._reject(JOINTS, "stale", f"{flags.count(False)} joints not fresh")
+        # plain lists first: numpy reads a list much faster than a protobuf container
+        self._q[:], self._motor_qd[:] = list(m.q), list(m.motor_qd)
         # A JointState without torques (a bridge without SEA frames) leaves the switches alone.
-        self._tau = np.array(m.tau) if len(m.tau) else np.full(n, np.nan)
+        self._tau[:] = list(m.tau) if len(m.tau) else math.nan
         self._joint_seen[fresh] = t
-        return fresh
+        return fresh.copy()
 
     def _mocap(self, m: msgs.Mocap | None) -> MocapFrame | None:
         """A new frame, or None if absent or the previous frame held (module docstring)."""
@@ -262,7 +293,7 @@ class EstimatorService(Service):
         if why:
             self.counts["withheld"] += 1
             return
-        self.last = base_estimate(est.base, est.foot_positions)
+        self.last = base_estimate(est.base, est.foot_positions, self._out)
         self.pub.publish(self.last, stamp)
         self.counts["published"] += 1
 
@@ -274,13 +305,14 @@ class EstimatorService(Service):
         gaps = (
             (IMU, t - self._seen[IMU], c.max_imu_gap_s),
             (CONTACTS, t - self._seen[CONTACTS], c.max_contacts_gap_s),
-            (JOINTS, t - float(self._joint_seen.min()), c.max_joint_gap_s),
+            (JOINTS, t - min(self._joint_seen.tolist()), c.max_joint_gap_s),
             (MOCAP, t - b.mocap_t, c.max_mocap_gap_s),
         )
         for s, gap, bound in gaps:
             if gap > bound:
                 why[s] = f"no fresh {s} for {gap:.3g} s"
-        sd_p, sd_v = np.sqrt(np.diag(b.covariance_axis))
+        (var_p, _), (_, var_v) = b.covariance_axis.tolist()
+        sd_p, sd_v = math.sqrt(max(var_p, 0.0)), math.sqrt(max(var_v, 0.0))
         if sd_p > c.max_position_std:
             why["position"] = f"position sigma {sd_p:.3g} m"
         if sd_v > c.max_velocity_std:
