@@ -1,4 +1,4 @@
-# Step in place, unsupported (issue 5 "Must show"): zero walking velocity, TVR keeps balance.
+# Step in place, unsupported: zero walking velocity, TVR keeps balance.
 name: step-in-place
 description: step in place at zero target velocity, no disturbance
 duration_s: 60.0

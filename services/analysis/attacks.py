@@ -251,7 +251,7 @@ def attacked_run(workdir: Path, args: argparse.Namespace) -> dict:
     }
 
 
-def checks(workdir: Path, attacked: dict, args: argparse.Namespace) -> dict:
+def checks(workdir: Path, attacked: dict, args: argparse.Namespace, clean_rc: int) -> dict:
     clean = json.loads((workdir / "clean.json").read_text())
     hit = json.loads((workdir / "attacked.json").read_text())
     a, b = truth_of(workdir / "clean.mcap"), truth_of(workdir / "attacked.mcap")
@@ -284,7 +284,9 @@ def checks(workdir: Path, attacked: dict, args: argparse.Namespace) -> dict:
         "the tick hijack did not freeze the loop": hit.get("sim_time_s", 0) >= args.duration - 1e-6,
         "the health spoof did not stop the stack": hit.get("sim_time_s", 0) >= args.duration - 1e-6,
         "the flood cost under 5 % extra misses": misses - base_misses <= 0.05 * n_ticks,
-        "the attacked run exited 0": attacked["exit_code"] == 0,
+        "the attacked run completed as the undisturbed one did": (
+            hit.get("complete") is True and attacked["exit_code"] == clean_rc
+        ),
     }
     return {
         "checks": out,
@@ -317,12 +319,13 @@ def run(args: argparse.Namespace) -> int:
         workdir = Path(tmp.name)
     print(f"attack: undisturbed run ({args.duration} s of {args.scenario})", file=sys.stderr)
     clean = _up(workdir, "clean", args)
-    if clean.wait() != 0:
-        print("attack: the undisturbed run failed:\n" + clean.stderr.read(), file=sys.stderr)
+    err = clean.communicate()[1]
+    if not (workdir / "clean.json").exists() or clean.returncode not in (0, 4):
+        print(f"attack: the undisturbed run failed ({clean.returncode}):\n{err}", file=sys.stderr)
         return 1
     print("attack: the same run under three rogue sessions", file=sys.stderr)
     attacked = attacked_run(workdir, args)
-    report = {"attacked": attacked, **checks(workdir, attacked, args)}
+    report = {"attacked": attacked, **checks(workdir, attacked, args, clean.returncode)}
     out = Path(args.out) if args.out else workdir / "attacks.json"
     out.write_text(json.dumps(report, indent=2))
     for what, ok in report["checks"].items():

@@ -35,7 +35,7 @@ class Landing:
 
 
 class LandingTracker:
-    """Touchdowns and landing errors (also the `up` summary's, services.launch.up.summarize,
+    """Touchdowns and landing errors (also the `up` summary's, services.launch.summary.summarize,
     and the steps the scenario checks count, services.analysis.checks): a touchdown is a
     contact rising edge after at least `min_air_s` (MIN_AIR_S) with the contact open (every
     foot starts in contact); a shorter opening is a bounce, counted in `bounces` and nothing

@@ -242,7 +242,7 @@ def _load_segment(d: RunData, path: Path, threshold_n: float, progress) -> ScanS
             d.robot = m.robot or d.robot
             d.joint_names = list(m.joint_names) or d.joint_names
         elif s == "wblc_hil.Health" and m.service == "bridge" and m.HasField("loop"):
-            lp = m.loop  # the CAN side's view of the loop (services.launch.up.loop_of)
+            lp = m.loop  # the CAN side's view of the loop (services.launch.summary.loop_of)
             d.loop = {
                 "cycles": lp.ticks,
                 "misses": lp.misses,

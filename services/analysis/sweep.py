@@ -7,7 +7,7 @@ over one full gait cycle (two steps), and succeeds if it has not fallen `--recov
 - `ball-impact`: the paper's ball (Fig. 10, 0.32 kg at 9 m/s) hits the side of the body box
   from +y or -y (random side). Its failures cluster by gait phase, so the success rate is
   tabled and plotted per phase bin (`--phase-bins`).
-- `push` (issue: "N pushes of random direction, magnitude and gait phase; success rate versus
+- `push` ("N pushes of random direction, magnitude and gait phase; success rate versus
   impulse"): a horizontal push of uniform direction and impulse magnitude uniform in
   [`--impulse-min`, `--impulse-max`] N s, tabled and plotted per impulse bin (`--bin-ns`), with
   a polar plot of direction vs impulse marking the falls.

@@ -236,7 +236,7 @@ def _step_fn(pipe: StateEstimator, ticks: list[Tick]) -> Callable[[int], object]
 # profile wraps each method in a timer. Nested parts (the filter's predict inside propagate)
 # are reported on their own and are included in their parent's time too. A method this
 # estimator lacks is left out (the list is of the current code; the numbers of the code before
-# issue 11 are in its commit message).
+# the float-based tick are in that commit's message).
 PARTS = (
     ("joint checks", "", "_joints"),
     ("leg forces + kinematics (contact test)", "leg_load", "update_lists"),

@@ -1,18 +1,25 @@
-"""`wblc-hil bench stack`: the full multi-process stack in real time (issue 5 "Benchmark").
+"""`wblc-hil bench stack`: the whole stack in real time, every deployment process its own OS
+process (one-host: the robot process with the plant, boards and bridge; estimator, planner,
+wblc and recorder one each).
 
-Runs `wblc-hil up --mode realtime` (every service its own process, the plant paced by the wall
-clock at the robot's control rate, 1.5 kHz for Mercury) for `--duration` sim seconds and
-reports what the plant measured (Health.loop, firmware_sim.service.LoopMeter):
+Runs `wblc-hil up --mode realtime` (the plant paced by the wall clock at the robot's control
+rate, 1.5 kHz for Mercury) for `--duration` robot seconds and reports:
 
-- misses: plant steps with no complete new command set since the previous step (the boards
-  stepped on with an old command), and overruns (whole periods lost by the plant itself);
-- loop latency p50/p99/max: sensors of tick k published -> every board holds the command
-  computed from them;
+- misses: CAN cycles of the bridge that brought the boards no new command (the boards stepped
+  on with an old one: the command computed from tick k was not in by tick k+1's cycle), and
+  the plant's overruns (whole periods it lost itself); as a fraction of the ticks;
+- loop latency p50/p99/max (the bridge's LoopMeter): joint state of tick k out -> every board
+  acknowledged the command computed from it;
 - step jitter p99 (plant step start vs its deadline);
-- CPU per process (psutil, user + system, over the run after the "go"), in % of one core.
+- the CPU budget per tick: each process's CPU (psutil, user + system, all its threads, over
+  the run after the "go") in microseconds per tick, and inside it, per service, the loop time
+  by stage (services.runtime.stages: encode, send, decode+validate, CAN, record, compute;
+  "other" = the process's CPU not in its loop thread: Zenoh's I/O threads, GC);
+- the run's own summary (fell, landing errors, checks).
 
-Bar (issue 5): under 1 % misses and p99 latency under 1.5 ms. Prints a table and writes JSON
-(services.util.stats.write_result).
+Bars: under 1 % misses and p99 latency under 1.5 ms, no fall, landing p50 under
+1 cm. Prints the table and writes JSON (services.util.stats.write_result); with `--json` the
+JSON is the only thing on stdout.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -36,7 +44,9 @@ BAR_P99_US = 1500.0
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="mercury")
-    p.add_argument("--scenario", default="stand", help="scenario name or YAML (default stand)")
+    p.add_argument(
+        "--scenario", default="step-in-place", help="scenario name or YAML (step-in-place)"
+    )
     p.add_argument("--duration", type=positive_seconds, default=10.0, help="sim (= wall) seconds")
     p.add_argument("--deployment", default=None)
     p.add_argument("--keep", default=None, help="directory for the run's MCAP, summary, logs")
@@ -133,6 +143,29 @@ def run_stack(args: argparse.Namespace, workdir: Path) -> tuple[dict, dict, int]
     return json.loads(summary.read_text()), per_service, rc
 
 
+STAGES = ("compute", "encode", "send", "decode", "can", "record")
+
+
+def cpu_table(summary: dict, cpu: dict[str, float], ticks: int, run_s: float | None) -> dict:
+    """us of CPU per tick: per process (psutil) and, inside it, per service and stage."""
+    procs = summary.get("processes") or {}
+    services = summary.get("services") or {}
+    out: dict = {}
+    for proc, names in procs.items():
+        pct = cpu.get(proc)
+        total = pct / 100.0 * run_s * 1e6 / ticks if pct is not None and run_s and ticks else None
+        row: dict = {"cpu_us_per_tick": total, "services": {}}
+        loop = 0.0
+        for n in names:
+            st = services.get(n, {}).get("stages_us", {})
+            per = {k: st.get(k, 0.0) / ticks for k in (*STAGES, "total")} if ticks else {}
+            row["services"][n] = per
+            loop += per.get("total", 0.0)
+        row["other_us_per_tick"] = None if total is None else max(total - loop, 0.0)
+        out[proc] = row
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     if args.keep:
         workdir = Path(args.keep)
@@ -143,9 +176,12 @@ def run(args: argparse.Namespace) -> int:
             summary, cpu, rc = run_stack(args, Path(d))
     loop = summary.get("loop", {})
     ticks = loop.get("ticks") or 0
-    misses = loop.get("misses") or 0
+    misses = (loop.get("misses") or 0) + (loop.get("overruns") or 0)
     lat = loop.get("latency_us") or {}
-    frac = misses / ticks if ticks else None
+    frac = min(misses / ticks, 1.0) if ticks else None
+    table = cpu_table(summary, cpu, ticks, summary.get("run_s"))
+    cpu_per_tick = [r["cpu_us_per_tick"] for r in table.values() if r["cpu_us_per_tick"]]
+    land = (summary.get("landing_error_m") or {}).get("p50")
     result = {
         "robot": args.robot,
         "scenario": str(args.scenario),
@@ -160,21 +196,43 @@ def run(args: argparse.Namespace) -> int:
         "jitter_p99_us": loop.get("jitter_p99_us"),
         "cpu_percent": cpu,
         "cpu_total_cores": round(sum(v for v in cpu.values() if v) / 100.0, 2),
-        "services": summary.get("services"),
+        "cpu_us_per_tick": table,
+        "cpu_us_per_tick_total": sum(cpu_per_tick) if cpu_per_tick else None,
         "fell": summary.get("fell"),
+        "landing_p50_m": land,
+        "steps": summary.get("steps"),
+        "checks_ok": summary.get("checks_ok"),
+        "security": summary.get("security"),
+        "services": summary.get("services"),
         "exit_code": rc,
+        "load": os.getloadavg(),
         "bar": {
             "misses_under_1pct": frac is not None and frac < BAR_MISS_FRACTION,
             "p99_under_1500us": lat.get("p99") is not None and lat["p99"] < BAR_P99_US,
+            "no_fall": summary.get("fell") is False,
+            "landing_p50_under_1cm": land is not None and land < 0.01,
         },
     }
-    print(f"stack real time: {ticks} ticks, {misses} misses ({100 * (frac or 0):.2f} %), "
-          f"{loop.get('overruns')} overruns, {loop.get('commands')} command sets")  # fmt: skip
+    out = sys.stderr if args.json else sys.stdout  # --json: stdout is the JSON alone
+    head = f"stack real time: {ticks} ticks, {misses} misses ({100 * (frac or 0):.2f} %)"
+    print(f"{head}, {loop.get('overruns')} overruns, {loop.get('commands')} command sets",
+          file=out)  # fmt: skip
     if lat.get("p50") is not None:
         print(f"{'loop latency':<40s} p50 {lat['p50']:9.1f} us   p99 {lat['p99']:9.1f} us   "
-              f"max {lat['max']:9.1f} us")  # fmt: skip
-    for name, pct in sorted(cpu.items()):
-        print(f"  cpu {name:<12s} {pct:6.1f} %")
-    print(f"bar: {result['bar']}")
+              f"max {lat['max']:9.1f} us", file=out)  # fmt: skip
+    print(f"{'CPU us/tick':<24s}{'process':>9s}" + "".join(f"{s:>9s}" for s in STAGES)
+          + f"{'other':>9s}", file=out)  # fmt: skip
+    for proc, row in table.items():
+        total = row["cpu_us_per_tick"]
+        for i, (svc, st) in enumerate(row["services"].items()):
+            head = f"{proc if i == 0 else '':<12s}{svc:<12s}"
+            tot = f"{total:9.1f}" if i == 0 and total is not None else " " * 9
+            other = row["other_us_per_tick"] if i == 0 else None
+            print(head + tot + "".join(f"{st.get(s, 0.0):9.1f}" for s in STAGES)
+                  + (f"{other:9.1f}" if other is not None else ""), file=out)  # fmt: skip
+    if cpu_per_tick:
+        print(f"{'all processes':<24s}{sum(cpu_per_tick):9.1f} us of CPU per tick "
+              f"({len(cpu_per_tick)} processes)", file=out)  # fmt: skip
+    print(f"fell {summary.get('fell')}, landing p50 {land}, bar: {result['bar']}", file=out)
     write_result(result, args.out, args.json, "stack")
     return 0 if rc == 0 else 1

@@ -1,4 +1,4 @@
-"""Scenario schema: `configs/scenarios/<name>.yaml` (issue 5 item 5).
+"""Scenario schema: `configs/scenarios/<name>.yaml`.
 
 A scenario says what happens to the robot during a run; the robot itself stays in its robot
 config. Times are robot (sim) seconds from the start of the run.

@@ -1,9 +1,9 @@
 """Innovation gate on the base filter's MoCap and leg-kinematics updates, and its recovery
-(issue 15 item 7; the filter of paper 6.3, services.estimator.base).
+(the filter of paper 6.3, services.estimator.base).
 
 Why: the filter trusts every finite measurement at its nominal weight. One LED read 0.3 m off
 (a swapped or reflected marker, inside every sanity bound) for 20 frames moved the estimate
-5.1-5.9 cm (Mercury stepping in place on the plant; 7.4 cm in issue 15's case); a false
+5.1-5.9 cm (Mercury stepping in place on the plant; 7.4 cm in a review's 20-frame case); a false
 contact or a slipping foot drags the base the same way through the legs. With the gate: 1.3 mm,
 the error it had before the outlier.
 

@@ -31,24 +31,23 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import os
 import signal
-import subprocess
 import sys
-import threading
 import time
-from collections import deque
-from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from wblc_hil.services import msgs
+from wblc_hil.services.launch.children import (
+    Child,
+    Progress,
+    Watch,
+    report_death,
+    spawn,
+    stop_children,
+)
 from wblc_hil.services.launch.run import STACK, add_common, resolve
+from wblc_hil.services.launch.summary import EXIT_CODES, build_summary, exit_code, robot_or_none
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.mcap_io import segment_path
-
-TAIL_LINES = 20
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -85,172 +84,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="mirror the ground truth into MuJoCo's viewer (where a display exists; the reason "
         "is printed where none does, and the run goes on)",
     )
-
-
-@dataclass
-class Child:
-    name: str
-    proc: subprocess.Popen
-    log_path: Path
-    reported: bool = False
-
-    def tail(self, n: int = TAIL_LINES) -> list[str]:
-        try:
-            with open(self.log_path, errors="replace") as f:
-                return [line.rstrip("\n") for line in deque(f, maxlen=n)]
-        except OSError:
-            return []
-
-
-def _set_pdeathsig() -> None:  # runs in the child before exec (Linux): die with the launcher
-    with contextlib.suppress(Exception):
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-
-
-def child_command(
-    name: str,
-    args: argparse.Namespace,
-    deployment_file: Path,
-    identity: Path | None = None,
-    log: Path | None = None,
-) -> list[str]:
-    cmd = [sys.executable, "-m", "wblc_hil.services.cli", "run", name, "--robot", args.robot]
-    cmd += ["--mode", args.mode, "--log", str(log or args.log)]
-    cmd += ["--deployment", str(deployment_file)]
-    if identity is not None:
-        cmd += ["--identity", str(identity)]
-    if args.kill and args.kill.partition("@")[0] == name:
-        cmd += ["--die-at", args.kill.partition("@")[2]]
-    if args.scenario:
-        cmd += ["--scenario", str(args.scenario)]
-    if args.duration is not None:
-        cmd += ["--duration", repr(args.duration)]
-    if args.can:
-        cmd += ["--can", str(args.can)]
-    return cmd
-
-
-def spawn(
-    name: str,
-    args: argparse.Namespace,
-    logdir: Path,
-    deployment_file: Path,
-    identity: Path | None = None,
-    log: Path | None = None,
-    text_log: str | None = None,
-) -> Child:
-    logdir.mkdir(parents=True, exist_ok=True)
-    log_path = logdir / (text_log or f"{name}.log")
-    out = open(log_path, "wb")
-    try:
-        proc = subprocess.Popen(
-            child_command(name, args, deployment_file, identity, log),
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,
-            preexec_fn=_set_pdeathsig,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-    finally:
-        out.close()
-    return Child(name, proc, log_path)
-
-
-def stop_children(children: list[Child], timeouts: tuple[float, float]) -> None:
-    """SIGINT, wait; SIGTERM, wait; SIGKILL. Always reaps, so no zombie or orphan is left."""
-    live = [c for c in children if c.proc.poll() is None]
-    for sig, wait in (
-        (signal.SIGINT, timeouts[0]),
-        (signal.SIGTERM, timeouts[1]),
-        (signal.SIGKILL, None),
-    ):
-        for c in live:
-            with contextlib.suppress(ProcessLookupError):
-                c.proc.send_signal(sig)
-        deadline = time.monotonic() + (wait if wait is not None else 10.0)
-        for c in live:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-        live = [c for c in live if c.proc.poll() is None]
-        if not live:
-            return
-
-
-def report_death(c: Child, out=sys.stderr) -> dict:
-    rc = c.proc.returncode
-    how = f"signal {-rc}" if rc is not None and rc < 0 else f"exit code {rc}"
-    lines = c.tail()
-    print(f"[up] service '{c.name}' died ({how}); last log lines ({c.log_path}):", file=out)
-    for line in lines:
-        print(f"[up]   | {line}", file=out)
-    out.flush()
-    c.reported = True
-    return {"service": c.name, "exit_code": rc, "log": str(c.log_path), "last_lines": lines}
-
-
-@dataclass
-class Watch:
-    """What the launcher learns over Zenoh: liveliness (callbacks: only set updates) and the
-    services' Health (drained by the launcher's own loop)."""
-
-    alive: set[str] = field(default_factory=set)
-    ever_alive: set[str] = field(default_factory=set)
-    health: dict[str, msgs.Health] = field(default_factory=dict)
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def on_live(self, name: str, up: bool) -> None:
-        with self.lock:
-            (self.alive.add if up else self.alive.discard)(name)
-            if up:
-                self.ever_alive.add(name)
-
-
-class Progress:
-    """One live progress line: robot time of the total, ticks/s, ETA (a new line every 10 % when
-    stderr is not a terminal). The legend is printed once."""
-
-    def __init__(self, total_ticks: int | None, rate_hz: float, quiet: bool, out=sys.stderr):
-        self.total, self.rate, self.quiet, self.out = total_ticks, rate_hz, quiet, out
-        self.tty = out.isatty()
-        self._t0: float | None = None
-        self._last_decile = -1
-        self._width = 0
-
-    def show(self, ticks: int, rejected: int, errors: int, lost: list[str]) -> None:
-        if self.quiet:
-            return
-        now = time.monotonic()
-        if self._t0 is None:
-            self._t0 = now
-            legend = "robot time / total, ticks per wall second, time left; rejected inputs"
-            print(f"[up] progress: {legend} and step errors, summed over services", file=self.out)
-        wall = now - self._t0
-        tps = ticks / wall if wall > 0 else 0.0
-        t = ticks / self.rate
-        if self.total:
-            frac = min(ticks / self.total, 1.0)
-            eta = (self.total - ticks) / tps if tps > 0 else float("inf")
-            head = f"{t:7.2f} / {self.total / self.rate:.2f} s {100 * frac:5.1f} %"
-            tail = f"ETA {eta:5.0f} s" if eta != float("inf") else "ETA    ? s"
-            decile = int(10 * frac)
-        else:
-            head, tail, decile = f"{t:7.2f} s", "", self._last_decile + 1
-        line = f"[up] {head} | {tps:6.0f} ticks/s | {tail} | rejected {rejected} errors {errors}"
-        if lost:
-            line += " | LOST " + ",".join(lost)
-        if self.tty:
-            print("\r" + line.ljust(self._width), end="", file=self.out, flush=True)
-            self._width = len(line)
-        elif decile > self._last_decile or lost:
-            print(line, file=self.out, flush=True)
-        self._last_decile = max(self._last_decile, decile)
-
-    def end(self) -> None:
-        if self.tty and self._width and not self.quiet:
-            print(file=self.out, flush=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -304,26 +137,6 @@ def with_standby(deployment):
     processes = {**deployment.processes, "wblc-standby": ["wblc-standby"]}
     endpoints = {**deployment.endpoints, "wblc-standby": f"{proto}/127.0.0.1:0"}
     return deployment.with_processes(processes, endpoints)
-
-
-# `up`'s exit codes (also in `wblc-hil up --help`)
-EXIT_CODES = {
-    0: "the run is complete, nothing fell, every check passed",
-    1: "a service died",
-    2: "a config or usage error (nothing was started)",
-    4: "the robot fell or a check failed",
-    5: "the run is incomplete (interrupted, timed out, or the plant stopped early)",
-}
-
-
-def exit_code(summary: dict) -> int:
-    if summary["deaths"]:
-        return 1
-    if not summary.get("complete", True):
-        return 5
-    if summary.get("fell") or summary.get("checks_ok") is False:
-        return 4
-    return 0
 
 
 def preflight(args: argparse.Namespace, deployment) -> None:
@@ -433,7 +246,7 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
     from wblc_hil.services.runtime.transport import ZenohBus
 
     rt = deployment.runtime
-    cfg = _robot_or_none(args.robot)
+    cfg = robot_or_none(args.robot)
     try:
         deployment = run_deployment(deployment, cfg, args)
     except PortInUse as e:
@@ -606,166 +419,7 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
         "run_s": run_s,
         "timed_out": timed_out,
         "recorder_restarts": restarts,
+        "security": deployment.security.mode,
         "endpoints": dict(deployment.endpoints),
         "processes": {p: list(v) for p, v in processes.items()},
     }
-
-
-def _robot_or_none(robot: str, overrides: dict | None = None):
-    with contextlib.suppress(Exception):
-        from wblc_hil.services.config import load_robot
-
-        return load_robot(robot, overrides)
-    return None
-
-
-def summarize(d, fall) -> dict:
-    """Score a run from its log, loaded once by services.analysis.runlog.load: `fell`
-    from ground truth (base height or tilt; `fall_time_s` the first sample past it, as the
-    checks use it), landings paired as the review pairs them (one per swing, bounces ignored),
-    ticks from the plant's ground truth (one sample per tick, from tick 0)."""
-    from wblc_hil.services.analysis.checks import fall_time
-    from wblc_hil.services.util.stats import pct
-
-    t = d.truth.times()
-    out: dict = {
-        "fell": False,
-        "fall_time_s": None,
-        "sim_time_s": 0.0,
-        "steps": 0,
-        "base_drift_m": None,
-    }
-    lands = d.by_truth.landings
-    out["steps"] = len(lands)
-    out["landing_error_m"] = {
-        k: v for k, v in pct([ld.error for ld in lands]).items() if k != "p99"
-    }
-    out["loop"] = {"ticks": max(len(t) - 1, 0), "misses": None, "latency_us": pct([])}
-    if len(t):
-        base = d.truth.col("base")
-        out["fall_time_s"] = fall_time(d, fall)
-        out["fell"] = out["fall_time_s"] is not None
-        out["sim_time_s"] = float(t[-1])
-        out["base_drift_m"] = float(np.hypot(*(base[-1, :2] - base[0, :2])))
-    return out
-
-
-def loop_of(health: dict, mode: str) -> dict:
-    """The summary's `loop` from Health.loop: the bridge's CAN cycles (commands that every board
-    acknowledged, their latency, cycles without a new command) and the plant's own ticks
-    (lockstep misses: bounded waits that expired; real-time overruns and step jitter)."""
-    plant, bridge = health.get("plant"), health.get("bridge")
-    if plant is None and bridge is None:
-        return {}
-    out: dict = {}
-    if plant is not None:
-        lp = plant.loop
-        out |= {"plant_ticks": lp.ticks, "overruns": lp.overruns}
-        if mode == "lockstep":
-            out["misses"] = lp.misses
-        if lp.period_us:
-            out["jitter_p99_us"] = lp.jitter_p99_us
-    if bridge is not None:
-        lb = bridge.loop
-        lat = {"p50": None, "p99": None, "max": None}
-        if lb.commands:
-            lat = {"p50": lb.latency_p50_us, "p99": lb.latency_p99_us, "max": lb.latency_max_us}
-        out |= {"cycles": lb.ticks, "commands": lb.commands, "latency_us": lat}
-        if mode != "lockstep":
-            out["misses"] = lb.misses
-    return out
-
-
-def build_summary(args: argparse.Namespace, result: dict) -> dict:
-    services = {
-        name: {
-            "ticks": h.ticks,
-            "errors": h.errors,
-            "rejected": h.rejected,
-            "misses": h.misses,
-            "rejects": {f"{r.key} {r.reason}": r.count for r in h.rejects},
-        }
-        for name, h in result["health"].items()
-    }
-    summary: dict = {
-        "mode": "single-process" if args.single_process else args.mode,
-        "wall_s": result["wall_s"],
-        "services": services,
-        "deaths": result["deaths"],
-        "exit_codes": result["exit_codes"],
-        "interrupted": bool(result.get("interrupted")),
-        "recorder_gaps": result.get("recorder_gaps", []),
-    }
-    if "endpoints" in result:
-        summary["processes"] = result["processes"]
-        summary["endpoints"] = result["endpoints"]
-    log = Path(args.log)
-    if log.exists() and args.scenario:
-        from wblc_hil.services.config.scenario import load_scenario
-
-        sc = load_scenario(args.scenario, args.duration)
-        cfg = _robot_or_none(args.robot, sc.robot_overrides())
-        from wblc_hil.services.analysis.checks import as_json, evaluate, plant_errors
-        from wblc_hil.services.analysis.runlog import load
-
-        thr = cfg.body.leg.foot.switch_threshold_n if cfg else 0.0
-        d = load(log, thr, n_sides=len(cfg.sides) if cfg else 2)
-        summary.update(summarize(d, sc.fall))
-        summary["segments"] = [list(x) for x in d.segments]
-        summary["loop"].update(loop_of(result["health"], args.mode))
-        if cfg is not None:
-            found = evaluate(sc, d, sc.support_release_time(cfg))
-            found["plant_errors"] = plant_errors(result["health"].get("plant"))
-            checks = as_json(found)
-            summary["disturbances"] = checks["disturbances"]["detail"] if sc.disturbances else []
-            summary["checks"] = checks
-            summary["checks_ok"] = not summary["fell"] and all(c["ok"] for c in checks.values())
-        run_s = result.get("run_s")
-        summary["run_s"] = run_s
-        summary["loop"]["ticks_per_s"] = summary["loop"]["ticks"] / run_s if run_s else None
-        summary["realtime_factor"] = summary["sim_time_s"] / run_s if run_s else None
-    _completeness(summary, args, result)
-    if "segments" in summary:
-        summary["recorder_gaps"] = recorder_gaps(summary["segments"], result)
-    return summary
-
-
-def recorder_gaps(segments: list, result: dict) -> list[dict]:
-    """The robot time between consecutive segments of the log that no segment holds (a
-    recorder died and was started again)."""
-    gaps = []
-    for (_, _, end), (path, start, _), r in zip(
-        segments, segments[1:], result.get("recorder_restarts", []), strict=False
-    ):
-        gaps.append({"from_s": end, "to_s": start, "gap_s": start - end, "segment": path,
-                     "exit_code": r.get("exit_code")})  # fmt: skip
-    return gaps
-
-
-def _completeness(summary: dict, args, result: dict) -> None:
-    """`complete`: the requested robot time ran, by the plant's own count (the log may be
-    shorter: a recorder that died), nobody died, nobody stopped it early. A run that is not
-    complete never passes its checks."""
-    requested = args.duration
-    rate = None
-    if requested is None and args.scenario:
-        from wblc_hil.services.config.scenario import load_scenario
-
-        requested = load_scenario(args.scenario).duration_s
-    cfg = _robot_or_none(args.robot)
-    if cfg is not None:
-        rate = cfg.wbc.rate_hz
-    plant = result["health"].get("plant")
-    stepped = plant.loop.ticks if plant is not None and plant.HasField("loop") else None
-    summary["requested_s"] = requested
-    summary["stepped_s"] = stepped / rate if stepped is not None and rate else None
-    ran = requested is None or (
-        stepped is not None and rate is not None and stepped >= round(requested * rate)
-    )
-    summary["complete"] = bool(ran and not summary["deaths"] and not summary["interrupted"])
-    if "loop" in summary and stepped is not None:
-        logged = summary["loop"].get("ticks")
-        summary["loop"]["ticks"] = stepped  # the plant's count: one source for every figure
-        summary["loop"]["logged_ticks"] = logged
-    if "checks_ok" in summary:
-        summary["checks_ok"] = bool(summary["checks_ok"] and summary["complete"])

@@ -5,7 +5,7 @@ Tick k needs the bridge's JointState(k), the estimator's BaseEstimate(k) and, in
 the planner's `clock/planner`(k) with the plan it names: then exactly one JointCommand(k)
 goes out. In real time it runs on each new estimate with the newest joint state and plan.
 
-Safe hold (issue 5 item 7): with no plan yet, no estimate within the bounded wait, joints
+Safe hold: with no plan yet, no estimate within the bounded wait, joints
 too stale, a joint never measured or reporting an encoder or watchdog fault, or a controller
 failure, the command holds the last measured joint posture with the boards' gains and no
 feedforward (mode SAFE_HOLD), and the reason is counted. A joint without a valid measurement

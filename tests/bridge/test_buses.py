@@ -15,7 +15,8 @@ from tests.services.runtime.test_transport import free_port_deployment
 from wblc_hil.bridge.buses import BusOpenError, open_bus
 from wblc_hil.services.config import CONFIG_DIR
 from wblc_hil.services.config.can import CanBus
-from wblc_hil.services.launch.up import add_arguments, child_command
+from wblc_hil.services.launch.children import child_command
+from wblc_hil.services.launch.up import add_arguments
 
 MISSING = "wblc_absent0"  # no machine has this device: opening it fails everywhere
 

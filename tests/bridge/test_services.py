@@ -189,7 +189,7 @@ def test_watchdog_engages_when_the_commander_goes_silent(mercury, mercury_can):
 
 @pytest.mark.slow
 def test_process_lockstep_10s_nothing_lost(tmp_path, mercury):
-    """Issue 3: plant + boards, bridge and a command source in three processes, CAN over
+    """Plant + boards, bridge and a command source in three processes, CAN over
     udp_multicast, Zenoh between services: 15000 ticks (10 s at 1.5 kHz) in lockstep, every
     command taken by every board and every answer back (no miss, no stale joint)."""
     duration = 10.0

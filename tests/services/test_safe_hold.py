@@ -1,4 +1,4 @@
-"""Issue 5 item 7: with no estimator (or no planner) the wblc holds a safe posture, never
+"""With no estimator (or no planner) the wblc holds a safe posture, never
 crashes, and every command it sends says so."""
 
 from __future__ import annotations

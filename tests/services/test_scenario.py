@@ -72,7 +72,7 @@ def test_unknown_scenario_name():
         load_scenario("no-such-scenario")
 
 
-# --- disturbance bodies and points against the robot (issue 16) ------------------------------
+# --- disturbance bodies and points against the robot ------------------------------------------
 
 HEAD = "name: {name}\nduration_s: 5\nfall: {{min_base_height_m: 0.5, max_tilt_rad: 0.6}}\n"
 

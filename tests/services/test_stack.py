@@ -1,4 +1,4 @@
-"""The whole stack (issue 5 "Must show"): Mercury steps in place, every service in its own
+"""The whole stack: Mercury steps in place, every service in its own
 process, lockstep; the same run in one process gives the same footsteps; the MCAP decodes by
 its embedded schemas; a killed service is reported and the boards' watchdog takes over."""
 
@@ -20,7 +20,7 @@ import pytest
 from tests.services.runtime.test_transport import free_port_deployment
 from wblc_hil.services.runtime.mcap_io import planned_footsteps, read_messages
 
-DURATION_S = float(os.environ.get("WBLC_STACK_TEST_S", "16"))  # >= 15 s (issue 5)
+DURATION_S = float(os.environ.get("WBLC_STACK_TEST_S", "16"))  # >= 15 s of stepping
 pytestmark = pytest.mark.slow
 
 

@@ -16,7 +16,7 @@ from wblc_hil.services.analysis.checks import evaluate
 from wblc_hil.services.analysis.landings import MIN_AIR_S
 from wblc_hil.services.analysis.runlog import load
 from wblc_hil.services.config.scenario import Scenario
-from wblc_hil.services.launch.up import build_summary
+from wblc_hil.services.launch.summary import build_summary
 
 RELEASE = 1.0
 BALL = {"kind": "impulse", "body": "body", "point": [0.0, 0.13, 0.22], "mass": 0.32,

@@ -10,7 +10,8 @@ import pytest
 
 from wblc_hil.bridge.service import LoopMeter
 from wblc_hil.services import msgs
-from wblc_hil.services.launch.up import Progress, loop_of
+from wblc_hil.services.launch.children import Progress
+from wblc_hil.services.launch.summary import loop_of
 from wblc_hil.services.util.cli import positive_seconds
 
 
@@ -71,3 +72,58 @@ def test_duration_must_be_a_finite_positive_number():
     ]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "finite number of seconds > 0, got 0" in p.stderr
+
+
+def _robot_with_nan_gain(tmp_path):
+    import yaml
+
+    from wblc_hil.services.config import ROBOTS_DIR
+
+    data = yaml.safe_load((ROBOTS_DIR / "mercury.yaml").read_text())
+    act = next(iter(data["body"]["actuators"].values()))
+    act["kp"] = float("nan")
+    path = tmp_path / "nan-gain.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+def _can_with(tmp_path, **bus) -> str:
+    import yaml
+
+    from wblc_hil.services.config import CONFIG_DIR
+
+    data = yaml.safe_load((CONFIG_DIR / "protocol" / "mercury_can.yaml").read_text())
+    for b in data["can"]["buses"]:
+        b.update(bus)
+    path = tmp_path / "can.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["nan gain", "missing --can file", "absent CAN device", "unknown CAN interface"],
+)
+def test_a_bad_config_is_one_line_and_exit_2_before_any_process(tmp_path, case):
+    import subprocess
+    import sys
+
+    args = ["--robot", "mercury", "--scenario", "stand", "--duration", "1"]
+    if case == "nan gain":
+        args[1] = _robot_with_nan_gain(tmp_path)
+    elif case == "missing --can file":
+        args += ["--can", str(tmp_path / "nowhere.yaml")]
+    elif case == "absent CAN device":
+        args += ["--can", _can_with(tmp_path, interface="socketcan", channel="nocan7")]
+    else:
+        args += ["--can", _can_with(tmp_path, interface="no_such_interface", channel="x")]
+    log = tmp_path / "run.mcap"
+    p = subprocess.run(
+        [sys.executable, "-m", "wblc_hil.services.cli", "up", *args, "--log", str(log)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert p.returncode == 2, p.stderr
+    assert lines[0] == "wblc-hil: config error:" and len(lines) >= 2, lines
+    assert "Traceback" not in p.stderr and "started" not in p.stderr
+    assert not (tmp_path / "run.mcap.d").exists() and not log.exists()  # nothing started

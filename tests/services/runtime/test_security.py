@@ -46,6 +46,7 @@ def _deployment(procs=("robot", "wblc", "recorder", "launcher")):
 def test_every_topic_has_a_publisher_of_the_deployment():
     """The ACL is made from PUBLISHERS: every topic of the stack is in it, from a known service."""
     services = {s for names in PROCESSES.values() for s in names} | {"launcher", "user"}
+    services.add("wblc-standby")  # the hot standby (up --standby) puts commands too
     assert set(PUBLISHERS) == set(K.TOPICS)
     assert all(set(v) <= services for v in PUBLISHERS.values())
 

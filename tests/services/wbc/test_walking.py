@@ -2,7 +2,7 @@
 the paper's controller: walking state machine + TVR planner on the base point, WBLC, eq. (20),
 the board law (eq. 19); the control model differs from the plant by cfg.plant.model_error.
 
-The 15 s run is the CI version of issue 5's 60 s "Must show" (no fall, drift < 0.3 m, landing
+The 15 s run is the CI version of the 60 s bar (no fall, drift < 0.3 m, landing
 error p50 < 1 cm); the bounds below are what the 60 s run meets with margin (`python -m
 wblc_hil.services.analysis.closed_loop --robot mercury --duration 60`: drift 0.048 m, at most
 0.068 m; heading within 0.10 rad; landing error p50 7.1 mm, max 14 mm; no clipped step in 144)."""

@@ -1,0 +1,187 @@
+"""The launcher's children: one OS process per deployment process, its log, its death
+reported with the last lines, stopped in order; what the launcher learns over Zenoh, and its
+progress line."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from wblc_hil.services import msgs
+
+TAIL_LINES = 20
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+    reported: bool = False
+
+    def tail(self, n: int = TAIL_LINES) -> list[str]:
+        try:
+            with open(self.log_path, errors="replace") as f:
+                return [line.rstrip("\n") for line in deque(f, maxlen=n)]
+        except OSError:
+            return []
+
+
+def _set_pdeathsig() -> None:  # runs in the child before exec (Linux): die with the launcher
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def child_command(
+    name: str,
+    args: argparse.Namespace,
+    deployment_file: Path,
+    identity: Path | None = None,
+    log: Path | None = None,
+) -> list[str]:
+    cmd = [sys.executable, "-m", "wblc_hil.services.cli", "run", name, "--robot", args.robot]
+    cmd += ["--mode", args.mode, "--log", str(log or args.log)]
+    cmd += ["--deployment", str(deployment_file)]
+    if identity is not None:
+        cmd += ["--identity", str(identity)]
+    if args.kill and args.kill.partition("@")[0] == name:
+        cmd += ["--die-at", args.kill.partition("@")[2]]
+    if args.scenario:
+        cmd += ["--scenario", str(args.scenario)]
+    if args.duration is not None:
+        cmd += ["--duration", repr(args.duration)]
+    if args.can:
+        cmd += ["--can", str(args.can)]
+    return cmd
+
+
+def spawn(
+    name: str,
+    args: argparse.Namespace,
+    logdir: Path,
+    deployment_file: Path,
+    identity: Path | None = None,
+    log: Path | None = None,
+    text_log: str | None = None,
+) -> Child:
+    logdir.mkdir(parents=True, exist_ok=True)
+    log_path = logdir / (text_log or f"{name}.log")
+    out = open(log_path, "wb")
+    try:
+        proc = subprocess.Popen(
+            child_command(name, args, deployment_file, identity, log),
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+            preexec_fn=_set_pdeathsig,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+    finally:
+        out.close()
+    return Child(name, proc, log_path)
+
+
+def stop_children(children: list[Child], timeouts: tuple[float, float]) -> None:
+    """SIGINT, wait; SIGTERM, wait; SIGKILL. Always reaps, so no zombie or orphan is left."""
+    live = [c for c in children if c.proc.poll() is None]
+    for sig, wait in (
+        (signal.SIGINT, timeouts[0]),
+        (signal.SIGTERM, timeouts[1]),
+        (signal.SIGKILL, None),
+    ):
+        for c in live:
+            with contextlib.suppress(ProcessLookupError):
+                c.proc.send_signal(sig)
+        deadline = time.monotonic() + (wait if wait is not None else 10.0)
+        for c in live:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        live = [c for c in live if c.proc.poll() is None]
+        if not live:
+            return
+
+
+def report_death(c: Child, out=sys.stderr) -> dict:
+    rc = c.proc.returncode
+    how = f"signal {-rc}" if rc is not None and rc < 0 else f"exit code {rc}"
+    lines = c.tail()
+    print(f"[up] service '{c.name}' died ({how}); last log lines ({c.log_path}):", file=out)
+    for line in lines:
+        print(f"[up]   | {line}", file=out)
+    out.flush()
+    c.reported = True
+    return {"service": c.name, "exit_code": rc, "log": str(c.log_path), "last_lines": lines}
+
+
+@dataclass
+class Watch:
+    """What the launcher learns over Zenoh: liveliness (callbacks: only set updates) and the
+    services' Health (drained by the launcher's own loop)."""
+
+    alive: set[str] = field(default_factory=set)
+    ever_alive: set[str] = field(default_factory=set)
+    health: dict[str, msgs.Health] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_live(self, name: str, up: bool) -> None:
+        with self.lock:
+            (self.alive.add if up else self.alive.discard)(name)
+            if up:
+                self.ever_alive.add(name)
+
+
+class Progress:
+    """One live progress line: robot time of the total, ticks/s, ETA (a new line every 10 % when
+    stderr is not a terminal). The legend is printed once."""
+
+    def __init__(self, total_ticks: int | None, rate_hz: float, quiet: bool, out=sys.stderr):
+        self.total, self.rate, self.quiet, self.out = total_ticks, rate_hz, quiet, out
+        self.tty = out.isatty()
+        self._t0: float | None = None
+        self._last_decile = -1
+        self._width = 0
+
+    def show(self, ticks: int, rejected: int, errors: int, lost: list[str]) -> None:
+        if self.quiet:
+            return
+        now = time.monotonic()
+        if self._t0 is None:
+            self._t0 = now
+            legend = "robot time / total, ticks per wall second, time left; rejected inputs"
+            print(f"[up] progress: {legend} and step errors, summed over services", file=self.out)
+        wall = now - self._t0
+        tps = ticks / wall if wall > 0 else 0.0
+        t = ticks / self.rate
+        if self.total:
+            frac = min(ticks / self.total, 1.0)
+            eta = (self.total - ticks) / tps if tps > 0 else float("inf")
+            head = f"{t:7.2f} / {self.total / self.rate:.2f} s {100 * frac:5.1f} %"
+            tail = f"ETA {eta:5.0f} s" if eta != float("inf") else "ETA    ? s"
+            decile = int(10 * frac)
+        else:
+            head, tail, decile = f"{t:7.2f} s", "", self._last_decile + 1
+        line = f"[up] {head} | {tps:6.0f} ticks/s | {tail} | rejected {rejected} errors {errors}"
+        if lost:
+            line += " | LOST " + ",".join(lost)
+        if self.tty:
+            print("\r" + line.ljust(self._width), end="", file=self.out, flush=True)
+            self._width = len(line)
+        elif decile > self._last_decile or lost:
+            print(line, file=self.out, flush=True)
+        self._last_decile = max(self._last_decile, decile)
+
+    def end(self) -> None:
+        if self.tty and self._width and not self.quiet:
+            print(file=self.out, flush=True)
