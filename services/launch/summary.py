@@ -141,6 +141,8 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
             checks = as_json(found)
             summary["disturbances"] = checks["disturbances"]["detail"] if sc.disturbances else []
             summary["checks"] = checks
+            if "base_drift_m" in checks:  # one drift: the CoM's, from the support's release
+                summary["base_drift_m"] = checks["base_drift_m"]["value"]
             summary["checks_ok"] = not summary["fell"] and all(c["ok"] for c in checks.values())
         run_s = result.get("run_s")
         summary["run_s"] = run_s

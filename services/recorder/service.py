@@ -34,7 +34,6 @@ from wblc_hil.services import msgs
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.service import Service, ServiceContext
 from wblc_hil.services.runtime.stages import RECORD, STAGES, clock
-from wblc_hil.services.runtime.transport import BoundedQueue
 from wblc_hil.services.runtime.validation import type_of_encoding
 
 log = logging.getLogger("wblc.recorder")
@@ -224,6 +223,13 @@ _HEADER_TAG = 0x0A  # field 1, length-delimited: a stamped message's Header, wri
 def header_stamp(payload: bytes) -> int | None:
     """The robot time of a stamped message from its leading Header alone (None if the bytes
     do not start with a Header that parses and carries a sequence number)."""
+    h = header_of(payload)
+    return None if h is None else h.stamp_ns
+
+
+def header_of(payload: bytes) -> msgs.Header | None:
+    """A stamped message's leading Header alone (None if the bytes do not start with a Header
+    that parses and carries a sequence number)."""
     if len(payload) < 2 or payload[0] != _HEADER_TAG:
         return None
     n, shift, i = 0, 0, 1
@@ -241,7 +247,7 @@ def header_stamp(payload: bytes) -> int | None:
         h.ParseFromString(payload[i : i + n])
     except (DecodeError, ValueError):
         return None
-    return h.stamp_ns if h.seq else None
+    return h if h.seq else None
 
 
 class RecorderService(Service):
@@ -253,11 +259,11 @@ class RecorderService(Service):
         super().__init__(ctx)
         rc = ctx.deployment.recorder
         self.path = Path(ctx.options.get("log") or "run.mcap")
-        # Multi-process: drained every DRAIN_S (on_idle), not woken by each of the ~20 messages
-        # of a tick (a wake-up costs more than recording the message). One process: woken, as
-        # the in-process runner has no timer.
-        wake = self._wake.set if ctx.single_process else None
-        self._inbox: BoundedQueue[tuple[str, str, bytes]] = BoundedQueue(rc.queue_depth, wake)
+        # Multi-process: drained every DRAIN_S (on_idle), not woken by each of the messages of
+        # a tick (a wake-up costs more than recording the message). One process: woken, as the
+        # in-process runner has no timer.
+        self._seqs: dict[tuple[str, str, int], int] = {}
+        self.lost = 0  # messages sent that never arrived here (sequence gaps)
         if not ctx.single_process:
             self.idle_timeout_s = DRAIN_S
         self._sink: McapSink | None = None
@@ -273,10 +279,11 @@ class RecorderService(Service):
             self._sides = tuple(cfg.sides)
             self._base_boxes = [(b.half_size, b.pos) for b in cfg.body.base.boxes]
         self._sink = McapSink(self.path, rc.chunk_size, rc.compression)
-        # raw: keep the exact bytes; the callback only enqueues (never blocks, never calls Zenoh)
-        self.bus.subscribe_raw(
-            self.ctx.keys.everything(), lambda k, e, p: self._inbox.put((k, e, p))
-        )
+        # raw: the exact bytes, waiting in Zenoh's own ring until drained (no Python callback
+        # per sample); what the ring drops shows as gaps in the senders' sequence numbers
+        wake = self._wake.set if self.ctx.single_process else None
+        kw = {"wake": wake} if self.ctx.single_process else {}
+        self._inbox = self.bus.subscribe_pull(self.ctx.keys.everything(), rc.queue_depth, **kw)
         self.count_overflow(self.ctx.keys.everything(), self._inbox)  # not in the log: say so
 
     def step(self) -> bool:
@@ -303,7 +310,10 @@ class RecorderService(Service):
             return
         stamped = msg_type in msgs.STAMPED
         msg = None
-        t = header_stamp(payload) if stamped else None
+        h = header_of(payload) if stamped else None
+        t = h.stamp_ns if h is not None else None
+        if h is not None:
+            self._count_gap(key, h)
         if t is None:  # an unstamped (foxglove) type, or a header that does not parse
             msg = msg_type()
             try:
@@ -344,6 +354,17 @@ class RecorderService(Service):
             self._sink.write(
                 self.ctx.keys.key(K.VIZ_SCENE), msgs.SceneUpdate, sc.SerializeToString(), t
             )
+
+    def _count_gap(self, key: str, h: msgs.Header) -> None:
+        """Messages a sender published that never reached this recorder: a jump in its
+        sequence number (per key, source and session), counted as 'lost'."""
+        src = (key, h.source, h.session)
+        last = self._seqs.get(src)
+        if last is not None and h.seq > last + 1:
+            self.lost += h.seq - last - 1
+            self.bus.rejects.add(key, "lost", f"{h.seq - last - 1} before seq {h.seq}")
+        if last is None or h.seq > last:
+            self._seqs[src] = h.seq
 
     def teardown(self) -> None:
         if self._sink is None:

@@ -162,6 +162,28 @@ class BoundedQueue(Generic[M]):
         return len(self._q)
 
 
+class RawPull:
+    """Raw samples waiting for their consumer: Zenoh's ring (`try_recv`) or an in-process
+    queue. `drain()` yields (key, encoding, payload)."""
+
+    def __init__(self, try_recv: Callable[[], Any] | None, queue: BoundedQueue | None = None):
+        self._try_recv, self._queue = try_recv, queue
+
+    @property
+    def dropped(self) -> int:
+        """Dropped for lack of room, where known (the in-process queue; Zenoh's ring does not
+        say: its consumer counts gaps in the senders' sequence numbers)."""
+        return self._queue.dropped if self._queue is not None else 0
+
+    def drain(self) -> Iterator[tuple[str, str, bytes]]:
+        if self._queue is not None:
+            yield from self._queue.drain()
+            return
+        recv = self._try_recv
+        while (s := recv()) is not None:
+            yield str(s.key_expr), str(s.encoding), s.payload.to_bytes()
+
+
 # ---------------------------------------------------------------------------------------------
 # Publishers and buses
 
@@ -415,6 +437,17 @@ class ZenohBus(_BusBase):
 
         self._entities.append(self.session.declare_subscriber(key_expr, on_sample))
 
+    def subscribe_pull(self, key_expr: str, depth: int) -> RawPull:
+        """Raw samples kept by Zenoh itself (a ring of `depth` in its own threads: no Python
+        call per sample, the oldest dropped when full), taken with `drain()` when the service
+        wants them. For a consumer off the control path (the recorder): a callback per sample
+        costs a GIL hand-off each, ~15 us, seven times a tick."""
+        import zenoh
+
+        sub = self.session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(depth))
+        self._entities.append(sub)
+        return RawPull(sub.try_recv)
+
     def declare_token(self, service: str) -> None:
         self._entities.append(
             self.session.liveliness().declare_token(self.keys.liveliness(service))
@@ -556,6 +589,15 @@ class LocalBus(_BusBase):
 
     def subscribe_raw(self, key_expr: str, callback: RawCallback) -> None:
         self._undo.append(self.hub.subscribe(key_expr, callback))
+
+    def subscribe_pull(
+        self, key_expr: str, depth: int, wake: Callable[[], None] | None = None
+    ) -> RawPull:
+        """As ZenohBus.subscribe_pull; in one process the samples wait in a bounded deque, and
+        `wake` lets the in-process runner step the consumer."""
+        q: BoundedQueue[tuple[str, str, bytes]] = BoundedQueue(depth, wake)
+        self._undo.append(self.hub.subscribe(key_expr, lambda k, e, p: q.put((k, e, p))))
+        return RawPull(None, q)
 
     def declare_token(self, service: str) -> None:
         self.hub.token(service, True)
