@@ -285,8 +285,8 @@ class PlantService(Service):
                            f"command for {b.fw.watchdog_s * 1e3:.0f} ms): "
                            f"{b.fw.watchdog_mode}", what=f"trip {joint}")  # fmt: skip
             if state[1] != before[1]:
-                what = "entered" if state[1] else "left"
-                self.event("WARNING", f"{joint}: {what} motor mode at t={self.plant.time:.4f} s",
+                what, level = ("entered", "INFO") if state[1] else ("left", "WARNING")
+                self.event(level, f"{joint}: {what} motor mode at t={self.plant.time:.4f} s",
                            what=f"mode {joint}")  # fmt: skip
             if state[2] and not before[2]:
                 self.event("WARNING", f"{joint}: torque saturated at t={self.plant.time:.4f} s "

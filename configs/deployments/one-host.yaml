@@ -3,7 +3,8 @@
 # (in-process); the control side is one process per service. Zenoh peers on loopback, no
 # router, no multicast scouting: each process listens on its endpoint and connects to all the
 # others (full mesh). Port 0: `wblc-hil up` picks free ports for each run, so two runs on one
-# host never collide nor hear each other (configs/deployments/pinned.yaml pins them).
+# host never collide nor hear each other (configs/deployments/pinned.yaml pins them;
+# split-bridge.yaml puts the bridge in a process of its own).
 name: one-host
 prefix: wblc
 zenoh: {mode: peer, multicast_scouting: false, gossip_scouting: false, connect_timeout_ms: -1}

@@ -1,8 +1,11 @@
-# Stand still on both feet: no walking target, no disturbance.
+# Stand on both feet with the bring-up support holding the base for the whole run: no walking
+# target, no disturbance. A passive-ankle biped cannot stand still on its own (Mercury falls
+# ~2 s after an unsupported stand); to balance it must step (step-in-place.yaml).
 name: stand
-description: stand in double support for the whole run
+description: stand in double support, the bring-up support holding the base, for the whole run
 duration_s: 10.0
 seed: 0
+support_release_s: 1.0e9
 targets:
   - {t: 0.0, mode: stop}
 disturbances: []

@@ -1,0 +1,53 @@
+# one-host with every port pinned, for starting the processes one by one (`wblc-hil run
+# PROCESS --deployment pinned --identity keys/PROCESS`, e.g. from a shell per host once the
+# addresses are edited), with keys made once by `wblc-hil deploy keys keys` in the working
+# directory. Based on one-host:
+#
+# Every service on this host. The "robot" process is the design card's robot: the MuJoCo
+# plant, its emulated joint boards and the bridge, talking CAN over python-can `virtual` buses
+# (in-process); the control side is one process per service. Zenoh peers on loopback, no
+# router, no multicast scouting: each process listens on its endpoint and connects to all the
+# others (full mesh). Port 0: `wblc-hil up` picks free ports for each run, so two runs on one
+# host never collide nor hear each other (configs/deployments/pinned.yaml pins them).
+name: pinned
+prefix: wblc
+zenoh: {mode: peer, multicast_scouting: false, gossip_scouting: false, connect_timeout_ms: -1}
+processes:
+  recorder:  [recorder]
+  robot:     [plant, bridge]
+  estimator: [estimator]
+  planner:   [planner]
+  wblc:      [wblc]
+endpoints:
+  launcher:  tls/127.0.0.1:17400
+  recorder:  tls/127.0.0.1:17401
+  robot:     tls/127.0.0.1:17402
+  estimator: tls/127.0.0.1:17403
+  planner:   tls/127.0.0.1:17404
+  wblc:      tls/127.0.0.1:17405
+# Mutual TLS, one certificate per process, and the access-control list (who may put what:
+# services/runtime/security.py); `up` makes fresh keys for each run. For debugging only:
+# `security: {mode: off}` with tcp/ endpoints (every process then logs that it is unprotected).
+security: {mode: mtls, keys: keys}  # made by `wblc-hil deploy keys keys`
+validation:
+  # A periodic stream (sensors, joint state/command, estimate) older than this, relative to the
+  # newest robot time the receiver has seen, is stale: 15 ticks at 1.5 kHz.
+  max_age_s: 0.01
+  # A periodic message this far ahead of that robot time is refused unless a second source
+  # confirms the jump (a stray wall-clock stamp must not make every later message stale).
+  max_future_s: 1.0
+  check_sequence: true
+  max_joint_age_s: 0.01   # the wblc holds if a joint's last fresh reply is older (15 ticks)
+runtime:
+  health_period_s: 0.5
+  queue_depth: 64
+  lockstep_wait_s: 0.5
+  dead_peer_misses: 20    # misses in a row: the controller is presumed dead ...
+  dead_peer_wait_s: 0.002 # ... and the plant waits only this per tick (watchdog in seconds)
+  startup_timeout_s: 30.0
+  stop_timeouts_s: [5.0, 3.0]
+recorder:
+  chunk_size: 32768     # ~20 ms of the full stack's traffic: what a crash can lose
+  compression: zstd
+  queue_depth: 200000
+  viz_rate_hz: 50.0     # derived Foxglove transforms/scene, robot time
