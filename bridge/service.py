@@ -322,6 +322,7 @@ class BridgeService(Service):
 
     def _bind(self, who: tuple[str, int], epoch: int, why: str) -> None:
         self.controller = (who, epoch)
+        self.commands.reserve(who[1])  # nobody else's burst can evict its commands
         self._bound_tick = self.state_tick
         self.event("WARNING" if self.bindings else "INFO",
                    f"commands from {who[0]} (session {who[1]}, epoch {epoch}) at joint state "

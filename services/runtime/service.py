@@ -38,6 +38,7 @@ from typing import Any, ClassVar
 from wblc_hil.services import msgs
 from wblc_hil.services.config.deployment import Deployment
 from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.inbox import Subscription
 from wblc_hil.services.runtime.keys import Keys, Topic
 from wblc_hil.services.runtime.stages import STAGES, charge
 from wblc_hil.services.runtime.transport import (
@@ -45,7 +46,6 @@ from wblc_hil.services.runtime.transport import (
     Bus,
     LocalBus,
     LocalHub,
-    Subscription,
 )
 
 log = logging.getLogger("wblc.runtime")

@@ -7,8 +7,9 @@
   `subscribe_raw(...)`, `declare_token(service)`, `watch_liveliness(cb)`, `close()`.
   `LocalBus` delivers the same serialized bytes synchronously to in-process subscribers, so a
   single-process run sees exactly what a multi-process run sees.
-- A `Subscription` holds the raw samples of one topic. The receiving thread (Zenoh's) only
-  checks the size and appends the bytes; decoding and every other check (`Validator`) run
+- A `Subscription` (services.runtime.inbox) holds the raw samples of one topic. The
+  receiving thread (Zenoh's) only checks the size (and the sender, if one is reserved) and
+  appends the bytes; decoding and every other check (`Validator`) run
   when the service takes them, in its own loop: a flood or a slow decode never holds the
   GIL in a callback, and what is rejected is counted in the service's `Rejects`.
 """
@@ -16,21 +17,21 @@
 from __future__ import annotations
 
 import atexit
-import collections
 import contextlib
 import json
 import logging
 import secrets
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Generic, Protocol, TypeVar
 
 from google.protobuf.message import Message
 
 from wblc_hil.services.config.deployment import Deployment
+from wblc_hil.services.runtime.inbox import BoundedQueue, RawPull, Subscription
 from wblc_hil.services.runtime.keys import Keys, Topic
-from wblc_hil.services.runtime.stages import DECODE, ENCODE, SEND, STAGES, clock
+from wblc_hil.services.runtime.stages import ENCODE, SEND, STAGES, clock
 from wblc_hil.services.runtime.validation import (
     Rejects,
     RobotClock,
@@ -42,146 +43,6 @@ log = logging.getLogger("wblc.transport")
 
 M = TypeVar("M", bound=Message)
 RawCallback = Callable[[str, str, bytes], None]  # (key, encoding, payload)
-
-
-# ---------------------------------------------------------------------------------------------
-# Subscriptions: what the receiving side fills. Never block, never call Zenoh.
-
-
-class Subscription(Generic[M]):
-    """The raw samples of one topic, checked and decoded when the service takes them.
-
-    FIFO of at most `depth` samples (`drain()`); when full the OLDEST is dropped and counted
-    (`dropped`, reported in Health as "overflow"). `latest=True`: only the newest sample is
-    kept (`take()`, `peek()`); the ones it replaced are `superseded`, by design not an error.
-    A payload over `max_bytes` is refused ("size") before anything else is done with it.
-    `wake` is called after each accepted sample (it must not block).
-    """
-
-    def __init__(
-        self,
-        validator: Validator,
-        depth: int,
-        wake: Callable[[], None] | None = None,
-        *,
-        latest: bool = False,
-        max_bytes: int | None = None,
-    ) -> None:
-        self.validator = validator
-        self._raw: collections.deque[tuple[str, str, bytes]] = collections.deque(
-            maxlen=1 if latest else depth
-        )
-        self._wake = wake
-        self.latest = latest
-        self.max_bytes = max_bytes
-        self.received = 0
-        self.dropped = 0
-        self.superseded = 0
-        self._last: M | None = None
-        self._unread = False  # peek() saw a message that no take() returned yet
-
-    def offer(self, key: str, encoding: str, payload: bytes) -> None:
-        """A sample arrived (the receiving thread)."""
-        if self.max_bytes is not None and len(payload) > self.max_bytes:
-            self.validator.rejects.add(key, "size", f"{len(payload)} > {self.max_bytes} bytes")
-            return
-        raw = self._raw
-        if len(raw) == raw.maxlen:
-            if self.latest:
-                self.superseded += 1
-            else:
-                self.dropped += 1
-        raw.append((key, encoding, payload))
-        self.received += 1
-        if self._wake is not None:
-            self._wake()
-
-    def drain(self) -> Iterator[M]:
-        """Every waiting sample that passes the checks, oldest first."""
-        raw, accept = self._raw, self.validator.accept
-        while raw:
-            try:
-                key, encoding, payload = raw.popleft()
-            except IndexError:  # emptied meanwhile
-                return
-            t0 = clock()
-            m = accept(key, encoding, payload)
-            STAGES.now[DECODE] += clock() - t0
-            if m is not None:
-                self._last = m
-                yield m
-
-    def take(self) -> M | None:
-        """The newest sample if one arrived since the last take and passes the checks."""
-        got = self._last if self._unread else None
-        for m in self.drain():
-            got = m
-        self._unread = False
-        return got
-
-    def peek(self) -> M | None:
-        """The newest accepted message, taken or not (a later `take` still returns it once)."""
-        for _ in self.drain():
-            self._unread = True
-        return self._last
-
-    def __len__(self) -> int:
-        return len(self._raw)
-
-
-class BoundedQueue(Generic[M]):
-    """A plain FIFO of at most `depth` items (oldest dropped and counted when full), for data
-    that is not a validated topic (the recorder's raw samples, a test's own queue)."""
-
-    def __init__(self, depth: int, wake: Callable[[], None] | None = None) -> None:
-        self._q: collections.deque[M] = collections.deque(maxlen=depth)
-        self._wake = wake
-        self.dropped = 0
-        self.received = 0
-
-    def put(self, item: M) -> None:
-        q = self._q
-        if len(q) == q.maxlen:
-            self.dropped += 1
-        q.append(item)
-        self.received += 1
-        if self._wake is not None:
-            self._wake()
-
-    def get(self) -> M | None:
-        try:
-            return self._q.popleft()
-        except IndexError:
-            return None
-
-    def drain(self) -> Iterator[M]:
-        while (m := self.get()) is not None:
-            yield m
-
-    def __len__(self) -> int:
-        return len(self._q)
-
-
-class RawPull:
-    """Raw samples waiting for their consumer: Zenoh's ring (`try_recv`) or an in-process
-    queue. `drain()` yields (key, encoding, payload)."""
-
-    def __init__(self, try_recv: Callable[[], Any] | None, queue: BoundedQueue | None = None):
-        self._try_recv, self._queue = try_recv, queue
-
-    @property
-    def dropped(self) -> int:
-        """Dropped for lack of room, where known (the in-process queue; Zenoh's ring does not
-        say: its consumer counts gaps in the senders' sequence numbers)."""
-        return self._queue.dropped if self._queue is not None else 0
-
-    def drain(self) -> Iterator[tuple[str, str, bytes]]:
-        if self._queue is not None:
-            yield from self._queue.drain()
-            return
-        recv = self._try_recv
-        while (s := recv()) is not None:
-            yield str(s.key_expr), str(s.encoding), s.payload.to_bytes()
 
 
 # ---------------------------------------------------------------------------------------------

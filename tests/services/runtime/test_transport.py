@@ -15,9 +15,9 @@ import yaml
 from wblc_hil.services import msgs
 from wblc_hil.services.config.deployment import load_deployment, loopback_endpoints
 from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.inbox import BoundedQueue
 from wblc_hil.services.runtime.keys import Keys
 from wblc_hil.services.runtime.transport import (
-    BoundedQueue,
     LocalBus,
     LocalHub,
     ZenohBus,
@@ -275,6 +275,34 @@ def test_subscriptions_are_bounded_and_latest(pair):
     a.put_raw(K.DISTURBANCE, b"\x00" * (limit + 1))
     assert wait_for(lambda: b.rejects.by_reason().get("size") == 1)
     assert fifo.received == 5  # refused on arrival, never queued nor decoded
+
+
+def test_a_reserved_sender_is_never_evicted_by_a_burst(pair):
+    """A burst from another sender (a leaked credential replaying commands) fills the shared
+    FIFO and evicts only its own samples; the reserved sender's all come out, in arrival
+    order with the rest; a FIFO with nothing reserved drops whoever is oldest."""
+    a, b = pair
+    fifo = b.subscribe(K.JOINT_COMMAND, depth=4, max_age_s=None)
+    _connected(a, b)
+    ctl, rogue = a.publisher(K.JOINT_COMMAND), a.publisher(K.JOINT_COMMAND)
+    rogue.source = "rogue"  # its own seq: the sequence check must not refuse either one
+    fifo.reserve(ctl.session)
+    for t in range(6):
+        ctl.publish(msgs.JointCommand(tick=t), 0)
+        for _ in range(5):
+            rogue.publish(msgs.JointCommand(tick=100 + t), 0)
+    assert wait_for(lambda: fifo.received == 36)
+    got = [(m.header.source, m.tick) for m in fifo.drain()]
+    assert [t for s, t in got if s == "a"] == [2, 3, 4, 5]  # its own depth, none evicted
+    assert [t for s, t in got if s == "rogue"] == [105] * 4
+    assert got == [("a", 2), ("a", 3), ("a", 4), ("a", 5)] + [("rogue", 105)] * 4
+    assert fifo.dropped == 36 - 8
+    fifo.reserve(None)
+    for t in range(3):
+        rogue.publish(msgs.JointCommand(tick=200 + t), 0)
+        ctl.publish(msgs.JointCommand(tick=10 + t), 0)
+    assert wait_for(lambda: fifo.received == 42)
+    assert [m.tick for m in fifo.drain()] == [201, 11, 202, 12]
 
 
 def test_bounded_queue_drops_the_oldest():
