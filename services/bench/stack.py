@@ -14,7 +14,9 @@ rate, 1.5 kHz for Mercury) for `--duration` robot seconds and reports:
 - the CPU budget per tick: each process's CPU (psutil, user + system, all its threads, over
   the run after the "go") in microseconds per tick, and inside it, per service, the loop time
   by stage (services.runtime.stages: encode, send, decode+validate, CAN, record, compute;
-  "other" = the process's CPU not in its loop thread: Zenoh's I/O threads, GC);
+  wall time, so preemption counts in); "loop" is the CPU of the process's main thread (the
+  service loop), the rest of "process" is Zenoh's threads (I/O, TLS);
+- the deployment's `scheduling:` (applied by each process in real-time mode);
 - the run's own summary (fell, landing errors, checks).
 
 Bars: under 1 % misses and p99 latency under 1.5 ms, no fall, landing p50 under
@@ -35,6 +37,7 @@ import threading
 import time
 from pathlib import Path
 
+from wblc_hil.services.config.deployment import load_deployment
 from wblc_hil.services.util.cli import positive_seconds
 from wblc_hil.services.util.stats import write_result
 
@@ -55,7 +58,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 class CpuSampler:
-    """CPU time (user + system) of every child service process, sampled from `start()` on."""
+    """CPU time (user + system) of every child service process, and of its main thread (the
+    service loop; the rest is Zenoh's threads: I/O, TLS), sampled from `start()` on."""
 
     def __init__(self, root_pid: int, period_s: float = 0.2) -> None:
         import psutil
@@ -63,8 +67,9 @@ class CpuSampler:
         self._psutil = psutil
         self.root = psutil.Process(root_pid)
         self.period_s = period_s
-        self.first: dict[str, tuple[float, float]] = {}  # name -> (wall, cpu) at start
-        self.last: dict[str, tuple[float, float]] = {}
+        # name -> (wall, process cpu, main-thread cpu) at the first and the last sample
+        self.first: dict[str, tuple[float, float, float]] = {}
+        self.last: dict[str, tuple[float, float, float]] = {}
         self._go = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="cpu-sampler", daemon=True)
@@ -84,11 +89,13 @@ class CpuSampler:
             try:
                 name = self._name(c.cmdline())
                 t = c.cpu_times()
+                main = next((x for x in c.threads() if x.id == c.pid), None)
             except self._psutil.Error:
                 continue
             if name is not None:
-                self.first.setdefault(name, (now, t.user + t.system))
-                self.last[name] = (now, t.user + t.system)
+                m = main.user_time + main.system_time if main is not None else 0.0
+                self.first.setdefault(name, (now, t.user + t.system, m))
+                self.last[name] = (now, t.user + t.system, m)
 
     def _run(self) -> None:
         self._go.wait()
@@ -99,20 +106,24 @@ class CpuSampler:
     def start(self) -> None:
         self._go.set()
 
-    def stop(self) -> dict[str, float]:
-        """Percent of one core per service over the sampled window."""
+    def stop(self) -> tuple[dict[str, float], dict[str, float], float]:
+        """Percent of one core per process over the sampled window: (process, main thread,
+        the window's length in seconds)."""
         self._stop.set()
         self._go.set()
         self._thread.join(2.0)
-        out = {}
-        for name, (w1, c1) in self.last.items():
-            w0, c0 = self.first[name]
+        out, main = {}, {}
+        window = max((self.last[n][0] - self.first[n][0] for n in self.last), default=0.0)
+        for name, (w1, c1, m1) in self.last.items():
+            w0, c0, m0 = self.first[name]
             out[name] = round(100.0 * (c1 - c0) / (w1 - w0), 1) if w1 > w0 else None
-        return out
+            main[name] = round(100.0 * (m1 - m0) / (w1 - w0), 1) if w1 > w0 else None
+        return out, main, window
 
 
-def run_stack(args: argparse.Namespace, workdir: Path) -> tuple[dict, dict, int]:
-    """Start `up --mode realtime`; return (summary, cpu % per service, exit code)."""
+def run_stack(args: argparse.Namespace, workdir: Path) -> tuple[dict, tuple, int]:
+    """Start `up --mode realtime`; return (summary, (cpu % per process, of its main thread,
+    the sampled window in s), exit code)."""
     log, summary = workdir / "stack.mcap", workdir / "stack.json"
     cmd = [
         sys.executable,
@@ -146,15 +157,29 @@ def run_stack(args: argparse.Namespace, workdir: Path) -> tuple[dict, dict, int]
 STAGES = ("compute", "encode", "send", "decode", "can", "record")
 
 
-def cpu_table(summary: dict, cpu: dict[str, float], ticks: int, run_s: float | None) -> dict:
-    """us of CPU per tick: per process (psutil) and, inside it, per service and stage."""
+def cpu_table(
+    summary: dict,
+    cpu: dict[str, float],
+    ticks: int,
+    window_s: float | None,
+    main: dict[str, float] | None = None,
+) -> dict:
+    """us of CPU per tick: per process (psutil), of its main thread (the service loop), and,
+    inside the loop, per service and stage (wall time: preemption counts in)."""
     procs = summary.get("processes") or {}
     services = summary.get("services") or {}
+    main = main or {}
     out: dict = {}
+
+    def per_tick(pct: float | None) -> float | None:
+        # the CPU was sampled from the "go" on, when the ticks start: not over the start-up
+        ok = pct is not None and window_s and ticks
+        return pct / 100.0 * window_s * 1e6 / ticks if ok else None
+
     for proc, names in procs.items():
-        pct = cpu.get(proc)
-        total = pct / 100.0 * run_s * 1e6 / ticks if pct is not None and run_s and ticks else None
-        row: dict = {"cpu_us_per_tick": total, "services": {}}
+        total = per_tick(cpu.get(proc))
+        row: dict = {"cpu_us_per_tick": total, "loop_thread_us_per_tick": per_tick(main.get(proc)),
+                     "services": {}}  # fmt: skip
         loop = 0.0
         for n in names:
             st = services.get(n, {}).get("stages_us", {})
@@ -170,16 +195,17 @@ def run(args: argparse.Namespace) -> int:
     if args.keep:
         workdir = Path(args.keep)
         workdir.mkdir(parents=True, exist_ok=True)
-        summary, cpu, rc = run_stack(args, workdir)
+        summary, (cpu, main, window_s), rc = run_stack(args, workdir)
     else:
         with tempfile.TemporaryDirectory(prefix="bench-stack-") as d:
-            summary, cpu, rc = run_stack(args, Path(d))
+            summary, (cpu, main, window_s), rc = run_stack(args, Path(d))
+    deployment = load_deployment(args.deployment)
     loop = summary.get("loop", {})
     ticks = loop.get("ticks") or 0
     misses = (loop.get("misses") or 0) + (loop.get("overruns") or 0)
     lat = loop.get("latency_us") or {}
     frac = min(misses / ticks, 1.0) if ticks else None
-    table = cpu_table(summary, cpu, ticks, summary.get("run_s"))
+    table = cpu_table(summary, cpu, ticks, window_s, main)
     cpu_per_tick = [r["cpu_us_per_tick"] for r in table.values() if r["cpu_us_per_tick"]]
     land = (summary.get("landing_error_m") or {}).get("p50")
     result = {
@@ -195,6 +221,9 @@ def run(args: argparse.Namespace) -> int:
         "latency_us": lat,
         "jitter_p99_us": loop.get("jitter_p99_us"),
         "cpu_percent": cpu,
+        "loop_thread_cpu_percent": main,
+        "cpu_window_s": window_s,
+        "scheduling": {p: s.model_dump() for p, s in deployment.scheduling.items()},
         "cpu_total_cores": round(sum(v for v in cpu.values() if v) / 100.0, 2),
         "cpu_us_per_tick": table,
         "cpu_us_per_tick_total": sum(cpu_per_tick) if cpu_per_tick else None,
@@ -220,13 +249,14 @@ def run(args: argparse.Namespace) -> int:
     if lat.get("p50") is not None:
         print(f"{'loop latency':<40s} p50 {lat['p50']:9.1f} us   p99 {lat['p99']:9.1f} us   "
               f"max {lat['max']:9.1f} us", file=out)  # fmt: skip
-    print(f"{'CPU us/tick':<24s}{'process':>9s}" + "".join(f"{s:>9s}" for s in STAGES)
+    print(f"{'CPU us/tick':<24s}{'process':>9s}{'loop':>7s}" + "".join(f"{s:>9s}" for s in STAGES)
           + f"{'other':>9s}", file=out)  # fmt: skip
     for proc, row in table.items():
-        total = row["cpu_us_per_tick"]
+        total, lt = row["cpu_us_per_tick"], row["loop_thread_us_per_tick"]
         for i, (svc, st) in enumerate(row["services"].items()):
             head = f"{proc if i == 0 else '':<12s}{svc:<12s}"
             tot = f"{total:9.1f}" if i == 0 and total is not None else " " * 9
+            tot += f"{lt:7.0f}" if i == 0 and lt is not None else " " * 7
             other = row["other_us_per_tick"] if i == 0 else None
             print(head + tot + "".join(f"{st.get(s, 0.0):9.1f}" for s in STAGES)
                   + (f"{other:9.1f}" if other is not None else ""), file=out)  # fmt: skip

@@ -132,6 +132,39 @@ class Recorder(Strict):
     )
 
 
+class Scheduling(Strict):
+    """How the OS schedules one process in real-time mode (services.runtime.scheduling; set
+    before its Zenoh session opens, so Zenoh's threads inherit it). Lockstep ignores it: its
+    results must not depend on the machine."""
+
+    policy: str = Field(
+        default="other",
+        pattern=r"^(other|fifo|rr)$",
+        description="other: the time-sharing default; fifo/rr: Linux real-time (SCHED_FIFO, "
+        "SCHED_RR), which needs root, CAP_SYS_NICE or an rtprio limit",
+    )
+    priority: int = Field(default=0, ge=0, le=99, description="fifo/rr: 1 (low) .. 99 (high)")
+    nice: int = Field(default=0, ge=-20, le=19, description="policy other: -20 (first) .. 19")
+    cpus: list[int] | None = Field(
+        default=None, description="CPUs the process may run on (None: any)"
+    )
+    required: bool = Field(
+        default=False,
+        description="true: a refusal by the OS stops the process (exit 2); false: it runs on "
+        "with what was granted and says what was refused",
+    )
+
+    @model_validator(mode="after")
+    def _priority_fits_policy(self) -> Scheduling:
+        if self.policy == "other" and self.priority:
+            raise ValueError(f"priority {self.priority} needs policy fifo or rr (policy other)")
+        if self.policy != "other" and not self.priority:
+            raise ValueError(f"policy {self.policy} needs a priority in 1..99")
+        if self.cpus is not None and (not self.cpus or min(self.cpus) < 0):
+            raise ValueError(f"cpus {self.cpus}: a non-empty list of CPU numbers >= 0")
+        return self
+
+
 SERVICE_NAME = r"^[A-Za-z0-9_.-]+$"
 
 
@@ -156,6 +189,10 @@ class Deployment(Strict):
         "per run; None: the CAN config's cross_process.base_port",
     )
     security: Security = Security()
+    scheduling: dict[str, Scheduling] = Field(
+        default_factory=dict,
+        description="process name -> its OS scheduling in real-time mode (absent: the default)",
+    )
     validation: Validation
     runtime: Runtime
     recorder: Recorder
@@ -183,6 +220,11 @@ class Deployment(Strict):
         if unknown:
             raise ValueError(
                 f"endpoints: {unknown} name no process (processes: {sorted(self.processes)})"
+            )
+        unknown = sorted(set(self.scheduling) - set(self.processes))
+        if unknown:
+            raise ValueError(
+                f"scheduling: {unknown} name no process (processes: {sorted(self.processes)})"
             )
         want = "tls" if self.security.on else "tcp"
         wrong = sorted(n for n, loc in self.endpoints.items() if not loc.startswith(want + "/"))

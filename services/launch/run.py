@@ -5,6 +5,7 @@ the bridge together), or a service alone: a registry name (`SERVICES`) or
 `package.module:Class` (any `Service` subclass, e.g. a test service). The process opens one
 Zenoh session from the deployment, shared by its services; each holds a liveliness token
 `<prefix>/<robot>/alive/<instance>` and publishes Health; SIGINT/SIGTERM stop it cleanly.
+In real-time mode the process first takes the deployment's `scheduling:` for it.
 """
 
 from __future__ import annotations
@@ -144,6 +145,14 @@ def run(args: argparse.Namespace) -> int:
     identity = Path(args.identity) if args.identity else None
     if deployment.security.on and identity is None and deployment.security.keys != "auto":
         identity = Path(deployment.security.keys) / process
+    if args.mode == "realtime" and process in deployment.scheduling:
+        from wblc_hil.services.runtime.scheduling import SchedulingRefused, apply_scheduling
+
+        try:  # before the session: Zenoh's threads inherit it
+            apply_scheduling(deployment.scheduling[process], process)
+        except SchedulingRefused as e:
+            print(f"wblc-hil: {e}", file=sys.stderr)
+            return 2
     session = open_session(deployment, process, identity)
     svcs: list[Service] = []
     try:

@@ -1,0 +1,67 @@
+"""OS scheduling of one process of the stack in real-time mode (deployment `scheduling:`).
+
+Linux scheduling is per thread and a new thread inherits its creator's policy, priority, nice
+value and CPU set. So `apply_scheduling` runs on the main thread before the process opens its
+Zenoh session: Zenoh's receive threads get the same treatment as the loop they feed.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+
+from wblc_hil.services.config.deployment import Scheduling
+
+log = logging.getLogger("wblc.scheduling")
+
+_POLICIES = {"fifo": "SCHED_FIFO", "rr": "SCHED_RR", "other": "SCHED_OTHER"}
+_HINT = {
+    "policy": "run as root, grant CAP_SYS_NICE (setcap cap_sys_nice+ep on the interpreter) or "
+    "raise the rtprio limit (limits.conf); in a container, --cap-add SYS_NICE",
+    "nice": "a negative nice value needs CAP_SYS_NICE or a nice limit (limits.conf)",
+    "cpus": "the CPUs must exist and be allowed to this process (taskset, cgroup cpuset)",
+}
+
+
+class SchedulingRefused(RuntimeError):
+    """The OS refused a scheduling the deployment marks `required`."""
+
+
+def describe(s: Scheduling) -> str:
+    """One line: what `s` asks for."""
+    what = f"{_POLICIES[s.policy]} {s.priority}" if s.policy != "other" else "SCHED_OTHER"
+    if s.nice:
+        what += f" nice {s.nice}"
+    return what + (f" on CPUs {s.cpus}" if s.cpus is not None else "")
+
+
+def apply_scheduling(s: Scheduling, process: str) -> list[str]:
+    """Set the calling thread's CPU set, policy, priority and nice value as `s` asks.
+
+    Returns what the OS refused, one line each with the reason and what to do (empty: all
+    granted). Raises SchedulingRefused on a refusal when `s.required`."""
+    refused: list[str] = []
+
+    def attempt(part: str, call) -> None:
+        try:
+            call()
+        except (OSError, AttributeError) as e:  # AttributeError: not Linux (no sched_* calls)
+            why = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+            refused.append(f"{part} refused ({why}): {_HINT[part]}")
+
+    if s.cpus is not None:
+        attempt("cpus", lambda: os.sched_setaffinity(0, set(s.cpus)))
+    if s.policy != "other":
+        policy = getattr(os, _POLICIES[s.policy], None)
+        attempt("policy", lambda: os.sched_setscheduler(0, policy, os.sched_param(s.priority)))
+    if s.nice:
+        attempt("nice", lambda: os.setpriority(os.PRIO_PROCESS, 0, s.nice))
+    if refused and s.required:
+        raise SchedulingRefused(
+            f"process {process}: {describe(s)} (required): " + "; ".join(refused)
+        )
+    for line in refused:
+        log.warning("process %s: %s: %s; running on without it", process, describe(s), line)
+    if not refused:
+        log.info("process %s: scheduling %s", process, describe(s))
+    return refused
