@@ -89,6 +89,18 @@ class Link(Strict):
     boxes: list[Box] = []
 
 
+class SoleSurface(Strict):
+    """A rectangular sole: DynWBC treats the foot as a surface contact (6-D wrench, contact
+    wrench cone; services.wbc.contacts.SurfaceContact) instead of a 3-D point contact.
+
+    The contact frame is the foot frame translated to `center`: its axes are the foot
+    frame's (z along the sole's normal, x along its length), its origin on the sole."""
+
+    center: Vec3 = Field(description="sole centre in the foot frame (left side; mirrored), m")
+    half_length: float = Field(gt=0, description="half the sole's length, along x, m")
+    half_width: float = Field(gt=0, description="half the sole's width, along y, m")
+
+
 class Foot(Strict):
     """Contact geometry of the last link of a leg and the controller's contact point."""
 
@@ -104,6 +116,11 @@ class Foot(Strict):
     boxes: list[Box] = []
     capsules: list[Capsule] = []
     friction: float = Field(gt=0, description="sliding friction coefficient of the sole")
+    surface: SoleSurface | None = Field(
+        default=None,
+        description="the controller's surface contact (an actuated ankle: Atlas, Valkyrie, "
+        "Talos); None: the point contact at contact_point (a passive ankle: Mercury, DRACO)",
+    )
 
     @model_validator(mode="after")
     def _has_geometry(self) -> Foot:

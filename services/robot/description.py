@@ -77,6 +77,11 @@ class Names:
     def switch(side: str) -> str:
         return f"{side}_contact_switch"
 
+    @staticmethod
+    def sole(side: str) -> str:
+        """The surface contact's frame (only with `body.leg.foot.surface`)."""
+        return f"{side}_sole"
+
 
 @dataclass(frozen=True)
 class BodyShape:
@@ -326,6 +331,12 @@ def _foot(body: ET.Element, cfg: RobotConfig, side: str, variant: Variant) -> No
         body, "site", name=Names.switch(side), pos=_fmt(mirror_pos(foot.contact_switch, side)),
         size="0.015", type="sphere",
     )  # fmt: skip
+    if foot.surface is not None:
+        # the surface contact's frame: the foot frame's axes (no rotation), on the sole
+        ET.SubElement(
+            body, "site", name=Names.sole(side), pos=_fmt(mirror_pos(foot.surface.center, side)),
+            size="0.005",
+        )  # fmt: skip
 
 
 def _add_terrain(world: ET.Element, terrain: Terrain) -> None:

@@ -4,7 +4,8 @@ Conventions (pinocchio's, used by the whole control side):
 - q = [base position (world), base quaternion (x, y, z, w), actuated joints]
 - v = [base linear velocity (base frame), base angular velocity (base frame), joint rates]
 - actuated joints in `RobotConfig.joint_names` order (right leg, then left; root to tip)
-- contact quantities per side in `RobotConfig.sides` order, 3-D points, world-aligned.
+- contact quantities per side in `RobotConfig.sides` order, 3-D points, world-aligned; a
+  surface contact (`body.leg.foot.surface`) in its sole frame's own axes (`frame_motion_local`).
 
 `RobotModel.frame_motion` caches each frame's world-aligned Jacobian and J-dot q-dot for the
 state of the last `update`: the WBLC's contact rows and its tasks read the same frames (the
@@ -23,6 +24,7 @@ from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.robot.description import ROOT_JOINT, Names, build_mjcf
 
 WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+LOCAL = pin.ReferenceFrame.LOCAL
 
 
 def build_pinocchio_model(cfg: RobotConfig, *, model_error: bool = True) -> pin.Model:
@@ -63,10 +65,17 @@ class RobotModel:
         self.base_point_frame = self.model.getFrameId("base_point")
         self.contact_frames = [self.model.getFrameId(Names.contact(s)) for s in cfg.sides]
         self.foot_frames = [self.model.getFrameId(Names.foot(s)) for s in cfg.sides]
+        # the surface contacts' frames (sole centre, foot axes), if the feet are surfaces
+        self.sole_frames: list[int] | None = (
+            [self.model.getFrameId(Names.sole(s)) for s in cfg.sides]
+            if cfg.body.leg.foot.surface is not None
+            else None
+        )
         self.total_mass = float(sum(inert.mass for inert in self.model.inertias))
         # frame -> (J, J-dot q-dot) at the state of the last `update`; cleared by every call
         # that changes `data`'s kinematics
         self._motion: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._motion_local: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._keep: dict[int, pin.Motion] = {}
         self.updates = 0  # counts `update` calls: lets a caller tell whether data moved on
 
@@ -81,6 +90,7 @@ class RobotModel:
         pin.computeAllTerms(self.model, self.data, q, v)
         pin.updateFramePlacements(self.model, self.data)
         self._motion.clear()
+        self._motion_local.clear()
         self.updates += 1
 
     # Quantities below are valid after `update`.
@@ -120,6 +130,22 @@ class RobotModel:
             m = self._motion[frame] = (J, acc.vector)
         return m
 
+    def frame_motion_local(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """(J, J-dot q-dot) of a frame in its own axes (pinocchio's LOCAL): the 6 x nv body
+        Jacobian [linear; angular] and the spatial acceleration at zero joint acceleration.
+
+        The spatial (not the classical) acceleration: in body axes it is the exact time
+        derivative of the body twist J v, so J qdd + it is d/dt (J v) (eq. 14 for a surface
+        contact, whose wrench is in these axes). The classical one adds w x v to the linear
+        part. Cached as `frame_motion`'s; none may write to the arrays."""
+        m = self._motion_local.get(frame)
+        if m is None:
+            J = pin.getFrameJacobian(self.model, self.data, frame, LOCAL)
+            acc = pin.getFrameAcceleration(self.model, self.data, frame, LOCAL)
+            self._keep[-1 - frame] = acc  # the owner of acc.vector (as in frame_motion)
+            m = self._motion_local[frame] = (J, acc.vector)
+        return m
+
     def contact_jacobian(self) -> np.ndarray:
         """J_c of eq. (14): 3 rows per foot, both feet always (section 4.1.2)."""
         return np.vstack([self.frame_jacobian(f)[:3] for f in self.contact_frames])
@@ -132,5 +158,6 @@ class RobotModel:
         """
         pin.forwardKinematics(self.model, self.data, q, v, np.zeros(self.nv))
         self._motion.clear()  # data now holds (q, v): the cached frames may be of another state
+        self._motion_local.clear()
         self.updates += 1
         return pin.getFrameClassicalAcceleration(self.model, self.data, frame, WORLD_ALIGNED).linear

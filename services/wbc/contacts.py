@@ -6,7 +6,10 @@
   robots" (RSS 2015): the set of wrenches produced by four corner forces in friction pyramids.
 
 Both express forces in the contact frame, z along the surface normal. For a flat floor and a
-world-aligned frame (what the passive-ankle point contacts use) that frame is the world.
+world-aligned frame (what the passive-ankle point contacts use) that frame is the world. The
+surface contact's frame is the sole's (body.leg.foot.surface): the foot's axes, on the sole.
+
+`contacts_from_config` picks the model per foot; DynWBC lays the feet's rows out by `dim`.
 
 Row bounds (`row_bounds`): lo <= U F <= hi. With Fz_max > 0 that is U F >= 0 and the normal
 row capped at Fz_max. With Fz_max = 0 (a swing foot, Table 4) the cone collapses to F = 0, and
@@ -21,7 +24,11 @@ Same feasible set, same minimiser.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+
+from wblc_hil.services.config import RobotConfig
 
 _REDUNDANT_LO = -1.0  # lower bound of the rows implied by F = 0 (their value there is 0)
 
@@ -87,6 +94,11 @@ class PointContact(_Cone):
         self.pinned_rows = (0, 1, 3)  # fz, fx + mu fz, fy + mu fz: F = 0 when Fz_max = 0
         self._init_bounds()
 
+    @staticmethod
+    def reaction_weights(w_r: Sequence[float]) -> tuple[float, ...]:
+        """W_r of eq. (11) per row of F: Table 4's (x, y, z) as they are."""
+        return tuple(w_r)
+
 
 class SurfaceContact(_Cone):
     """Rectangular surface contact: wrench w = (fx, fy, fz, tx, ty, tz) about the rectangle's
@@ -132,6 +144,18 @@ class SurfaceContact(_Cone):
         self.pinned_rows = (0, 1, 3, 5, 7, 9)  # fz, fx, fy, tx, ty, tz rows: w = 0
         self._init_bounds()
 
+    @staticmethod
+    def reaction_weights(w_r: Sequence[float]) -> tuple[float, ...]:
+        """W_r of eq. (11) per row of w: Table 4's (x, y, z) on the force, and on the moment
+        (tx, ty, tz) the tangential ones (w_x, w_y, (w_x + w_y) / 2).
+
+        Table 4 weighs forces only. A moment about the sole centre is what shifts the CoP
+        (tx, ty) or twists the foot (tz), tangential effects like shear, so it is kept as
+        small as shear; the normal force's light weight would let the QP rock the foot
+        freely. At Fz_max = 0 the cone pins w = 0 whatever the weights."""
+        wx, wy, wz = w_r
+        return (wx, wy, wz, wx, wy, 0.5 * (wx + wy))
+
     def corners(self) -> np.ndarray:
         """The rectangle's vertices in its frame (4 x 3), for the generator form of the cone."""
         X, Y = self.X, self.Y
@@ -146,3 +170,15 @@ class SurfaceContact(_Cone):
                 [[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]]
             )
         return W
+
+
+Contact = PointContact | SurfaceContact
+
+
+def contacts_from_config(cfg: RobotConfig) -> list[Contact]:
+    """One contact model per foot (cfg.sides order), friction `wbc.mu`: a `SurfaceContact` of
+    the sole's size with `body.leg.foot.surface`, else a `PointContact` (eq. 12)."""
+    sole, mu = cfg.body.leg.foot.surface, cfg.wbc.mu
+    if sole is None:
+        return [PointContact(mu) for _ in cfg.sides]
+    return [SurfaceContact(mu, sole.half_length, sole.half_width) for _ in cfg.sides]

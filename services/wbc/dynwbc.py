@@ -2,33 +2,47 @@
 
 Decision variables, in this order (the paper's, section 4.1.2):
 
-    x = [delta_qdd (nv), F_r (6: right xyz, left xyz), xdd_c (6: right xyz, left xyz)]
+    x = [delta_qdd (nv), F_r (nf: right, left), xdd_c (nf: right, left)]
 
     min  F_r' W_r F_r + xdd_c' W_c xdd_c + delta_qdd' W_qdd delta_qdd             (11)
-    s.t. U F_r >= 0                          friction pyramid per foot          (12)
+    s.t. U F_r >= 0                          friction cone per foot             (12)
          S F_r <= Fz_max                     normal bound per foot              (13)
          xdd_c = J_c qdd + Jc-dot q-dot                                         (14)
          A[:6] qdd + (b + g)[:6] = J_c[:, :6]' F_r      floating-base rows     (15)
          qdd = qdd_cmd + delta_qdd                                              (16)
          tau_min <= (A qdd + b + g - J_c' F_r)[6:] <= tau_max                  (18)
 
+Contacts (services.wbc.contacts, one model per foot, `contacts_from_config`):
+- point (`PointContact`, Mercury, DRACO): 3 rows, the world-aligned force at the contact
+  point; J_c its world-aligned linear Jacobian, Jc-dot q-dot its classical acceleration at
+  qdd = 0; U the friction pyramid. nf = 6 for two point feet (the paper's case).
+- surface (`SurfaceContact`, actuated ankles): 6 rows, the wrench (force; moment about the
+  sole centre) in the sole frame's own axes, U the contact wrench cone. The Jacobian is
+  rotated, not the wrench: J_c is the sole frame's 6-D body Jacobian (pinocchio LOCAL), so
+  J_c' F_r is the wrench's generalized force, the cone's rows U are constant, and xdd_c is
+  the sole's spatial acceleration in its own axes, d/dt (J_c v) (`RobotModel.
+  frame_motion_local`). W_r per row: `SurfaceContact.reaction_weights`; W_c on all 6 rows.
+Feet are laid out in F_r, xdd_c and J_c by their `dim`, in order (`f_rows`).
+
 qdd_cmd comes from eq. (17) (`acceleration_command`). A carries the rotor inertia on its
 diagonal (model.armature, added by crba). Both feet are always in J_c; contact changes move
 only W_r, W_c and Fz_max (`FootWeights`, Table 4). U's normal row fz >= 0 and S F <= Fz_max
-are one two-sided row 0 <= fz <= Fz_max. At Fz_max = 0 the cone is the point F = 0, written as
-three independent pinned rows (`PointContact.row_bounds`): the paper's rows are degenerate there.
+are one two-sided row 0 <= fz <= Fz_max (the row a ramp of Fz_max moves). At Fz_max = 0 the
+cone is the point F = 0, written as `dim` independent pinned rows (`row_bounds` in
+services.wbc.contacts): the paper's rows are degenerate there.
 
 `formulation`:
-- "full": the QP above, 24 variables, 12 equalities, 16 inequalities, handed to the solver.
+- "full": the QP above, handed to the solver: nv + 2 nf variables, nf + 6 equalities, the
+  cone rows and nj torque rows (Mercury: 24 variables, 12 equalities, 16 inequalities).
 - "reduced": the same QP with (14) and (15) eliminated exactly. Every x satisfying them is
   x = E [z; 1] with z = [delta_qdd_joints, F_r]: delta_qdd_base from (15) (A[:6, :6] is
   invertible), xdd_c from (14), the other rows of E select z. With P = diag(p) of eq. (11),
   1/2 x'Px = 1/2 [z; 1]'(S'S)[z; 1], S = diag(sqrt p) E, so one product S'S gives the
   solver's min 1/2 z'P_z z + c_z'z; the torque rows (18) are T [z; 1] and the cone rows act
-  on z directly (12 variables, no equalities). E carries T as extra rows (zero weight), so
-  one product E [z; 1] maps the solution back to x and tau; every residual is reported on
-  the full problem. Same minimiser, since the map is onto the feasible set of the
-  equalities.
+  on z directly (nj + nf variables, Mercury's 12; no equalities). E carries T as extra rows
+  (zero weight), so one product E [z; 1] maps the solution back to x and tau; every
+  residual is reported on the full problem. Same minimiser, since the map is onto the
+  feasible set of the equalities.
 
 `contact_model`:
 - "soft" (the paper): contacts only through the weights and the bound.
@@ -50,7 +64,7 @@ from scipy.linalg.lapack import dposv
 
 from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.config.control import ContactWeights
-from wblc_hil.services.wbc.contacts import PointContact
+from wblc_hil.services.wbc.contacts import Contact, contacts_from_config
 from wblc_hil.services.wbc.qp import (
     DenseQP,
     QPResult,
@@ -126,8 +140,8 @@ class DynWBCResult:
     tau: np.ndarray  # n_joints, tau_cmd of eq. (15)
     qdd: np.ndarray  # nv, eq. (16)
     delta_qdd: np.ndarray
-    F_r: np.ndarray  # 6
-    xdd_c: np.ndarray  # 6
+    F_r: np.ndarray  # nf: per foot its force (point) or sole-frame wrench (surface)
+    xdd_c: np.ndarray  # nf: per foot, eq. (14)
     ok: bool
     status: str
     iterations: int
@@ -168,11 +182,13 @@ class _Problem:
 
 
 class DynWBC:
-    """QP of eq. (11)-(18) for point-contact (passive-ankle) feet, both always in J_c.
+    """QP of eq. (11)-(18) for point- or surface-contact feet, all always in J_c.
 
     The model terms live in buffers of its own, [A; J_c] and [b + g; Jc-dot q-dot] stacked
     (one product gives A qdd and J_c qdd): a caller may fill them in place (`model_buffers`,
     as the WBLC does); `solve` copies any other arrays it is given into them.
+
+    `contacts`: one contact model per foot (cfg.sides order); None: `contacts_from_config`.
     """
 
     def __init__(
@@ -182,6 +198,7 @@ class DynWBC:
         solver: str | QPSolver | None = None,
         formulation: Formulation = "reduced",
         contact_model: ContactModel = "soft",
+        contacts: Sequence[Contact] | None = None,
     ):
         if formulation not in ("full", "reduced"):
             raise ValueError(f"formulation must be 'full' or 'reduced', got {formulation!r}")
@@ -193,10 +210,21 @@ class DynWBC:
         self.n_feet = len(cfg.sides)
         self.nj = len(cfg.joint_names)
         self.nv = 6 + self.nj
-        self.nf = 3 * self.n_feet
+        self.contacts: list[Contact] = (
+            contacts_from_config(cfg) if contacts is None else list(contacts)
+        )
+        if len(self.contacts) != self.n_feet:
+            raise ValueError(f"need {self.n_feet} contact models, got {len(self.contacts)}")
+        # per foot: its rows of F_r (= of xdd_c and J_c) and its rows of the cone block of G
+        self.f_rows: list[slice] = []
+        self._cone_rows: list[slice] = []
+        nf = n_cone = 0
+        for c in self.contacts:
+            self.f_rows.append(slice(nf, nf + c.dim))
+            self._cone_rows.append(slice(n_cone, n_cone + c.U.shape[0]))
+            nf, n_cone = nf + c.dim, n_cone + c.U.shape[0]
+        self.nf, self.n_cone = nf, n_cone  # n_cone: all feet's cone rows
         self.n = self.nv + 2 * self.nf
-        self.contact = PointContact(w.mu)
-        self.n_cone = self.contact.U.shape[0]
         self.w_qdd = w.w_qdd
         lo = np.array([cfg.actuator_of(j).torque_limit[0] for j in cfg.joint_names])
         hi = np.array([cfg.actuator_of(j).torque_limit[1] for j in cfg.joint_names])
@@ -211,7 +239,7 @@ class DynWBC:
         self.i_F = slice(nv, nv + nf)
         self.i_xc = slice(nv + nf, nv + 2 * nf)
         self.nz = nz = nj + nf
-        self._tau_rows = slice(self.n_feet * self.n_cone, None)
+        self._tau_rows = slice(self.n_cone, None)
         # model terms: [A; J_c] and [b + g; Jc-dot q-dot]
         self._AJ = np.zeros((nv + nf, nv))
         self._hj = np.zeros(nv + nf)
@@ -270,32 +298,31 @@ class DynWBC:
             spec = self._solver_spec
             solver = make_solver(spec, self._tol, self._max_iter) if isinstance(spec, str) else spec
             order, inf = solver.order, solver.infinity
-            n_hard = 3 * sum(key)
-            full = DenseQP(
-                self.n, 12 + n_hard, self.n_feet * self.n_cone + self.nj, order=order, inf=inf
-            )
+            nv, nf, nj = self.nv, self.nf, self.nj
+            hard = key or (False,) * self.n_feet  # key: () for soft contacts
+            n_hard = sum(c.dim for c, on in zip(self.contacts, hard, strict=True) if on)
+            full = DenseQP(self.n, nf + 6 + n_hard, self.n_cone + nj, order=order, inf=inf)
             # constant structure: eq. (14) identity on xdd_c, U on F_r, hard rows select xdd_c
-            full.A[:6, self.i_xc] = np.eye(self.nf)
-            for k in range(self.n_feet):
-                r = slice(k * self.n_cone, (k + 1) * self.n_cone)
-                full.G[r, self.nv + 3 * k : self.nv + 3 * k + 3] = self.contact.U
-            row = 12
-            for k, on in enumerate(key):
+            full.A[:nf, self.i_xc] = np.eye(nf)
+            for c, r, f in zip(self.contacts, self._cone_rows, self.f_rows, strict=True):
+                full.G[r, nv + f.start : nv + f.stop] = c.U
+            row = nf + 6
+            for c, f, on in zip(self.contacts, self.f_rows, hard, strict=True):
                 if on:
-                    full.A[row : row + 3, self.nv + self.nf + 3 * k :][:, :3] = np.eye(3)
-                    row += 3
+                    full.A[row : row + c.dim, nv + nf + f.start : nv + nf + f.stop] = np.eye(c.dim)
+                    row += c.dim
             reduced = None
             if self.formulation == "reduced":
                 reduced = DenseQP(self.nz, n_hard, full.n_in, order=order, inf=inf)
-                for k in range(self.n_feet):  # U acts on F_r = z[nj:] directly: constant rows
-                    r = slice(k * self.n_cone, (k + 1) * self.n_cone)
-                    reduced.G[r, self.nj + 3 * k : self.nj + 3 * k + 3] = self.contact.U
+                # U acts on F_r = z[nj:] directly: constant rows
+                for c, r, f in zip(self.contacts, self._cone_rows, self.f_rows, strict=True):
+                    reduced.G[r, nj + f.start : nj + f.stop] = c.U
             pr = self._problems[key] = _Problem(full, reduced, solver, self)
         if key != self._last_key:
             self._last_key = key
-            self._hard_rows = np.array(
-                [3 * k + i for k, on in enumerate(key) if on for i in range(3)], dtype=int
-            )
+            on = key or (False,) * self.n_feet
+            rows = [range(f.start, f.stop) for f, c in zip(self.f_rows, on, strict=True) if c]
+            self._hard_rows = np.array([i for r in rows for i in r], dtype=int)
         return pr
 
     def _set_weights(self, feet: Sequence[FootWeightsLike]) -> None:
@@ -307,10 +334,10 @@ class DynWBC:
         if vals == self._feet:
             return
         p, nv, nf = self._p, self.nv, self.nf
-        for k, (wx, wy, wz, wc, fz) in enumerate(vals):
+        for c, f, (wx, wy, wz, wc, fz) in zip(self.contacts, self.f_rows, vals, strict=True):
             check_foot_weights((wx, wy, wz), wc, fz)
-            p[nv + 3 * k : nv + 3 * k + 3] = (2.0 * wx, 2.0 * wy, 2.0 * wz)
-            p[nv + nf + 3 * k : nv + nf + 3 * k + 3] = 2.0 * wc
+            p[nv + f.start : nv + f.stop] = [2.0 * w for w in c.reaction_weights((wx, wy, wz))]
+            p[nv + nf + f.start : nv + nf + f.stop] = 2.0 * wc
         self._set_sqrt_w()
         self._feet = vals
 
@@ -326,7 +353,8 @@ class DynWBC:
         *,
         kkt: bool = False,
     ) -> DynWBCResult:
-        """One QP. A: mass matrix (nv x nv), h = b + g, Jc (6 x nv), Jc_dot_qdot (6).
+        """One QP. A: mass matrix (nv x nv), h = b + g, Jc (nf x nv), Jc_dot_qdot (nf): per
+        foot its rows `f_rows` (point: world-aligned, surface: the sole frame's axes).
 
         `feet`: per foot, anything with `w_r`, `w_c`, `fz_max` (`FootWeights`, the planner's).
         `contact` is used only by the hard-contact variant. Residuals of the full problem:
@@ -415,12 +443,11 @@ class DynWBC:
     ) -> dict[str, float]:
         """`primal_residuals` of the full problem at a reduced solve's x, tau: (12)-(13) per
         foot with the bounds of its Fz_max, (18), and the hard-contact rows xdd_c = 0."""
-        nc = self.n_cone
-        lo, hi = np.empty(nc), np.empty(nc)
         viol = 0.0
-        for k, f in enumerate(feet):
-            self.contact.row_bounds(f[-1], lo, hi)
-            uf = self.contact.U @ F[3 * k : 3 * k + 3]
+        for c, rows, f in zip(self.contacts, self.f_rows, feet, strict=True):
+            lo, hi = np.empty(c.U.shape[0]), np.empty(c.U.shape[0])
+            c.row_bounds(f[-1], lo, hi)
+            uf = c.U @ F[rows]
             viol = max(viol, float(np.max(lo - uf)), float(np.max(uf - hi)))
         viol = max(viol, float(np.max(self.tau_min - tau)), float(np.max(tau - self.tau_max)))
         xc = xdd_c[hard_rows]
@@ -429,15 +456,15 @@ class DynWBC:
     def _fill_full(self, pr: _Problem, qdd_cmd: np.ndarray, AJq: np.ndarray) -> None:
         """The paper's QP, eq. (11)-(18), into `pr.full` (constant blocks set in `_problem`)."""
         i_dq, i_F, full = self.i_dq, self.i_F, pr.full
-        A, Jc, nv = self._A, self._Jc, self.nv
+        A, Jc, nv, nf = self._A, self._Jc, self.nv, self.nf
         np.fill_diagonal(full.P, self._p)
         # (14): -Jc delta_qdd + xdd_c = Jc qdd_cmd + Jc-dot q-dot
-        full.A[:6, i_dq] = -Jc
-        full.b[:6] = AJq[nv:]
+        full.A[:nf, i_dq] = -Jc
+        full.b[:nf] = AJq[nv:]
         # (15) floating-base rows: A[:6] delta_qdd - Jc[:, :6]' F = -(A[:6] qdd_cmd + h[:6])
-        full.A[6:12, i_dq] = A[:6]
-        full.A[6:12, i_F] = -Jc[:, :6].T
-        full.b[6:12] = -AJq[:6]
+        full.A[nf : nf + 6, i_dq] = A[:6]
+        full.A[nf : nf + 6, i_F] = -Jc[:, :6].T
+        full.b[nf : nf + 6] = -AJq[:6]
         self._cone_bounds(pr, full, self._inputs[1])  # (12)-(13)
         # (18): tau = A[6:] qdd_cmd + h[6:] + A[6:] delta_qdd - Jc[:, 6:]' F
         r = self._tau_rows
@@ -449,12 +476,11 @@ class DynWBC:
     def _cone_bounds(self, pr: _Problem, qp: DenseQP, feet: Sequence[FootWeightsLike]) -> None:
         """(12)-(13): U F >= 0 with fz <= Fz_max per foot; F = 0 by independent rows if
         Fz_max = 0 (see services.wbc.contacts: the collapsed cone is degenerate otherwise)."""
-        nc, last = self.n_cone, pr.fz[id(qp)]
+        last = pr.fz[id(qp)]
         for k, f in enumerate(feet):
             if f.fz_max != last[k]:  # rewrite only on change (weights ramp a few ticks)
-                self.contact.row_bounds(
-                    f.fz_max, qp.l[k * nc : (k + 1) * nc], qp.u[k * nc : (k + 1) * nc], qp.inf
-                )
+                r = self._cone_rows[k]
+                self.contacts[k].row_bounds(f.fz_max, qp.l[r], qp.u[r], qp.inf)
                 last[k] = f.fz_max
 
     def _fill_reduced(self, pr: _Problem, AJq: np.ndarray) -> None:

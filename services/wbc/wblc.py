@@ -16,6 +16,7 @@ import numpy as np
 from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.robot.model import RobotModel
 from wblc_hil.services.wbc._blas import limit_blas_threads
+from wblc_hil.services.wbc.contacts import SurfaceContact
 from wblc_hil.services.wbc.dynwbc import (
     ContactModel,
     DynWBC,
@@ -124,11 +125,16 @@ class WBLC:
         if not np.shares_memory(self._M_flat, self._M):
             raise RuntimeError("pinocchio's mass matrix is not contiguous")
         self._A_flat = self._A.reshape(-1)
-        # per foot: its frame and its rows of J_c and Jc-dot q-dot
-        self._contact_rows = [
-            (f, self._Jc[3 * k : 3 * k + 3], self._Jc_dot_qdot[3 * k : 3 * k + 3])
-            for k, f in enumerate(r.contact_frames)
-        ]
+        # per foot: its frame, its rows of J_c and Jc-dot q-dot, and whether they are the
+        # sole frame's 6-D body rows (surface contact) or the contact point's world-aligned
+        # linear rows (point contact); see services.wbc.dynwbc
+        self._contact_rows = []
+        for k, (c, rows) in enumerate(zip(self.dyn.contacts, self.dyn.f_rows, strict=True)):
+            surface = isinstance(c, SurfaceContact)
+            if surface and r.sole_frames is None:
+                raise ValueError("a surface contact needs body.leg.foot.surface (its sole frame)")
+            f = r.sole_frames[k] if surface else r.contact_frames[k]
+            self._contact_rows.append((f, self._Jc[rows], self._Jc_dot_qdot[rows], surface))
         # KinWBC's N_0 per contact tuple: the rows of J_c of the feet in contact, as a slice
         # (a view, no copy) when they are contiguous, as they are for two feet
         self._stance_rows: dict[tuple[bool, ...], slice | np.ndarray] = {}
@@ -168,10 +174,15 @@ class WBLC:
         # crba fills the upper triangle of M: A = its symmetric completion, one gather
         np.take(self._M_flat, self._sym, out=self._A_flat)
         np.copyto(self._h, self._nle)
-        for f, J_rows, a_rows in self._contact_rows:
-            J, a = r.frame_motion(f)
-            np.copyto(J_rows, J[:3])  # linear rows: the contact point
-            np.copyto(a_rows, a[:3])
+        for f, J_rows, a_rows, surface in self._contact_rows:
+            if surface:  # all 6 rows, in the sole's axes
+                J, a = r.frame_motion_local(f)
+                np.copyto(J_rows, J)
+                np.copyto(a_rows, a)
+            else:
+                J, a = r.frame_motion(f)
+                np.copyto(J_rows, J[:3])  # linear rows: the contact point
+                np.copyto(a_rows, a[:3])
         self._model_state = (r.updates, q, v)
         self._model_us = (time.perf_counter() - t0) * 1e6
 
@@ -179,7 +190,9 @@ class WBLC:
         """Rows of J_c of the feet in contact (KinWBC's N_0), None if none or disabled."""
         rows = self._stance_rows.get(contact)
         if rows is None:
-            idx = [3 * k + i for k, c in enumerate(contact) if c for i in range(3)]
+            f_rows = self.dyn.f_rows
+            on = zip(f_rows, contact, strict=True)
+            idx = [i for f, c in on if c for i in range(f.start, f.stop)]
             contiguous = idx == list(range(idx[0], idx[0] + len(idx))) if idx else False
             rows = slice(idx[0], idx[-1] + 1) if contiguous else np.array(idx, dtype=int)
             self._stance_rows[contact] = rows
