@@ -284,8 +284,13 @@ class Deployment(Strict):
     def with_processes(
         self, processes: dict[str, list[str]], endpoints: dict[str, str]
     ) -> Deployment:
-        """A copy with another process layout and its endpoints, validated."""
-        data = self.model_dump(mode="json") | {"processes": processes, "endpoints": endpoints}
+        """A copy with another process layout and its endpoints, validated (the scheduling
+        of the processes that are still there is kept)."""
+        scheduling = {p: s for p, s in self.model_dump(mode="json")["scheduling"].items()
+                      if p in processes}  # fmt: skip
+        data = self.model_dump(mode="json") | {
+            "processes": processes, "endpoints": endpoints, "scheduling": scheduling,
+        }  # fmt: skip
         return Deployment.model_validate(data)
 
 

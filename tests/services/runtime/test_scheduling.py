@@ -4,13 +4,21 @@ from __future__ import annotations
 
 import logging
 import os
+import subprocess
+import sys
 import threading
+from pathlib import Path
 
 import pytest
+import yaml
 
+from tests.services.runtime.test_transport import free_ports
 from wblc_hil.services.config import ConfigError
 from wblc_hil.services.config.deployment import Deployment, Scheduling, load_deployment
 from wblc_hil.services.runtime.scheduling import SchedulingRefused, apply_scheduling, describe
+from wblc_hil.services.runtime.service import Service
+
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def in_thread(fn):
@@ -44,8 +52,6 @@ def test_scheduling_must_name_a_process(tmp_path):
     with pytest.raises(ValueError, match=r"scheduling: \['robott'\] name no process"):
         Deployment.model_validate(data)
     path = tmp_path / "d.yaml"
-    import yaml
-
     path.write_text(yaml.safe_dump(data))
     with pytest.raises(ConfigError, match="robott"):
         load_deployment(path)
@@ -89,3 +95,35 @@ def test_a_refusal_is_one_clear_line_or_fatal_when_required(monkeypatch, caplog)
     required = s.model_copy(update={"required": True})
     with pytest.raises(SchedulingRefused, match=r"process robot: .*\(required\): cpus refused"):
         apply_scheduling(required, "robot")
+
+
+class Brief(Service):
+    """A process's whole life in a few ms: up, one bounded wait, done."""
+
+    name = "brief"
+    idle_timeout_s = 0.01
+
+    def on_idle(self) -> None:
+        self.finish()
+
+
+def _run_brief(tmp_path, mode: str) -> subprocess.CompletedProcess:
+    port = free_ports(1)[0]
+    dep = load_deployment().insecure()
+    data = dep.with_processes(
+        {"ping": [f"{__name__}:Brief"]}, {"ping": f"tcp/127.0.0.1:{port}"}
+    ).model_dump(mode="json")
+    data["scheduling"] = {"ping": {"nice": 3}}
+    path = tmp_path / "d.yaml"
+    path.write_text(yaml.safe_dump(data))
+    cmd = [sys.executable, "-m", "wblc_hil.services.cli", "run", "ping", "--mode", mode]
+    cmd += ["--deployment", str(path)]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT)
+
+
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_a_process_takes_its_scheduling_in_real_time_only(tmp_path, mode):
+    p = _run_brief(tmp_path, mode)
+    assert p.returncode == 0, p.stderr[-2000:]
+    said = "process ping: scheduling SCHED_OTHER nice 3" in p.stderr
+    assert said == (mode == "realtime"), p.stderr[-2000:]
