@@ -5,9 +5,10 @@ wblc and recorder one each).
 Runs `wblc-hil up --mode realtime` (the plant paced by the wall clock at the robot's control
 rate, 1.5 kHz for Mercury) for `--duration` robot seconds and reports:
 
-- misses: CAN cycles of the bridge that brought the boards no new command (the boards stepped
-  on with an old one: the command computed from tick k was not in by tick k+1's cycle), and
-  the plant's overruns (whole periods it lost itself); as a fraction of the ticks;
+- misses: control periods that brought the boards no new command: the bridge's CAN cycle ran
+  without one (the command computed from tick k was not in by tick k+1's cycle), or did not
+  run at all (the robot process was still busy: `cycles_skipped`), or the plant lost the
+  whole period (`overruns`); as a fraction of the periods;
 - loop latency p50/p99/max (the bridge's LoopMeter): joint state of tick k out -> every board
   acknowledged the command computed from it;
 - step jitter p99 (plant step start vs its deadline);
@@ -202,9 +203,10 @@ def run(args: argparse.Namespace) -> int:
     deployment = load_deployment(args.deployment)
     loop = summary.get("loop", {})
     ticks = loop.get("ticks") or 0
-    misses = (loop.get("misses") or 0) + (loop.get("overruns") or 0)
+    misses = loop.get("misses") or 0  # periods whose cycle brought no new command
     lat = loop.get("latency_us") or {}
-    frac = min(misses / ticks, 1.0) if ticks else None
+    periods = loop.get("periods") or ticks
+    frac = min(misses / periods, 1.0) if periods else None
     table = cpu_table(summary, cpu, ticks, window_s, main)
     cpu_per_tick = [r["cpu_us_per_tick"] for r in table.values() if r["cpu_us_per_tick"]]
     land = (summary.get("landing_error_m") or {}).get("p50")

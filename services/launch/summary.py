@@ -72,7 +72,9 @@ def summarize(d, fall) -> dict:
 def loop_of(health: dict, mode: str) -> dict:
     """The summary's `loop` from Health.loop: the bridge's CAN cycles (commands that every board
     acknowledged, their latency, cycles without a new command) and the plant's own ticks
-    (lockstep misses: bounded waits that expired; real-time overruns and step jitter)."""
+    (lockstep misses: bounded waits that expired; real-time overruns and step jitter). Real-time
+    misses are the control periods (plant ticks and overruns) that brought the boards no new
+    command."""
     plant, bridge = health.get("plant"), health.get("bridge")
     if plant is None and bridge is None:
         return {}
@@ -92,6 +94,14 @@ def loop_of(health: dict, mode: str) -> dict:
         out |= {"cycles": lb.ticks, "commands": lb.commands, "latency_us": lat}
         if mode != "lockstep":
             out["misses"] = lb.misses
+            if plant is not None:
+                # the boards' view: a control period whose CAN cycle brought no new command,
+                # whether the cycle ran without one, never ran (the robot process was busy with
+                # an earlier tick: `cycles_skipped`), or the plant lost the whole period
+                periods = plant.loop.ticks + plant.loop.overruns
+                out["periods"] = periods
+                out["cycles_skipped"] = max(plant.loop.ticks - lb.ticks, 0)
+                out["misses"] = max(periods - (lb.ticks - lb.misses), lb.misses)
     return out
 
 

@@ -30,8 +30,13 @@ def test_loop_meter_and_summary():
     plant = msgs.Health(service="plant")
     plant.loop.ticks, plant.loop.overruns, plant.loop.period_us = 100, 1, 666.7
     loop = loop_of({"bridge": bridge, "plant": plant}, "realtime")
-    assert loop["misses"] == 2 and loop["commands"] == 100 and loop["cycles"] == 100
-    assert loop["overruns"] == 1 and loop["plant_ticks"] == 100
+    # 101 periods (100 ticks, 1 overrun), 98 cycles with a new command
+    assert loop["misses"] == 3 and loop["commands"] == 100 and loop["cycles"] == 100
+    assert loop["overruns"] == 1 and loop["plant_ticks"] == 100 and loop["periods"] == 101
+    plant.loop.ticks = 150  # 50 ticks the bridge never cycled for: misses too, and said so
+    skipped = loop_of({"bridge": bridge, "plant": plant}, "realtime")
+    assert skipped["misses"] == 53 and skipped["cycles_skipped"] == 50
+    plant.loop.ticks = 100
     lat = loop["latency_us"]
     assert 0 <= lat["p50"] < 1e3 <= lat["max"] and lat["p50"] <= lat["p99"] <= lat["max"]
     empty = loop_of({"bridge": msgs.Health(service="bridge")}, "realtime")
