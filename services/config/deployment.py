@@ -189,6 +189,12 @@ class Deployment(Strict):
         "per run; None: the CAN config's cross_process.base_port",
     )
     security: Security = Security()
+    launch: dict[str, list[str]] = Field(
+        default_factory=dict,
+        description="process name -> the command prefix `up` starts it with on its host, e.g. "
+        "[ip, netns, exec, NS] or [ssh, HOST] (absent: here, directly); such a process's "
+        "pinned port is checked where it binds, not by `up`",
+    )
     scheduling: dict[str, Scheduling] = Field(
         default_factory=dict,
         description="process name -> its OS scheduling in real-time mode (absent: the default)",
@@ -221,11 +227,15 @@ class Deployment(Strict):
             raise ValueError(
                 f"endpoints: {unknown} name no process (processes: {sorted(self.processes)})"
             )
-        unknown = sorted(set(self.scheduling) - set(self.processes))
-        if unknown:
-            raise ValueError(
-                f"scheduling: {unknown} name no process (processes: {sorted(self.processes)})"
-            )
+        for section in ("scheduling", "launch"):
+            unknown = sorted(set(getattr(self, section)) - set(self.processes))
+            if unknown:
+                raise ValueError(
+                    f"{section}: {unknown} name no process (processes: {sorted(self.processes)})"
+                )
+        empty = sorted(p for p, prefix in self.launch.items() if not prefix)
+        if empty:
+            raise ValueError(f"launch: the prefix of {empty} is empty (leave the process out)")
         want = "tls" if self.security.on else "tcp"
         wrong = sorted(n for n, loc in self.endpoints.items() if not loc.startswith(want + "/"))
         if wrong:
@@ -285,12 +295,11 @@ class Deployment(Strict):
         self, processes: dict[str, list[str]], endpoints: dict[str, str]
     ) -> Deployment:
         """A copy with another process layout and its endpoints, validated (the scheduling
-        of the processes that are still there is kept)."""
-        scheduling = {p: s for p, s in self.model_dump(mode="json")["scheduling"].items()
-                      if p in processes}  # fmt: skip
-        data = self.model_dump(mode="json") | {
-            "processes": processes, "endpoints": endpoints, "scheduling": scheduling,
-        }  # fmt: skip
+        and launch prefixes of the processes that are still there are kept)."""
+        data = self.model_dump(mode="json")
+        kept = {k: {p: v for p, v in data[k].items() if p in processes}
+                for k in ("scheduling", "launch")}  # fmt: skip
+        data |= {"processes": processes, "endpoints": endpoints, **kept}
         return Deployment.model_validate(data)
 
 
@@ -372,8 +381,8 @@ def resolve_ports(dep: Deployment, n_can_buses: int = 0) -> Deployment:
         for name, loc in dep.endpoints.items():
             port = port_of(loc)
             proto, _, addr = loc.partition("/")
-            if port is None or proto not in ("tcp", "tls"):
-                continue
+            if port is None or proto not in ("tcp", "tls") or name in dep.launch:
+                continue  # a process started elsewhere binds (and checks) its port there
             host = addr.rpartition(":")[0] or "127.0.0.1"
             if port == 0:
                 s, port = _free_port(socket.SOCK_STREAM, host)

@@ -74,13 +74,15 @@ def spawn(
     identity: Path | None = None,
     log: Path | None = None,
     text_log: str | None = None,
+    prefix: list[str] | None = None,
 ) -> Child:
+    """Start `run NAME` (after `prefix`, the deployment's launch command for it, if any)."""
     logdir.mkdir(parents=True, exist_ok=True)
     log_path = logdir / (text_log or f"{name}.log")
     out = open(log_path, "wb")
     try:
         proc = subprocess.Popen(
-            child_command(name, args, deployment_file, identity, log),
+            [*(prefix or []), *child_command(name, args, deployment_file, identity, log)],
             stdout=out,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,

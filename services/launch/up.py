@@ -296,8 +296,10 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
         view = _viewer(args, cfg, bus) if args.viewer else None
         say("endpoints: " + ", ".join(f"{p} {loc}" for p, loc in deployment.endpoints.items()))
         for proc in processes:
-            children.append(spawn(proc, args, logdir, dep_file, ident(proc)))
-            say(f"started {proc} (pid {children[-1].proc.pid}): {', '.join(processes[proc])}")
+            prefix = deployment.launch.get(proc)
+            children.append(spawn(proc, args, logdir, dep_file, ident(proc), prefix=prefix))
+            pid = f"pid {children[-1].proc.pid}" + (f" via {' '.join(prefix)}" if prefix else "")
+            say(f"started {proc} ({pid}): {', '.join(processes[proc])}")
         expected = {n for svcs in processes.values() for n in svcs}
 
         def take_health() -> None:
@@ -322,7 +324,7 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
                         again = argparse.Namespace(**{**vars(args), "kill": None})  # once
                         children[i] = spawn(
                             c.name, again, logdir, dep_file, ident(c.name), log=seg,
-                            text_log=f"recorder.{n}.log",
+                            text_log=f"recorder.{n}.log", prefix=deployment.launch.get(c.name),
                         )  # fmt: skip
                         say(f"recorder restarted (pid {children[i].proc.pid}) into {seg}")
                     else:
