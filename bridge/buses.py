@@ -23,7 +23,7 @@ import select
 import socket
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 
 import can
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
@@ -169,6 +169,24 @@ class _FrameQueue:
         return not self._q
 
 
+class InProcessFrame(can.Message):
+    """The can.Message a virtual bus hands a peer for a classic standard-id data frame, its
+    fields set directly: Message.__init__'s keyword handling and checks are most of the cost
+    of a frame otherwise (18 a tick each way)."""
+
+    __slots__ = ()
+
+    def __init__(self, timestamp: float, arbitration_id: int, channel, data: bytearray, rx: bool):
+        self.timestamp = timestamp
+        self.arbitration_id = arbitration_id
+        self.is_extended_id = self.is_remote_frame = self.is_error_frame = self.is_fd = False
+        self.bitrate_switch = self.error_state_indicator = False
+        self.channel = channel
+        self.is_rx = rx
+        self.data = data
+        self.dlc = len(data)
+
+
 class WakingVirtualBus(VirtualBus):
     """python-can's virtual bus (in-process), with a deque receive queue (`_FrameQueue`), a
     `recv` without python-can's per-call filter and timing overhead when no filter is set,
@@ -176,6 +194,8 @@ class WakingVirtualBus(VirtualBus):
     without threads (in one process) is woken by a frame as a process is by its socket."""
 
     _hooks: dict[object, dict[int, Callable[[], None]]] = {}
+    _hooks_version = 0  # bumped whenever a hook is set or removed
+    _hooks_seen: tuple[int, tuple[Callable[[], None], ...]] = (-1, ())
     _lock = threading.Lock()
 
     def __init__(self, *args, rx_queue_size: int = 0, **kwargs) -> None:
@@ -195,6 +215,7 @@ class WakingVirtualBus(VirtualBus):
                 peers.pop(id(self), None)
             else:
                 peers[id(self)] = hook
+            WakingVirtualBus._hooks_version += 1
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if self._filters is not None:
@@ -248,6 +269,47 @@ class WakingVirtualBus(VirtualBus):
             for k, h in list(hooks.items()):
                 if k != me:
                     h()
+
+    def send_frames(self, frames: Sequence[tuple[int, bytes]]) -> list[int]:
+        """`send` of classic standard-id data frames (id, bytes) that the caller does not keep;
+        returns the indices of those refused (a peer's queue full: the others got it, as from
+        `send`). Each peer gets the Message `send` would give it, built at once from the id
+        and bytes (no sender Message to build and then copy); one stamp for the burst and the
+        peers' hooks called once after it."""
+        try:
+            self._check_if_open()
+        except can.CanError:
+            return list(range(len(frames)))
+        stamp = 0.0 if self.preserve_timestamps else time.time()  # a new Message's timestamp
+        me, own, channel = self.queue, self.receive_own_messages, self.channel_id
+        refused: list[int] = []
+        for i, (arbitration_id, data) in enumerate(frames):
+            full = False
+            for q in self.channel:
+                if q is me and not own:
+                    continue
+                rx = q is not me
+                try:
+                    frame = InProcessFrame(stamp, arbitration_id, channel, bytearray(data), rx)
+                    q.put(frame, block=False)
+                except queue.Full:
+                    full = True
+            if full:
+                refused.append(i)
+        if len(refused) < len(frames):
+            for h in self._peer_hooks():
+                h()
+        return refused
+
+    def _peer_hooks(self) -> tuple[Callable[[], None], ...]:
+        """The other buses' hooks on this channel (kept until a hook is set or removed)."""
+        version, hooks = self._hooks_seen
+        if version != WakingVirtualBus._hooks_version:
+            version = WakingVirtualBus._hooks_version
+            peers = self._hooks.get(self.channel_id, {})
+            hooks = tuple(h for k, h in list(peers.items()) if k != id(self))
+            self._hooks_seen = (version, hooks)
+        return hooks
 
     def shutdown(self) -> None:
         self.on_receive(None)
@@ -382,6 +444,26 @@ def close_buses(buses: dict[str, can.BusABC]) -> None:
             pass
 
 
+def send_frames(
+    bus: can.BusABC, frames: Sequence[tuple[int, bytes]], channel: str | None = None
+) -> list[int]:
+    """Send classic standard-id data frames (id, bytes) in order without blocking; return the
+    indices of those the bus refused (can.CanError): an in-process bus hands them straight to
+    its peers (`WakingVirtualBus.send_frames`), any other gets a python-can Message each."""
+    if type(bus) is WakingVirtualBus:
+        return bus.send_frames(frames)
+    refused = []
+    for i, (arbitration_id, data) in enumerate(frames):
+        msg = can.Message(
+            arbitration_id=arbitration_id, data=data, is_extended_id=False, channel=channel
+        )
+        try:
+            bus.send(msg, timeout=0)
+        except can.CanError:
+            refused.append(i)
+    return refused
+
+
 def drain_buses(
     buses: dict[str, can.BusABC],
     handle: Callable[[str, can.BusABC, can.Message], object],
@@ -394,12 +476,13 @@ def drain_buses(
     loop, and the frames behind the error are still queued for the next call."""
     n = 0
     for name, bus in buses.items():
-        q = bus.queue._q if type(bus) is WakingVirtualBus and bus._filters is None else None
-        if q is not None:  # an in-process bus: its frames are in a deque, no recv per frame
-            bus._check_if_open()
-            while q and n < max_frames:
-                n += 1
-                handle(name, bus, q.popleft())
+        if type(bus) is WakingVirtualBus and bus._filters is None:
+            q = bus.queue._q  # an in-process bus: its frames are in a deque, no recv per frame
+            if q:  # (most buses are empty at most calls: one bus per joint)
+                bus._check_if_open()
+                while q and n < max_frames:
+                    n += 1
+                    handle(name, bus, q.popleft())
             continue
         while n < max_frames:
             try:

@@ -20,6 +20,7 @@ position the board's PD tracks (eq. 19), and the board stays a plain MIT board.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,19 +28,10 @@ from pathlib import Path
 import can
 import numpy as np
 
-from wblc_hil.bridge.buses import close_buses, drain_buses, open_buses, wait_readable
+from wblc_hil.bridge.buses import close_buses, drain_buses, open_buses, send_frames, wait_readable
 from wblc_hil.bridge.busload import check_bus_load
 from wblc_hil.bridge.framelog import FrameLog
-from wblc_hil.bridge.protocol import (
-    Command,
-    FrameError,
-    Mode,
-    Status,
-    decode_reply,
-    decode_sea,
-    encode_command,
-    mode_frame,
-)
+from wblc_hil.bridge.protocol import FrameError, Mode, Status, codec, mode_frame
 from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.config.can import CanConfig
 
@@ -49,6 +41,8 @@ NO_ANSWER = 0x100  # the board did not answer this tick (its other bits are its 
 MODE_LOST = 0x200  # the board left motor mode without an EXIT from this bridge (latched
 # until it confirms motor mode after the next ENTER)
 _MOTOR_MODE = int(Status.MOTOR_MODE)
+_COMMAND_FIELDS = ("q_des", "qd_des", "kp", "kd", "tau_ff")
+_FLOAT = {float}
 
 
 def motor_setpoint(q_joint_des: np.ndarray, tau_ff: np.ndarray, k_s: np.ndarray) -> np.ndarray:
@@ -59,13 +53,25 @@ def motor_setpoint(q_joint_des: np.ndarray, tau_ff: np.ndarray, k_s: np.ndarray)
 
 @dataclass
 class JointCommand:
-    """One tick's command, arrays in the robot's joint order (joint side, as KinWBC/DynWBC)."""
+    """One tick's command, arrays in the robot's joint order (joint side, as KinWBC/DynWBC);
+    lists of floats will do (what the bridge service gives, read off the message)."""
 
     q_des: np.ndarray
     qd_des: np.ndarray
     kp: np.ndarray
     kd: np.ndarray
     tau_ff: np.ndarray
+
+
+def _floats(cmd: JointCommand, name: str, n: int) -> list[float]:
+    """One field of a command as n floats (ValueError naming it for another shape)."""
+    a = getattr(cmd, name)
+    if type(a) is list and len(a) == n and set(map(type, a)) == _FLOAT:
+        return a
+    a = np.asarray(a, dtype=float)
+    if a.shape != (n,):
+        raise ValueError(f"JointCommand.{name} must have shape ({n},), got {a.shape}")
+    return a.tolist()
 
 
 @dataclass
@@ -126,7 +132,11 @@ class Bridge:
         n = len(self.joints)
         self.boards = [can_cfg.board_of(j) for j in self.joints]
         self.ranges = [can_cfg.profiles[b.profile] for b in self.boards]
+        self.codecs = [codec(r) for r in self.ranges]
         self.k_s = np.array([robot.actuator_of(j).spring_stiffness for j in self.joints])
+        self._k_s = self.k_s.tolist()  # per-joint floats: eq. (20) on plain floats per tick
+        self._master = can_cfg.master_id
+        self._reply_len = [b.reply_len for b in self.boards]
         # the log first: a bad path fails before any bus is opened
         self._logger = (
             FrameLog(log_path, [b.name for b in can_cfg.buses]) if log_path is not None else None
@@ -142,26 +152,34 @@ class Bridge:
         self._sea_of = {(b.bus, b.sea_id): i for i, b in enumerate(self.boards) if b.sea_id}
         self._cmd_ids = {(b.bus, b.can_id) for b in self.boards}
         self.counters = BridgeCounters()
-        self._n_sent = np.zeros(n, dtype=np.int64)  # frames sent per board (counter check)
-        self._awaiting = np.zeros(n, dtype=bool)
-        self._pending: list = [None] * n  # reply waiting for its SEA frame
-        self._offset = np.zeros(n, dtype=np.int64)  # board counter - frames sent (lost frames)
+        # per-board bookkeeping as plain lists: read and written per frame
+        self._n_sent = [0] * n  # frames sent per board (counter check)
+        self._awaiting = [False] * n
+        self._pending: list = [None] * n  # reply (Codec.decode_reply) waiting for its SEA frame
+        self._offset = [0] * n  # board counter - frames sent (lost frames)
         self._seen: list[int | None] = [None] * n  # a mismatched counter seen this tick
         self._closed = False  # the current tick's state was handed out (finish/collect)
-        self._armed = np.zeros(n, dtype=bool)  # the board confirmed motor mode after our ENTER
-        self._lost = np.zeros(n, dtype=bool)  # it left motor mode since (MODE_LOST reported)
-        self._entering = np.zeros(n, dtype=bool)  # we sent ENTER, no confirmation yet
-        self.state = JointState(
-            tick=0,
-            fresh=np.zeros(n, dtype=bool),
-            age=np.full(n, -1, dtype=np.int64),
-            q_motor=np.full(n, np.nan),
-            qd_motor=np.full(n, np.nan),
-            tau_motor=np.full(n, np.nan),
-            q_joint=np.full(n, np.nan),
-            tau_spring=np.full(n, np.nan),
-            faults=np.zeros(n, dtype=np.int64),
-            status=np.zeros(n, dtype=np.int64),
+        self._armed = [False] * n  # the board confirmed motor mode after our ENTER
+        self._lost = [False] * n  # it left motor mode since (MODE_LOST reported)
+        self._entering = [False] * n  # we sent ENTER, no confirmation yet
+        nan = [math.nan] * n
+        self._live = JointState(  # as lists, written per frame; `state` gives it as arrays
+            tick=0, fresh=[False] * n, age=[-1] * n, q_motor=nan, qd_motor=nan[:],
+            tau_motor=nan[:], q_joint=nan[:], tau_spring=nan[:], faults=[0] * n, status=[0] * n,
+        )  # fmt: skip
+
+    @property
+    def state(self) -> JointState:
+        """The current tick's state so far (a copy, as arrays)."""
+        return self._snapshot(self._live.faults)
+
+    def _snapshot(self, faults: list[int]) -> JointState:
+        s = self._live
+        # one array per dtype, its rows the fields (three array builds a tick, not ten)
+        x = np.array([s.q_motor, s.qd_motor, s.tau_motor, s.q_joint, s.tau_spring], dtype=float)
+        k = np.array([s.age, faults, s.status], dtype=np.int64)
+        return JointState(
+            s.tick, np.array(s.fresh, dtype=bool), k[0], x[0], x[1], x[2], x[3], x[4], k[1], k[2]
         )
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -175,7 +193,8 @@ class Bridge:
     def stop(self) -> None:
         """Leave motor mode on every board."""
         self._new_tick()
-        self._armed[:] = self._entering[:] = False  # leaving motor mode is asked now
+        n = len(self.joints)
+        self._armed, self._entering = [False] * n, [False] * n  # leaving motor mode is asked now
         for i in range(len(self.joints)):
             self._send(i, mode_frame(Mode.EXIT))
 
@@ -199,20 +218,12 @@ class Bridge:
         last command and its watchdog guards a joint that stays silent). `atomic`: one bad
         joint rejects the whole command (nothing is sent; counted once, by its reason)."""
         n = len(self.joints)
-        names = ("q_des", "qd_des", "kp", "kd", "tau_ff")
-        fields = [np.asarray(getattr(cmd, f), dtype=float) for f in names]
-        for name, a in zip(names, fields, strict=True):
-            if a.shape != (n,):
-                raise ValueError(f"JointCommand.{name} must have shape ({n},), got {a.shape}")
-        q_des, qd_des, kp, kd, tau_ff = fields
-        with np.errstate(invalid="ignore", over="ignore"):
-            q_m_des = motor_setpoint(q_des, tau_ff, self.k_s)
+        q_des, qd_des, kp, kd, tau_ff = (_floats(cmd, f, n) for f in _COMMAND_FIELDS)
         frames: list[bytes | None] = [None] * n
-        for i in range(n):
-            try:
-                frames[i] = encode_command(
-                    Command(q_m_des[i], qd_des[i], kp[i], kd[i], tau_ff[i]), self.ranges[i]
-                )
+        for i, (c, k_s) in enumerate(zip(self.codecs, self._k_s, strict=True)):
+            t = tau_ff[i]
+            try:  # q_m^d of eq. (20) as motor_setpoint computes it (float ops are IEEE alike)
+                frames[i] = c.encode_command(q_des[i] + t / k_s, qd_des[i], kp[i], kd[i], t)
             except FrameError as e:
                 self.counters._bump(self.counters.rejected_command, e.reason)
                 if atomic:
@@ -221,11 +232,22 @@ class Bridge:
         # so the new tick reports them as one tick old, never as this tick's answers
         self.poll()
         self._new_tick()
-        sent = np.zeros(n, dtype=bool)
+        sent = [False] * n
+        if self._logger is not None:  # frame by frame: the log takes each Message sent
+            for i, data in enumerate(frames):
+                if data is not None:
+                    sent[i] = self._send(i, data)
+            return np.array(sent)
         for i, data in enumerate(frames):
-            if data is not None:
-                sent[i] = self._send(i, data)
-        return sent
+            if data is None:
+                continue
+            b = self.boards[i]
+            if send_frames(self.buses[b.bus], ((b.can_id, data),), b.bus):
+                self.counters.tx_dropped += 1  # refused
+            else:
+                sent[i] = True
+                self._sent(i)
+        return np.array(sent)
 
     def skip(self) -> JointState:
         """A tick without a command: nothing sent, every joint stale (ages one tick)."""
@@ -240,7 +262,7 @@ class Bridge:
         while True:
             self.poll()
             remaining = deadline - time.perf_counter()
-            if not self._awaiting.any() or remaining <= 0:
+            if not any(self._awaiting) or remaining <= 0:
                 break
             wait_readable(self.buses.values(), remaining)
         return self._finish_tick()
@@ -248,7 +270,12 @@ class Bridge:
     @property
     def waiting(self) -> bool:
         """Some board sent a frame this tick has not answered yet."""
-        return bool(self._awaiting.any())
+        return any(self._awaiting)
+
+    @property
+    def any_fresh(self) -> bool:
+        """Some board has answered this tick."""
+        return any(self._live.fresh)
 
     def finish_tick(self) -> JointState:
         """End the tick now (non-blocking collect): whoever has not answered is stale."""
@@ -280,16 +307,15 @@ class Bridge:
             return
         arb, data = msg.arbitration_id, bytes(msg.data)
         try:
-            if arb == self.can.master_id:
+            if arb == self._master:
                 if len(data) not in (6, 8):
                     raise FrameError("length", f"reply of {len(data)} bytes")
                 i = self._reply_of.get((bus, data[0]))
                 if i is None:
                     raise FrameError("foreign", f"reply from unknown board id {data[0]}")
-                self._on_reply(i, decode_reply(data, self.ranges[i], self.boards[i].reply_len))
-            elif (bus, arb) in self._sea_of:
-                i = self._sea_of[(bus, arb)]
-                self._on_sea(i, decode_sea(data, self.ranges[i]))
+                self._on_reply(i, self.codecs[i].decode_reply(data, self._reply_len[i]))
+            elif (i := self._sea_of.get((bus, arb))) is not None:
+                self._on_sea(i, self.codecs[i].decode_sea(data))
             elif (bus, arb) in self._cmd_ids:
                 c.foreign += 1  # a command this bridge did not send: it is the only master
             else:
@@ -297,7 +323,8 @@ class Bridge:
         except FrameError as e:
             c._bump(c.rejected_frame, e.reason)
 
-    def _on_reply(self, i: int, reply) -> None:
+    def _on_reply(self, i: int, reply: tuple) -> None:
+        """`reply`: Codec.decode_reply's (board_id, p, v, t, temperature_c, error)."""
         if not self._awaiting[i]:
             self.counters.late += 1
             return
@@ -306,29 +333,36 @@ class Bridge:
         else:
             self._pending[i] = reply
 
-    def _on_sea(self, i: int, sea) -> None:
+    def _on_sea(self, i: int, sea: tuple) -> None:
+        """`sea`: Codec.decode_sea's (q_joint, tau_spring, status, faults, counter)."""
         reply, self._pending[i] = self._pending[i], None
         if reply is None or not self._awaiting[i]:
             self.counters.late += 1
             return
         expected = (self._n_sent[i] + self._offset[i]) & 0xFF
-        if sea.counter != expected:
-            ahead = (sea.counter - expected) & 0xFF
+        counter = sea[4]
+        if counter != expected:
+            ahead = (counter - expected) & 0xFF
             if 0 < ahead < 128:  # the board answered more frames than this bridge sent
                 self.counters.foreign += 1
             else:
                 self.counters.late += 1
-            self._seen[i] = sea.counter
+            self._seen[i] = counter
             return
         self._accept(i, reply, sea)
 
-    def _accept(self, i: int, reply, sea) -> None:
-        s = self.state
-        s.q_motor[i], s.qd_motor[i], s.tau_motor[i] = reply.p, reply.v, reply.t
+    def _accept(self, i: int, reply: tuple, sea: tuple | None) -> None:
+        s = self._live
+        s.q_motor[i], s.qd_motor[i], s.tau_motor[i] = reply[1], reply[2], reply[3]
         if sea is not None:
-            s.q_joint[i], s.tau_spring[i] = sea.q_joint, sea.tau_spring
-            s.faults[i], s.status[i] = sea.faults, sea.status
-            in_mode = bool(sea.status & _MOTOR_MODE)
+            q_joint, tau_spring, status, faults, _ = sea
+            s.q_joint[i], s.tau_spring[i], s.faults[i], s.status[i] = (
+                q_joint,
+                tau_spring,
+                faults,
+                status,
+            )
+            in_mode = bool(status & _MOTOR_MODE)
             if in_mode and self._entering[i]:
                 self._armed[i], self._entering[i], self._lost[i] = True, False, False
             elif not in_mode and self._armed[i]:
@@ -336,8 +370,8 @@ class Bridge:
                 if not self._lost[i]:
                     self.counters.mode_lost += 1
                 self._lost[i] = True
-        elif reply.error is not None:
-            s.faults[i] = reply.error
+        elif reply[5] is not None:
+            s.faults[i] = reply[5]
         s.fresh[i] = True
         s.age[i] = 0
         self._awaiting[i] = False
@@ -356,19 +390,23 @@ class Bridge:
         if self._logger is not None:
             msg.timestamp = time.time()
             self._logger.write(b.bus, msg, rx=False)
+        self._sent(i)
+        return True
+
+    def _sent(self, i: int) -> None:
+        """Board i's frame is on its bus: its answer is awaited."""
         self._n_sent[i] += 1
         self._awaiting[i] = True
         self._pending[i] = None
         self.counters.sent += 1
-        return True
 
     def _new_tick(self) -> None:
-        s = self.state
+        s, n = self._live, len(self.joints)
         s.tick += 1
-        s.fresh[:] = False
-        s.age[s.age >= 0] += 1
-        self._awaiting[:] = False
-        self._seen = [None] * len(self.joints)
+        s.fresh = [False] * n
+        s.age = [a + 1 if a >= 0 else a for a in s.age]
+        self._awaiting = [False] * n
+        self._seen = [None] * n
         self._closed = False
         self.counters.ticks += 1
 
@@ -377,12 +415,9 @@ class Bridge:
             if seen is not None and self._awaiting[i]:  # only an out-of-step answer: resync
                 self._offset[i] = (seen - self._n_sent[i]) & 0xFF
                 self.counters.resyncs += 1
-        self.counters.stale += int((~self.state.fresh).sum())
+        s = self._live
+        self.counters.stale += s.fresh.count(False)
         self._closed = True
-        s = self.state
-        faults = s.faults.copy()
-        faults[~s.fresh] |= NO_ANSWER
-        return JointState(
-            s.tick, s.fresh.copy(), s.age.copy(), s.q_motor.copy(), s.qd_motor.copy(),
-            s.tau_motor.copy(), s.q_joint.copy(), s.tau_spring.copy(), faults, s.status.copy(),
-        )  # fmt: skip
+        return self._snapshot(
+            [f if ok else f | NO_ANSWER for f, ok in zip(s.faults, s.fresh, strict=True)]
+        )

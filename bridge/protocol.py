@@ -27,11 +27,12 @@ is counted and never reaches a motor.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 
-from wblc_hil.services.config.can import FieldRanges
+from wblc_hil.services.config.can import FieldRanges, Range
 
 COMMAND_LEN = 8
 SEA_LEN = 6
@@ -132,34 +133,7 @@ class SeaState:
 
 def encode_command(c: Command, r: FieldRanges) -> bytes:
     """Pack an MIT command (FrameError on NaN, out-of-range, or a mode-frame collision)."""
-    (plo, phi), (vlo, vhi), (kplo, kphi), (kdlo, kdhi), (tlo, thi) = r.p, r.v, r.kp, r.kd, r.t
-    x = (c.p, c.v, c.kp, c.kd, c.t)
-    if not (
-        plo <= x[0] <= phi and vlo <= x[1] <= vhi and kplo <= x[2] <= kphi
-        and kdlo <= x[3] <= kdhi and tlo <= x[4] <= thi
-    ):  # fmt: skip
-        for name, xi, ri in zip(_COMMAND_FIELDS, x, (r.p, r.v, r.kp, r.kd, r.t), strict=True):
-            _checked(name, xi, ri)  # NaN fails every comparison: this names the field
-    p = float_to_uint(x[0], plo, phi, 16)
-    v = float_to_uint(x[1], vlo, vhi, 12)
-    kp = float_to_uint(x[2], kplo, kphi, 12)
-    kd = float_to_uint(x[3], kdlo, kdhi, 12)
-    t = float_to_uint(x[4], tlo, thi, 12)
-    data = bytes(
-        (
-            p >> 8,
-            p & 0xFF,
-            v >> 4,
-            ((v & 0xF) << 4) | (kp >> 8),
-            kp & 0xFF,
-            kd >> 4,
-            ((kd & 0xF) << 4) | (t >> 8),
-            t & 0xFF,
-        )
-    )
-    if data[7] in _MODE_BYTES and data[:7] == MODE_PREFIX:
-        raise FrameError("range", "command with every field at its maximum reads as a mode frame")
-    return data
+    return codec(r).encode_command(c.p, c.v, c.kp, c.kd, c.t)
 
 
 _MODES = {int(m): m for m in Mode}
@@ -195,14 +169,7 @@ def command_raw(data: bytes) -> tuple[int, int, int, int, int]:
 
 def decode_command(data: bytes, r: FieldRanges) -> Command:
     """Unpack an MIT command frame (a mode frame is not a command: check decode_mode first)."""
-    p, v, kp, kd, t = command_raw(data)
-    return Command(
-        uint_to_float(p, *r.p, 16),
-        uint_to_float(v, *r.v, 12),
-        uint_to_float(kp, *r.kp, 12),
-        uint_to_float(kd, *r.kd, 12),
-        uint_to_float(t, *r.t, 12),
-    )
+    return Command(*codec(r).decode_command(data))
 
 
 def encode_reply(
@@ -217,21 +184,7 @@ def encode_reply(
 ) -> bytes:
     """Pack a reply. Measurements outside the range saturate at its ends (a board reports
     what it can, as the firmware's clamp does); NaN is a FrameError."""
-    for name, x in (("p", p), ("v", v), ("t", t)):
-        if not math.isfinite(x):
-            raise FrameError("nan", f"reply {name} = {x} is not finite")
-    pu = float_to_uint(min(max(p, r.p[0]), r.p[1]), *r.p, 16)
-    vu = float_to_uint(min(max(v, r.v[0]), r.v[1]), *r.v, 12)
-    tu = float_to_uint(min(max(t, r.t[0]), r.t[1]), *r.t, 12)
-    out = bytes(
-        (board_id & 0xFF, pu >> 8, pu & 0xFF, vu >> 4, ((vu & 0xF) << 4) | (tu >> 8), tu & 0xFF)
-    )
-    if length == 8:
-        temp = min(max(int(temperature_c) + TEMPERATURE_OFFSET_C, 0), 255)
-        out += bytes((temp, error & 0xFF))
-    elif length != 6:
-        raise ValueError(f"reply length must be 6 or 8, got {length}")
-    return out
+    return codec(r).encode_reply(board_id, p, v, t, length, temperature_c, error)
 
 
 def reply_board_id(data: bytes) -> int:
@@ -241,57 +194,188 @@ def reply_board_id(data: bytes) -> int:
 
 
 def decode_reply(data: bytes, r: FieldRanges, length: int = 6) -> Reply:
-    if len(data) != length:
-        raise FrameError("length", f"reply frame has {len(data)} bytes, expected {length}")
-    pu = (data[1] << 8) | data[2]
-    vu = (data[3] << 4) | (data[4] >> 4)
-    tu = ((data[4] & 0xF) << 8) | data[5]
-    temp = err = None
-    if length == 8:
-        temp, err = data[6] - TEMPERATURE_OFFSET_C, data[7]
-        if err & ~FAULT_MASK:
-            raise FrameError("reserved", f"reply error byte {err:#04x} sets reserved bits")
-    return Reply(
-        data[0],
-        uint_to_float(pu, *r.p, 16),
-        uint_to_float(vu, *r.v, 12),
-        uint_to_float(tu, *r.t, 12),
-        temp,
-        err,
-    )
+    return Reply(*codec(r).decode_reply(data, length))
 
 
 def encode_sea(
     q_joint: float, tau_spring: float, status: int, faults: int, counter: int, r: FieldRanges
 ) -> bytes:
     """Pack the SEA extension frame; measurements saturate at the range ends, NaN is refused."""
-    for name, x in (("q_joint", q_joint), ("tau_spring", tau_spring)):
-        if not math.isfinite(x):
-            raise FrameError("nan", f"sea {name} = {x} is not finite")
-    qu = float_to_uint(min(max(q_joint, r.p[0]), r.p[1]), *r.p, 16)
-    tu = float_to_uint(min(max(tau_spring, r.t[0]), r.t[1]), *r.t, 12)
-    return bytes(
-        (
-            qu >> 8,
-            qu & 0xFF,
-            tu >> 4,
-            ((tu & 0xF) << 4) | (status & STATUS_MASK),
-            faults & FAULT_MASK,
-            counter & 0xFF,
-        )
-    )
+    return codec(r).encode_sea(q_joint, tau_spring, status, faults, counter)
 
 
 def decode_sea(data: bytes, r: FieldRanges) -> SeaState:
-    if len(data) != SEA_LEN:
-        raise FrameError("length", f"sea frame has {len(data)} bytes, expected {SEA_LEN}")
-    status, faults = data[3] & 0xF, data[4]
-    if status & ~STATUS_MASK or faults & ~FAULT_MASK:
-        raise FrameError(
-            "reserved", f"sea frame sets reserved bits (status {status:#x}, faults {faults:#x})"
+    return SeaState(*codec(r).decode_sea(data))
+
+
+def codec(r: FieldRanges) -> Codec:
+    """The `Codec` of a field-range profile (built once per distinct set of ranges)."""
+    return _codec((r.p, r.v, r.kp, r.kd, r.t))
+
+
+@functools.lru_cache(maxsize=64)
+def _codec(key: tuple) -> Codec:
+    return Codec(*key)
+
+
+class Codec:
+    """The frame maps of one field-range profile with their constants computed once: the
+    frame functions above on plain floats and tuples (no dataclass, no argument unpacking per
+    frame; boards and bridge handle 18 frames a tick). Each map is float_to_uint's or
+    uint_to_float's expression term for term (the same span and top), so the bits are the
+    same; the frames are packed as one big-endian integer of the layout in the module doc."""
+
+    __slots__ = ("_kd", "_kp", "_p", "_t", "_v", "ranges")
+
+    def __init__(self, p: Range, v: Range, kp: Range, kd: Range, t: Range):
+        self.ranges = (p, v, kp, kd, t)
+        # (lo, hi, span, top) per field: span = hi - lo as float_to_uint computes it
+        self._p = (p[0], p[1], p[1] - p[0], 0xFFFF)
+        self._v = (v[0], v[1], v[1] - v[0], 0xFFF)
+        self._kp = (kp[0], kp[1], kp[1] - kp[0], 0xFFF)
+        self._kd = (kd[0], kd[1], kd[1] - kd[0], 0xFFF)
+        self._t = (t[0], t[1], t[1] - t[0], 0xFFF)
+
+    def encode_command(self, p: float, v: float, kp: float, kd: float, t: float) -> bytes:
+        """`encode_command` of a Command with these fields."""
+        P, V, KP, KD, T = self._p, self._v, self._kp, self._kd, self._t
+        if not (
+            P[0] <= p <= P[1] and V[0] <= v <= V[1] and KP[0] <= kp <= KP[1]
+            and KD[0] <= kd <= KD[1] and T[0] <= t <= T[1]
+        ):  # fmt: skip
+            for name, xi, ri in zip(_COMMAND_FIELDS, (p, v, kp, kd, t), self.ranges, strict=True):
+                _checked(name, xi, ri)  # NaN fails every comparison: this names the field
+            x = (_u(p, P) << 48) | (_u(v, V) << 36) | (_u(kp, KP) << 24) | (_u(kd, KD) << 12)
+            x |= _u(t, T)
+        else:  # float_to_uint inline: in range, its clamp cannot act ((x - lo) <= hi - lo)
+            x = (
+                (int((p - P[0]) * 0xFFFF / P[2]) << 48)
+                | (int((v - V[0]) * 0xFFF / V[2]) << 36)
+                | (int((kp - KP[0]) * 0xFFF / KP[2]) << 24)
+                | (int((kd - KD[0]) * 0xFFF / KD[2]) << 12)
+                | int((t - T[0]) * 0xFFF / T[2])
+            )
+        if x >= _MODE_FLOOR and (x & 0xFF) in _MODE_BYTES:
+            raise FrameError(
+                "range", "command with every field at its maximum reads as a mode frame"
+            )
+        return x.to_bytes(8, "big")
+
+    def decode_command(self, data: bytes) -> tuple[float, float, float, float, float]:
+        """The five fields of a command frame (FrameError on a wrong length)."""
+        if len(data) != COMMAND_LEN:
+            raise FrameError(
+                "length", f"command frame has {len(data)} bytes, expected {COMMAND_LEN}"
+            )
+        x = int.from_bytes(data, "big")
+        P, V, KP, KD, T = self._p, self._v, self._kp, self._kd, self._t
+        return (
+            (x >> 48) * P[2] / P[3] + P[0],
+            ((x >> 36) & 0xFFF) * V[2] / V[3] + V[0],
+            ((x >> 24) & 0xFFF) * KP[2] / KP[3] + KP[0],
+            ((x >> 12) & 0xFFF) * KD[2] / KD[3] + KD[0],
+            (x & 0xFFF) * T[2] / T[3] + T[0],
         )
-    qu = (data[0] << 8) | data[1]
-    tu = (data[2] << 4) | (data[3] >> 4)
-    return SeaState(
-        uint_to_float(qu, *r.p, 16), uint_to_float(tu, *r.t, 12), status, faults, data[5]
-    )
+
+    def encode_reply(
+        self,
+        board_id: int,
+        p: float,
+        v: float,
+        t: float,
+        length: int = 6,
+        temperature_c: int = 25,
+        error: int = 0,
+    ) -> bytes:
+        """`encode_reply` with this profile's ranges."""
+        isf = math.isfinite
+        if not (isf(p) and isf(v) and isf(t)):
+            for name, x in (("p", p), ("v", v), ("t", t)):
+                if not isf(x):
+                    raise FrameError("nan", f"reply {name} = {x} is not finite")
+        # saturate, then float_to_uint inline (a clamped value maps into [0, top]: its own
+        # clamp cannot act)
+        plo, phi, pspan, _ = self._p
+        vlo, vhi, vspan, _ = self._v
+        tlo, thi, tspan, _ = self._t
+        p = plo if plo > p else (phi if phi < p else p)
+        v = vlo if vlo > v else (vhi if vhi < v else v)
+        t = tlo if tlo > t else (thi if thi < t else t)
+        x = ((board_id & 0xFF) << 40) | (int((p - plo) * 0xFFFF / pspan) << 24)
+        x |= (int((v - vlo) * 0xFFF / vspan) << 12) | int((t - tlo) * 0xFFF / tspan)
+        if length == 6:
+            return x.to_bytes(6, "big")
+        if length != 8:
+            raise ValueError(f"reply length must be 6 or 8, got {length}")
+        temp = min(max(int(temperature_c) + TEMPERATURE_OFFSET_C, 0), 255)
+        return ((x << 16) | (temp << 8) | (error & 0xFF)).to_bytes(8, "big")
+
+    def decode_reply(
+        self, data: bytes, length: int = 6
+    ) -> tuple[int, float, float, float, int | None, int | None]:
+        """(board_id, p, v, t, temperature_c, error) of a reply, as `Reply`'s fields."""
+        if len(data) != length:
+            raise FrameError("length", f"reply frame has {len(data)} bytes, expected {length}")
+        temp = err = None
+        if length == 8:
+            temp, err = data[6] - TEMPERATURE_OFFSET_C, data[7]
+            if err & ~FAULT_MASK:
+                raise FrameError("reserved", f"reply error byte {err:#04x} sets reserved bits")
+        x = int.from_bytes(data[:6], "big")
+        P, V, T = self._p, self._v, self._t
+        return (
+            x >> 40,
+            ((x >> 24) & 0xFFFF) * P[2] / P[3] + P[0],
+            ((x >> 12) & 0xFFF) * V[2] / V[3] + V[0],
+            (x & 0xFFF) * T[2] / T[3] + T[0],
+            temp,
+            err,
+        )
+
+    def encode_sea(
+        self, q_joint: float, tau_spring: float, status: int, faults: int, counter: int
+    ) -> bytes:
+        """`encode_sea` with this profile's ranges."""
+        isf = math.isfinite
+        if not (isf(q_joint) and isf(tau_spring)):
+            for name, x in (("q_joint", q_joint), ("tau_spring", tau_spring)):
+                if not isf(x):
+                    raise FrameError("nan", f"sea {name} = {x} is not finite")
+        plo, phi, pspan, _ = self._p
+        tlo, thi, tspan, _ = self._t
+        # saturate, then float_to_uint inline, as encode_reply
+        q = plo if plo > q_joint else (phi if phi < q_joint else q_joint)
+        s = tlo if tlo > tau_spring else (thi if thi < tau_spring else tau_spring)
+        x = (int((q - plo) * 0xFFFF / pspan) << 32) | (int((s - tlo) * 0xFFF / tspan) << 20)
+        x |= ((status & STATUS_MASK) << 16) | ((faults & FAULT_MASK) << 8) | (counter & 0xFF)
+        return x.to_bytes(6, "big")
+
+    def decode_sea(self, data: bytes) -> tuple[float, float, int, int, int]:
+        """(q_joint, tau_spring, status, faults, counter) of a SEA frame, as `SeaState`'s."""
+        if len(data) != SEA_LEN:
+            raise FrameError("length", f"sea frame has {len(data)} bytes, expected {SEA_LEN}")
+        status, faults = data[3] & 0xF, data[4]
+        if status & ~STATUS_MASK or faults & ~FAULT_MASK:
+            raise FrameError(
+                "reserved", f"sea frame sets reserved bits (status {status:#x}, faults {faults:#x})"
+            )
+        x = int.from_bytes(data, "big")
+        P, T = self._p, self._t
+        return (
+            (x >> 32) * P[2] / P[3] + P[0],
+            ((x >> 20) & 0xFFF) * T[2] / T[3] + T[0],
+            status,
+            faults,
+            x & 0xFF,
+        )
+
+
+def _u(x: float, f: tuple[float, float, float, int]) -> int:
+    """float_to_uint(x, lo, hi, bits) with f = (lo, hi, hi - lo, 2^bits - 1)."""
+    top = f[3]
+    u = int((x - f[0]) * top / f[2])
+    return 0 if u < 0 else (top if u > top else u)
+
+
+_MODE_COLLISION = "command with every field at its maximum reads as a mode frame"
+_MODE_FLOOR = int.from_bytes(MODE_PREFIX + b"\x00", "big")  # a frame at or above: FF x 7 first

@@ -71,7 +71,7 @@ def _finite(xs: list[float], fallback: list[float] | None = None) -> list[float]
 
 
 def joint_state_msg(
-    s: JointState, tick: int, age_s: np.ndarray, m: msgs.JointState | None = None
+    s: JointState, tick: int, age_s: np.ndarray | list[float], m: msgs.JointState | None = None
 ) -> msgs.JointState:
     """The message of one tick's state (NaN of never-answered joints sent as 0), written into
     `m` if given (one message reused tick after tick: no allocation)."""
@@ -83,7 +83,7 @@ def joint_state_msg(
     m.motor_q[:] = _finite(q_m)
     m.tau[:] = _finite(s.tau_spring.tolist(), s.tau_motor.tolist())
     m.fresh[:] = s.fresh.tolist()
-    m.age_s[:] = np.asarray(age_s, dtype=float).tolist()
+    m.age_s[:] = age_s if type(age_s) is list else np.asarray(age_s, dtype=float).tolist()
     m.fault[:] = s.faults.tolist()
     return m
 
@@ -178,7 +178,7 @@ class BridgeService(Service):
         self._bound_tick = -1  # joint-state tick of the bound controller's last command
         self.bindings = 0
         self.deadline = 0.0
-        self.fresh_tick = np.full(len(self.robot.joint_names), -1, dtype=np.int64)
+        self.fresh_tick = [-1] * len(self.robot.joint_names)  # tick of each's last answer
         self.meter = LoopMeter()
         self._state_msg = msgs.JointState()
 
@@ -226,7 +226,7 @@ class BridgeService(Service):
             self._await(0)
         timed(CAN, gw.poll)
         if self.pending is not None and gw.waiting and not self.in_process_with("plant"):
-            if gw.state.fresh.any():  # the rest of the answers are in flight
+            if gw.any_fresh:  # the rest of the answers are in flight
                 timed(CAN, settle, self.buses.values(), gw.poll, lambda: not gw.waiting, SETTLE_S)
         self.watcher.rearm()
         if self.pending is not None and not gw.waiting:
@@ -283,7 +283,7 @@ class BridgeService(Service):
                 "stale_tick", f"tick {tick}, joint state at {self.state_tick}, sent {self.served}"
             )
             return None
-        return JointCommand(*(np.asarray(getattr(m, f), dtype=float) for f in _FIELDS))
+        return JointCommand(*(list(getattr(m, f)) for f in _FIELDS))  # floats, lengths checked
 
     def _on_live(self, name: str, up: bool) -> None:
         if up:
@@ -351,7 +351,7 @@ class BridgeService(Service):
     def _send(self, cmd: JointCommand, tick: int, state_tick: int) -> bool:
         before = dict(self.gw.counters.rejected_command)
         sent = timed(CAN, self.gw.send, cmd, True)
-        if not sent.any():
+        if not any(sent.tolist()):
             reasons = {
                 k for k, v in self.gw.counters.rejected_command.items() if v != before.get(k, 0)
             }
@@ -400,7 +400,8 @@ class BridgeService(Service):
         self.deadline = time.monotonic() + self.wait_s
 
     def _publish(self, s: JointState, tick: int | None = None) -> bool:
-        if self._inflight >= 0 and s.fresh.all():  # every board acknowledged that command
+        fresh = s.fresh.tolist()
+        if self._inflight >= 0 and all(fresh):  # every board acknowledged that command
             self.meter.held(self._inflight)
         self._inflight = -1
         tick = self.pending if tick is None else tick
@@ -408,8 +409,11 @@ class BridgeService(Service):
         self.state_tick = tick
         stamp = tick * self.period_ns
         self.bus.clock.observe(stamp)
-        self.fresh_tick[s.fresh] = tick
-        age = np.where(self.fresh_tick >= 0, (tick - self.fresh_tick) * self.dt, -1.0)
+        ft, dt = self.fresh_tick, self.dt
+        for i, f in enumerate(fresh):
+            if f:
+                ft[i] = tick
+        age = [(tick - t) * dt if t >= 0 else -1.0 for t in ft]  # float(tick - t) * dt
         m = joint_state_msg(s, tick, age, self._state_msg)
         if self.controller is not None:
             m.controller, m.epoch = self.controller[0][0], self.controller[1]

@@ -35,18 +35,15 @@ from typing import Protocol
 import can
 import numpy as np
 
-from wblc_hil.bridge.buses import drain_buses
+from wblc_hil.bridge.buses import drain_buses, send_frames
 from wblc_hil.bridge.protocol import (
     COMMAND_LEN,
     Command,
     Fault,
     Mode,
     Status,
-    command_raw,
+    codec,
     decode_mode,
-    encode_reply,
-    encode_sea,
-    uint_to_float,
 )
 from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.config.can import Board, CanConfig, FieldRanges, Firmware
@@ -55,6 +52,7 @@ _TIME_EPS = 1e-9  # sim times are sums of timesteps: compare them with this slac
 # The bits as plain ints: IntFlag arithmetic costs ~5 us per operation, 18 frames a tick.
 _BAD_FRAME, _WATCHDOG, _ENCODER = int(Fault.BAD_FRAME), int(Fault.WATCHDOG), int(Fault.ENCODER)
 _SATURATED, _MOTOR_MODE, _ZEROED = int(Fault.SATURATED), int(Status.MOTOR_MODE), int(Status.ZEROED)
+_ZERO_COMMAND = (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 class MotorPlant(Protocol):
@@ -100,6 +98,7 @@ class JointBoard:
     ):
         self.cfg = board
         self.ranges = ranges
+        self.codec = codec(ranges)
         self.k_s = spring_stiffness
         self.fw = firmware
         self.master_id = master_id
@@ -114,13 +113,22 @@ class JointBoard:
         self.zero_offset = 0.0
         self.zeroed = False
         self.counter = 0  # frames answered, mod 256 (SEA frame)
-        self.command = Command(0.0, 0.0, 0.0, 0.0, 0.0)
+        self._cmd = _ZERO_COMMAND  # (p, v, kp, kd, t): plain floats, read at every step
         self.t_last = 0.0  # time of the last valid command (or ENTER)
         self.tau = 0.0  # torque applied at the last step
         self.saturated = False
         self.q_m_raw = math.nan  # last readings, for replies
         self.qd_m = math.nan
         self.q_j = math.nan
+
+    @property
+    def command(self) -> Command:
+        """The command the PD tracks (the motor-side setpoint and gains of eq. 19)."""
+        return Command(*self._cmd)
+
+    @command.setter
+    def command(self, c: Command) -> None:
+        self._cmd = (c.p, c.v, c.kp, c.kd, c.t)
 
     # --- frames ------------------------------------------------------------------------------
     def on_frame(self, data: bytes, t: float, answer: bool = True) -> list[tuple[int, bytes]]:
@@ -134,15 +142,7 @@ class JointBoard:
         if mode is not None:
             self._on_mode(mode, t)
         elif self.motor_mode and not self.tripped:
-            r = self.ranges
-            p, v, kp, kd, tf = command_raw(data)
-            self.command = Command(
-                uint_to_float(p, *r.p, 16),
-                uint_to_float(v, *r.v, 12),
-                uint_to_float(kp, *r.kp, 12),
-                uint_to_float(kd, *r.kd, 12),
-                uint_to_float(tf, *r.t, 12),
-            )
+            self._cmd = self.codec.decode_command(data)
             self.t_last = t
             self.counters.commands += 1
         else:
@@ -156,11 +156,11 @@ class JointBoard:
             self.motor_mode = True
             self.tripped = False
             self.faults &= ~(_WATCHDOG | _ENCODER)
-            self.command = Command(0.0, 0.0, 0.0, 0.0, 0.0)
+            self._cmd = _ZERO_COMMAND
             self.t_last = t
         elif mode is Mode.EXIT:
             self.motor_mode = False
-            self.command = Command(0.0, 0.0, 0.0, 0.0, 0.0)
+            self._cmd = _ZERO_COMMAND
         elif mode is Mode.ZERO:
             if self.motor_mode or not math.isfinite(self.q_m_raw):
                 self.counters.ignored += 1
@@ -170,26 +170,20 @@ class JointBoard:
 
     def replies(self) -> list[tuple[int, bytes]]:
         """The reply (and SEA frame) describing the latest measurement."""
-        ok = math.isfinite(self.q_m_raw) and math.isfinite(self.qd_m)
-        p = self.q_m_raw - self.zero_offset if ok else 0.0
-        v = self.qd_m if ok else 0.0
+        isf = math.isfinite
+        q_m, qd_m, q_j, cfg = self.q_m_raw, self.qd_m, self.q_j, self.cfg
+        ok = isf(q_m) and isf(qd_m)
+        p = q_m - self.zero_offset if ok else 0.0
+        v = qd_m if ok else 0.0
         faults = self.faults | (_SATURATED if self.saturated else 0)
-        out = [
-            (
-                self.master_id,
-                encode_reply(
-                    self.cfg.can_id, p, v, self.tau, self.ranges, self.cfg.reply_len, error=faults
-                ),
-            )
-        ]
-        if self.cfg.sea_id is not None:
-            okj = ok and math.isfinite(self.q_j)
-            q_j = self.q_j if okj else 0.0
-            tau_s = self.k_s * (self.q_m_raw - self.q_j) if okj else 0.0
+        reply = self.codec.encode_reply(cfg.can_id, p, v, self.tau, cfg.reply_len, 25, faults)
+        out = [(self.master_id, reply)]
+        if cfg.sea_id is not None:
+            okj = ok and isf(q_j)
+            tau_s = self.k_s * (q_m - q_j) if okj else 0.0
             status = (_MOTOR_MODE if self.motor_mode else 0) | (_ZEROED if self.zeroed else 0)
-            out.append(
-                (self.cfg.sea_id, encode_sea(q_j, tau_s, status, faults, self.counter, self.ranges))
-            )
+            sea = self.codec.encode_sea(q_j if okj else 0.0, tau_s, status, faults, self.counter)
+            out.append((cfg.sea_id, sea))
         self.faults &= ~_BAD_FRAME  # reported once
         return out
 
@@ -200,7 +194,7 @@ class JointBoard:
 
     def update(self, q_m_raw: float, qd_m: float, q_j: float, t: float) -> float:
         """One firmware step at time t: read the encoders, return the motor torque (eq. 19)."""
-        self.measure(q_m_raw, qd_m, q_j)
+        self.q_m_raw, self.qd_m, self.q_j = float(q_m_raw), float(qd_m), float(q_j)
         self.saturated = False
         if not self.motor_mode:
             self.tau = 0.0
@@ -221,9 +215,9 @@ class JointBoard:
         if self.tripped:
             tau = -self.fw.watchdog_kd * self.qd_m if self.fw.watchdog_mode == "damp" else 0.0
         else:
-            c = self.command
+            p, v, kp, kd, tf = self._cmd
             q_m = self.q_m_raw - self.zero_offset
-            tau = c.t + c.kp * (c.p - q_m) + c.kd * (c.v - self.qd_m)  # eq. (19)
+            tau = tf + kp * (p - q_m) + kd * (v - self.qd_m)  # eq. (19)
         if not math.isfinite(tau):  # unreachable with finite inputs; a last guard
             tau = 0.0
         if tau > self.tau_hi:
@@ -291,17 +285,21 @@ class BoardRack:
         self._others = {can_cfg.master_id} | {
             b.sea_id for b in can_cfg.boards if b.sea_id is not None
         }
-        self._tau = np.zeros(len(self.boards))
         self.commanded = np.zeros(len(self.boards), dtype=bool)
+        self._took: set[int] = set()  # the boards of `commanded`, for the per-wake checks
         self._owed: list[int] = []  # boards whose answer waits for flush_replies()
         self.sense()
 
     def sense(self) -> None:
         """Every board reads the plant's encoders (without a control step)."""
+        for b, qm, qdm, qj in self._readings():
+            b.measure(qm, qdm, qj)
+
+    def _readings(self):
+        """(board, q_m, qd_m, q_j) per board from the plant's encoders, as plain floats."""
         p = self.plant
         q_m, qd_m, q_j = p.motor_position(), p.motor_velocity(), p.joint_position()
-        for i, b in enumerate(self.boards):
-            b.measure(q_m[i], qd_m[i], q_j[i])
+        return zip(self.boards, q_m.tolist(), qd_m.tolist(), q_j.tolist(), strict=True)
 
     def handle(self, bus: str, msg: can.Message) -> list[tuple[int, bytes]]:
         """Dispatch one received frame to its board; return the frames to send back now."""
@@ -317,13 +315,13 @@ class BoardRack:
                 self.counters.reject("unknown_id")
             return []
         data = bytes(msg.data)
-        command = len(data) == COMMAND_LEN and decode_mode(data) is None
-        if command:
+        if len(data) == COMMAND_LEN and decode_mode(data) is None:
             self.commanded[i] = True
-        if command and self.defer:
-            self.boards[i].on_frame(data, self.plant.time, answer=False)
-            self._owed.append(i)
-            return []
+            self._took.add(i)
+            if self.defer:
+                self.boards[i].on_frame(data, self.plant.time, answer=False)
+                self._owed.append(i)
+                return []
         return self.boards[i].on_frame(data, self.plant.time)
 
     def poll(self, max_frames: int = 100_000) -> int:
@@ -339,27 +337,31 @@ class BoardRack:
         """Send the answers owed to the commands taken since the last flush (latest readings)."""
         owed, self._owed = self._owed, []
         for i in owed:
-            self._send(self.buses[self.boards[i].cfg.bus], self.boards[i].replies())
+            b = self.boards[i]
+            self._send(self.buses[b.cfg.bus], b.replies())  # reply and SEA frame: one burst
         return len(owed)
 
     def new_tick(self) -> None:
         self.commanded[:] = False
+        self._took.clear()
+
+    def all_commanded(self) -> bool:
+        """Every board took a command frame since `new_tick()` (`commanded.all()`)."""
+        return len(self._took) == len(self.boards)
+
+    def any_commanded(self) -> bool:
+        """Some board took a command frame since `new_tick()` (`commanded.any()`)."""
+        return bool(self._took)
 
     def _send(self, bus: can.BusABC, frames: list[tuple[int, bytes]]) -> None:
-        for arb, data in frames:
-            try:
-                bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False), 0)
-            except can.CanError:
-                self.counters.tx_dropped += 1
+        if frames:
+            self.counters.tx_dropped += len(send_frames(bus, frames))
 
     def control(self) -> np.ndarray:
         """Every board's firmware step on the plant's present encoders; sets the motor torque."""
-        p = self.plant
-        q_m, qd_m, q_j, t = p.motor_position(), p.motor_velocity(), p.joint_position(), p.time
-        tau = self._tau
-        for i, b in enumerate(self.boards):
-            tau[i] = b.update(q_m[i], qd_m[i], q_j[i], t)
-        p.set_motor_torque(tau.copy())
+        t = self.plant.time
+        tau = np.array([b.update(qm, qdm, qj, t) for b, qm, qdm, qj in self._readings()])
+        self.plant.set_motor_torque(tau)
         return tau.copy()
 
     def step(self, n: int = 1) -> None:

@@ -12,6 +12,7 @@ velocity as pinocchio's [linear (base frame), angular (base frame)].
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import mujoco
@@ -85,7 +86,8 @@ class ForceWindow:
 
 
 def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
-    x, y, z, w = q
+    # float64 elements as Python floats: the same arithmetic, without numpy scalar overhead
+    x, y, z, w = q.tolist() if isinstance(q, np.ndarray) and q.dtype == np.float64 else q
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -170,6 +172,9 @@ class Plant:
         self.xml = build_mjcf(cfg, "plant", terrain=terrain)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
+        # views into mjData's arena, which lives as long as `data`: the binding builds a new
+        # array object at each attribute read, and these are read several times a step
+        self._qpos, self._qvel = self.data.qpos, self.data.qvel
         self.dt = self.model.opt.timestep
         self.joint_names = list(cfg.joint_names)
         m = self.model
@@ -191,17 +196,22 @@ class Plant:
         self._act = np.array(
             [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in self.joint_names]
         )
+        n_act = len(self._act)  # the actuators' ctrl as a slice when they are 0..n-1 in order
+        self._ctrl = slice(0, n_act) if self._act.tolist() == list(range(n_act)) else self._act
         self._root_q = m.jnt_qposadr[jid(ROOT_JOINT)]
         self._root_v = m.jnt_dofadr[jid(ROOT_JOINT)]
+        self._quat_xyzw = self._root_q + np.array([4, 5, 6, 3])  # MuJoCo keeps w first
         self.base_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, cfg.body.base.name)
         site = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n)  # noqa: E731
         self.contact_sites = [site(Names.contact(s)) for s in cfg.sides]
+        self._contact_sites = np.array(self.contact_sites)
         self.base_point_site = site("base_point")
         self.imu_site = site("imu")
         self.led_sites = np.array([site(f"led{i}") for i in range(len(cfg.body.base.mocap_leds))])
         self.foot_bodies = [
             mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, Names.foot(s)) for s in cfg.sides
         ]
+        self._geom_body: list[int] = m.geom_bodyid.tolist()
         self.torque_limits = np.array([m.actuator_forcerange[a] for a in self._act])
         # the bodies a disturbance may act on: the robot's (services.robot.description), by id
         self.bodies = {
@@ -211,6 +221,7 @@ class Plant:
             lost = [n for n, i in self.bodies.items() if i < 0]
             raise RuntimeError(f"robot_bodies lists {lost}, which the plant MJCF does not have")
         self._measurable = m.opt.integrator in MEASURABLE_INTEGRATORS
+        self._zero_gains = False  # the actuator biases hold set_motor_torque's zero gains
         self._support_force = np.zeros(3)  # the support's force on the base at the last step
         self._forces: list[ForceWindow] = []
         self.support_enabled = False
@@ -268,17 +279,18 @@ class Plant:
                 low = min(low, d.geom_xpos[g][2] - m.geom_rbound[g])
         return float(low)
 
+    # take() gathers into a new array (a copy, as fancy indexing, at half its cost)
     def joint_position(self) -> np.ndarray:
-        return self.data.qpos[self._qj].copy()
+        return self._qpos.take(self._qj)
 
     def joint_velocity(self) -> np.ndarray:
-        return self.data.qvel[self._vj].copy()
+        return self._qvel.take(self._vj)
 
     def motor_position(self) -> np.ndarray:
-        return self.data.qpos[self._qm].copy()
+        return self._qpos.take(self._qm)
 
     def motor_velocity(self) -> np.ndarray:
-        return self.data.qvel[self._vm].copy()
+        return self._qvel.take(self._vm)
 
     def spring_torque(self) -> np.ndarray:
         """Torque the spring applies to the link, k_s (q_m - q_j)."""
@@ -311,12 +323,25 @@ class Plant:
         bias = self.model.actuator_biasprm
         bias[self._act, 1] = -cmd[2]
         bias[self._act, 2] = -cmd[3]
+        self._zero_gains = False
         self.data.ctrl[self._act] = cmd[2] * cmd[0] + cmd[3] * cmd[1] + cmd[4]
 
     def set_motor_torque(self, tau: np.ndarray) -> None:
-        """Pure torque command (zero gains)."""
-        z = np.zeros(len(self.joint_names))
-        self.set_motor_command(z, z, z, z, tau)
+        """Pure torque command: set_motor_command(0, 0, 0, 0, tau), which the boards call at
+        every plant step, without its (5, n) array: the gains (-0.0, as -cmd[2] writes them) only
+        when set_motor_command changed them, ctrl = 0 * 0 + 0 * 0 + tau = 0.0 + tau. Anything
+        that set_motor_command would refuse goes to it, for its error."""
+        t = tau.tolist() if isinstance(tau, np.ndarray) and tau.dtype == np.float64 else None
+        if t is None or len(t) != len(self._act) or not math.isfinite(sum(t)):  # NaN/inf do
+            z = np.zeros(len(self.joint_names))  # (so does a finite sum that overflows: fine)
+            self.set_motor_command(z, z, z, z, tau)
+            return
+        if not self._zero_gains:
+            bias = self.model.actuator_biasprm
+            bias[self._act, 1] = -0.0
+            bias[self._act, 2] = -0.0
+            self._zero_gains = True
+        self.data.ctrl[self._ctrl] = [0.0 + x for x in t]
 
     def motor_torque(self) -> np.ndarray:
         """Torque the motors apply now (after the limit clamp)."""
@@ -413,41 +438,50 @@ class Plant:
     def ground_truth(self) -> GroundTruth:
         m, d = self.model, self.data
         mujoco.mj_subtreeVel(m, d)
-        q = d.qpos[self._root_q : self._root_q + 7]
-        v = d.qvel[self._root_v : self._root_v + 6]
+        qpos, qvel, r, v = d.qpos, d.qvel, self._root_q, self._root_v
         return GroundTruth(
             t=float(d.time),
-            base_pos=q[:3].copy(),
-            base_quat=np.array([q[4], q[5], q[6], q[3]]),
-            base_lin_vel=v[:3].copy(),
-            base_ang_vel=v[3:6].copy(),
+            base_pos=qpos[r : r + 3].copy(),
+            base_quat=qpos.take(self._quat_xyzw),
+            base_lin_vel=qvel[v : v + 3].copy(),
+            base_ang_vel=qvel[v + 3 : v + 6].copy(),
             com=d.subtree_com[self.base_body].copy(),
             com_vel=d.subtree_linvel[self.base_body].copy(),
             base_point=d.site_xpos[self.base_point_site].copy(),
-            contact_points=np.array([d.site_xpos[s] for s in self.contact_sites]),
+            contact_points=d.site_xpos[self._contact_sites],
             contact_forces=self.foot_contact_forces(),
-            q_joint=self.joint_position(),
-            qd_joint=self.joint_velocity(),
-            q_motor=self.motor_position(),
-            q_passive=d.qpos[self._qp].copy(),
+            q_joint=qpos.take(self._qj),
+            qd_joint=qvel.take(self._vj),
+            q_motor=qpos.take(self._qm),
+            q_passive=qpos.take(self._qp),
         )
 
     def foot_contact_forces(self) -> np.ndarray:
         """World-frame force the environment applies to each foot, (2, 3)."""
         m, d = self.model, self.data
-        out = np.zeros((2, 3))
+        if not d.ncon:
+            return np.zeros((2, 3))
+        out = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # summed in contact order, as on the array
         f6 = np.zeros(6)
-        for i in range(d.ncon):
-            c = d.contact[i]
-            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
+        f3 = f6[:3]
+        # the contact arrays read once (not a struct view per contact: it runs every tick)
+        con = d.contact
+        body = self._geom_body
+        frames_t = con.frame.reshape(-1, 3, 3).transpose(0, 2, 1)  # [i] is frame[i].T
+        for i, (g1, g2) in enumerate(zip(con.geom1.tolist(), con.geom2.tolist(), strict=True)):
+            b1, b2 = body[g1], body[g2]
             for k, fb in enumerate(self.foot_bodies):
-                if fb not in (b1, b2):
+                if fb != b1 and fb != b2:
                     continue
                 mujoco.mj_contactForce(m, d, i, f6)
                 # contact frame rows: normal, tangent1, tangent2; force acts on geom2's body
-                fw = c.frame.reshape(3, 3).T @ f6[:3]
-                out[k] += fw if fb == b2 else -fw
-        return out
+                fw = (frames_t[i] @ f3).tolist()
+                acc = out[k]
+                if fb == b2:
+                    acc[0], acc[1], acc[2] = acc[0] + fw[0], acc[1] + fw[1], acc[2] + fw[2]
+                else:  # x - y is x + (-y), bit for bit
+                    acc[0], acc[1], acc[2] = acc[0] - fw[0], acc[1] - fw[1], acc[2] - fw[2]
+        return np.array(out)
 
     def floor_geom(self) -> int:
         return mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, FLOOR)

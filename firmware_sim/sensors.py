@@ -11,6 +11,7 @@ Pure functions of the plant state and a seeded generator: no I/O.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -162,13 +163,18 @@ class ContactSwitches:
     def __init__(self, threshold: float, debounce_s: float, n: int = 2):
         self.threshold = threshold
         self.debounce_s = debounce_s
-        self._since = np.full(n, np.inf)
+        self._since = [math.inf] * n  # when each was last pressed from released
         self.state = np.zeros(n, dtype=bool)
 
     def sample(self, t: float, force: np.ndarray) -> np.ndarray:
-        pressed = np.asarray(force) > self.threshold
-        self._since = np.where(pressed, np.minimum(self._since, t), np.inf)
-        self.state = pressed & (t - self._since >= self.debounce_s - 1e-12)
+        # plain floats for two switches (the same comparisons and subtraction as on arrays)
+        th, hold, inf = self.threshold, self.debounce_s - 1e-12, math.inf
+        pressed = [f > th for f in np.asarray(force, dtype=float).tolist()]
+        since = [min(s, t) if p else inf for p, s in zip(pressed, self._since, strict=True)]
+        self._since = since
+        self.state = np.array(
+            [p and t - s >= hold for p, s in zip(pressed, since, strict=True)], dtype=bool
+        )
         return self.state.copy()
 
 
@@ -176,7 +182,7 @@ class ContactSwitches:
 class SensorFrame:
     """Everything the robot's sensors report at one control tick."""
 
-    encoders: EncoderSample
+    encoders: EncoderSample | None  # None: not sampled (SensorSuite.sample(encoders=False))
     imu: ImuSample
     mocap: MocapSample
     contacts: np.ndarray  # (2,) bool, in cfg.sides order
@@ -216,7 +222,9 @@ class SensorSuite:
         q_j = quantize_joint_encoder(p.joint_position(), self.cfg.encoders.joint_bits)
         return EncoderSample(p.time, q_j, q_m, qd_m)
 
-    def sample(self) -> SensorFrame:
+    def sample(self, encoders: bool = True) -> SensorFrame:
+        """Every sensor at the plant's present state. `encoders=False` leaves the encoders out
+        (the plant service: its boards read them and report them over CAN)."""
         p = self.plant
         d = p.data
         t = p.time
@@ -224,4 +232,4 @@ class SensorSuite:
         leds = d.site_xpos[p.led_sites]
         mocap = self.mocap.sample(t, leds)
         contacts = self.switches.sample(t, d.sensordata[self._touch])
-        return SensorFrame(self.encoders(), imu, mocap, contacts)
+        return SensorFrame(self.encoders() if encoders else None, imu, mocap, contacts)

@@ -34,6 +34,7 @@ from __future__ import annotations
 import logging
 import time
 
+import mujoco
 import numpy as np
 
 from wblc_hil.bridge.buses import BusWatcher, close_buses, open_buses, settle
@@ -55,23 +56,64 @@ IMPULSE_RESTITUTION = 0.0
 SETTLE_S = 5e-4  # multi-process: the rest of a tick's command burst is this close behind
 
 
-def ground_truth_msg(g) -> msgs.GroundTruth:
-    """firmware_sim.plant.GroundTruth -> message (angular velocity to the world frame)."""
-    R = quat_xyzw_to_matrix(g.base_quat)
-    q = g.base_quat
-    m = msgs.GroundTruth(
-        base_position=msgs.vec3(g.base_pos),
-        base_orientation=msgs.Quat(x=q[0], y=q[1], z=q[2], w=q[3]),
-        base_linear_velocity=msgs.vec3(g.base_lin_vel),
-        base_angular_velocity=msgs.vec3(R @ g.base_ang_vel),
-        com_position=msgs.vec3(g.com),
-        com_velocity=msgs.vec3(g.com_vel),
-    )
-    m.foot_positions.extend(msgs.vec3(p) for p in g.contact_points)
-    m.contact_forces.extend(msgs.vec3(f) for f in g.contact_forces)
-    m.q.extend(g.q_joint.tolist())
-    m.qd.extend(g.qd_joint.tolist())
+def ground_truth_msg(g, m: msgs.GroundTruth | None = None) -> msgs.GroundTruth:
+    """firmware_sim.plant.GroundTruth -> message (angular velocity to the world frame), written
+    into `m` if given (one message reused tick after tick, as fill_sensor_frame)."""
+    m = msgs.GroundTruth() if m is None else m
+    w = quat_xyzw_to_matrix(g.base_quat) @ g.base_ang_vel
+    for v, xyz in (
+        (m.base_position, g.base_pos),
+        (m.base_linear_velocity, g.base_lin_vel),
+        (m.base_angular_velocity, w),
+        (m.com_position, g.com),
+        (m.com_velocity, g.com_vel),
+    ):
+        v.x, v.y, v.z = xyz.tolist()
+    o = m.base_orientation
+    o.x, o.y, o.z, o.w = g.base_quat.tolist()
+    _fill_vec3s(m.foot_positions, g.contact_points.tolist())
+    _fill_vec3s(m.contact_forces, g.contact_forces.tolist())
+    m.q[:] = g.q_joint.tolist()
+    m.qd[:] = g.qd_joint.tolist()
     return m
+
+
+def fill_ground_truth(m: msgs.GroundTruth, p: Plant) -> msgs.GroundTruth:
+    """ground_truth_msg(p.ground_truth(), m), read from the plant's state at once (no
+    GroundTruth of arrays per tick): the same reads and the same arithmetic, so the same bits
+    (tests/firmware_sim checks the two agree)."""
+    d, r, v, b = p.data, p._root_q, p._root_v, p.base_body
+    mujoco.mj_subtreeVel(p.model, d)
+    qpos, qvel = d.qpos, d.qvel
+    root = qpos[r : r + 7].tolist()  # position, then the quaternion w first
+    quat = [root[4], root[5], root[6], root[3]]
+    w = quat_xyzw_to_matrix(np.array(quat)) @ qvel[v + 3 : v + 6].copy()
+    pos = m.base_position
+    pos.x, pos.y, pos.z = root[:3]
+    for vec, xyz in (
+        (m.base_linear_velocity, qvel[v : v + 3]),
+        (m.base_angular_velocity, w),
+        (m.com_position, d.subtree_com[b]),
+        (m.com_velocity, d.subtree_linvel[b]),
+    ):
+        vec.x, vec.y, vec.z = xyz.tolist()
+    o = m.base_orientation
+    o.x, o.y, o.z, o.w = quat
+    _fill_vec3s(m.foot_positions, d.site_xpos[p._contact_sites].tolist())
+    _fill_vec3s(m.contact_forces, p.foot_contact_forces().tolist())
+    m.q[:] = qpos.take(p._qj).tolist()
+    m.qd[:] = qvel.take(p._vj).tolist()
+    return m
+
+
+def _fill_vec3s(field, rows: list[list[float]]) -> None:
+    """A repeated Vec3 field set to `rows`, its elements reused when the count is the same."""
+    if len(field) != len(rows):
+        del field[:]
+        for _ in rows:
+            field.add()
+    for vec, xyz in zip(field, rows, strict=True):
+        vec.x, vec.y, vec.z = xyz
 
 
 def fill_sensor_frame(
@@ -99,7 +141,7 @@ def fill_sensor_frame(
         else:
             lp.x, lp.y, lp.z = p
         led.occluded = bool(o)
-    m.contacts.closed[:] = [bool(c) for c in f.contacts]
+    m.contacts.closed[:] = np.asarray(f.contacts, dtype=bool).tolist()
     return m
 
 
@@ -136,6 +178,7 @@ class PlantService(Service):
         self.watcher: BusWatcher | None = None
         self.jitter_s: list[float] = []  # real time: |step start - deadline|
         self._frame = msgs.SensorFrame(period_ns=self.period_ns)
+        self._truth = msgs.GroundTruth()
         self._board_state: list[tuple[int, bool, bool]] = []
         self._recorder_seen = False
         self._recorder_lost: float | None = None  # wall time the recorder's token went
@@ -177,17 +220,17 @@ class PlantService(Service):
                 return False
             self._publish()
             return True
-        c = self.rack.commanded
+        rack = self.rack
         if not self.lockstep:
             self.jitter_s.append(self.lateness_s)
             self._advance()
             return True
-        if c.any() and not c.all() and not self.in_process_with("bridge"):
-            timed(CAN, settle, self.buses.values(), self.rack.poll, c.all, SETTLE_S)
+        if rack.any_commanded() and not rack.all_commanded() and not self.in_process_with("bridge"):
+            timed(CAN, settle, self.buses.values(), rack.poll, rack.all_commanded, SETTLE_S)
         if self._waiting_for_recorder():
             self.deadline = time.monotonic() + self.wait_s  # the bounded wait starts after it
             return False
-        if c.all():
+        if rack.all_commanded():
             self._commanded()
             self._advance()
             return True
@@ -297,12 +340,12 @@ class PlantService(Service):
         stamp = self.k * self.period_ns
         self.bus.clock.observe(stamp)
         self._disturb(stamp)
-        f = self.sensors.sample()
+        f = self.sensors.sample(encoders=False)  # the boards report the encoders, over CAN
         if f.mocap.new:
             self._mocap_frame, self._mocap_ns = self._mocap_frame + 1, stamp
         done = self.n_ticks is not None and self.k >= self.n_ticks
         frame = fill_sensor_frame(self._frame, f, self.k, self._mocap_frame, self._mocap_ns, done)
-        self.truth_pub.publish(ground_truth_msg(self.plant.ground_truth()), stamp)
+        self.truth_pub.publish(fill_ground_truth(self._truth, self.plant), stamp)
         self.sensor_pub.publish(frame, stamp)
         self.deadline = time.monotonic() + (self.idle_timeout_s or self.wait_s)
         if done:

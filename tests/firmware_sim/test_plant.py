@@ -142,3 +142,22 @@ def test_blocks_terrain_is_seeded_and_bounded(mercury: RobotConfig) -> None:
     assert all(m.geom_friction[g][0] == pytest.approx(0.4) for g in blocks)
     other = Plant(mercury, terrain=t.model_copy(update={"seed": 4}))
     assert other.xml != a.xml
+
+
+def test_ground_truth_message_is_filled_straight_from_the_plant() -> None:
+    """The plant service's reused GroundTruth message (fill_ground_truth) holds exactly what
+    ground_truth_msg makes of Plant.ground_truth(), on the floor with contacts and the support."""
+    from wblc_hil.firmware_sim.service import fill_ground_truth, ground_truth_msg
+    from wblc_hil.services import msgs
+
+    plant = Plant(load_robot("mercury"))
+    plant.set_support(True)
+    m = msgs.GroundTruth()
+    rng = np.random.default_rng(3)
+    for k in range(600):
+        plant.set_motor_torque(rng.normal(0.0, 5.0, len(plant.joint_names)))
+        plant.step()
+        if k % 50 == 0:
+            ref = ground_truth_msg(plant.ground_truth()).SerializeToString()
+            assert fill_ground_truth(m, plant).SerializeToString() == ref
+    assert plant.data.ncon > 0
