@@ -27,17 +27,19 @@ endpoints:
 security: {mode: mtls, keys: auto}
 # Real-time mode only (lockstep ignores it): the robot process (the plant's clock and the CAN
 # cycle) alone on CPU 0 at SCHED_FIFO 80; the estimator and the wblc, which run one after the
-# other on each tick's state, share CPU 1 at SCHED_FIFO 70; the planner and the recorder take
-# what is left, at a lower time-sharing priority. Measured on a 2-core machine, 10 s of
-# step-in-place at 1.5 kHz (wblc-hil bench stack): unpinned time-sharing 86 % misses and a
-# fall; FIFO unpinned 71-80 % and a fall; FIFO pinned as here 15 % misses, no fall, and the
-# robot process's CPU per tick halved (1453 -> 713 us: no migrations between the cores).
-# Without root or CAP_SYS_NICE each process says what was refused and runs on without it.
+# other on each tick's state, share CPU 1 at SCHED_FIFO 70, the planner above them at 75 (at a
+# time-sharing priority the two left it under 600 of 15 000 ticks, and it planned no steps);
+# the recorder takes what is left. Measured on this 2-core machine, 10 s of step-in-place at
+# 1.5 kHz (wblc-hil bench stack, misses as the boards see them): unscheduled 78 % misses,
+# latency p50 4.5 ms; FIFO unpinned 76 %; as here 65 %, p50 2.8-5.3 ms. Pinning halved the
+# robot process's CPU per tick (1453 -> 713 us: no migrations between the cores). The robot
+# still falls in most such runs: see the README. Without root or CAP_SYS_NICE each process
+# says what was refused and runs on without it.
 scheduling:
   robot:     {policy: fifo, priority: 80, cpus: [0]}
   estimator: {policy: fifo, priority: 70, cpus: [1]}
   wblc:      {policy: fifo, priority: 70, cpus: [1]}
-  planner:   {nice: 5}
+  planner:   {policy: fifo, priority: 75, cpus: [1]}
   recorder:  {nice: 10}
 validation:
   # A periodic stream (sensors, joint state/command, estimate) older than this, relative to the

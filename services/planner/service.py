@@ -54,7 +54,10 @@ class PlannerService(Service):
         self._tick_msg = msgs.TickClock(period_ns=self.period_ns)
 
     def setup(self) -> None:
-        self.estimates = self.queue(K.BASE_ESTIMATE)
+        # real time: only the newest estimate is decoded and planned on (the ones it replaced
+        # are superseded, not decoded: a backlog must not cost the planner its rate)
+        est = K.BASE_ESTIMATE
+        self.estimates = self.queue(est) if self.lockstep else self.latest(est)
         self.user = self.latest(K.USER_COMMAND)
         self.pub_plan = self.publisher(K.PLAN)
         if self.lockstep:
@@ -86,12 +89,10 @@ class PlannerService(Service):
 
     def step(self) -> bool:
         if not self.lockstep:  # real time: the newest estimate only (the others are stale)
-            est = None
-            for est in self.estimates.drain():  # noqa: B007 (the last one is kept)
-                self.skipped += 1
+            est = self.estimates.take()
+            self.skipped = self.estimates.superseded
             if est is None:
                 return False
-            self.skipped -= 1
             self.plan_one(est)
             return True
         worked = False
