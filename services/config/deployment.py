@@ -353,7 +353,7 @@ def _free_port(kind: int, host: str = "127.0.0.1") -> tuple[socket.socket, int]:
     raise PortInUse("no free port outside the ephemeral range")
 
 
-def _free_udp_block(n: int) -> int:
+def free_udp_block(n: int) -> int:
     """A base port with n free consecutive UDP ports (bound and released together)."""
     for base in _candidates(n)[:200]:
         socks = []
@@ -402,7 +402,7 @@ def resolve_ports(dep: Deployment, n_can_buses: int = 0) -> Deployment:
             held.append(s)
         can_port = dep.can_udp_base_port
         if can_port == 0:
-            can_port = _free_udp_block(max(n_can_buses, 1))
+            can_port = free_udp_block(max(n_can_buses, 1))
     finally:
         for s in held:
             s.close()

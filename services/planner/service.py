@@ -49,7 +49,6 @@ class PlannerService(Service):
         self.scenario: Scenario | None = ctx.scenario
         self._target_index = -1  # scenario targets applied so far
         self.plans_published = 0
-        self.skipped = 0  # real time: estimates superseded before they were planned on
         self.lockstep = ctx.mode == "lockstep"
         self._tick_msg = msgs.TickClock(period_ns=self.period_ns)
 
@@ -89,8 +88,7 @@ class PlannerService(Service):
 
     def step(self) -> bool:
         if not self.lockstep:  # real time: the newest estimate only (the others are stale)
-            est = self.estimates.take()
-            self.skipped = self.estimates.superseded
+            est = self.estimates.take()  # the ones it replaced: `superseded`
             if est is None:
                 return False
             self.plan_one(est)

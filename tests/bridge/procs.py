@@ -10,37 +10,19 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from wblc_hil.services.config.deployment import free_udp_block
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def free_udp_port_block(n: int) -> int:
-    """A base port with n free consecutive UDP ports (best effort)."""
-    for _ in range(50):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        base = s.getsockname()[1]
-        s.close()
-        if base + n >= 65000:
-            continue
-        socks = []
-        try:
-            for i in range(n):
-                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(t)
-                t.bind(("", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for t in socks:
-                t.close()
-    raise RuntimeError("no free UDP port block")
+    """A base port with n free consecutive UDP ports (the launcher's own finder)."""
+    return free_udp_block(n)
 
 
 def spawn(spec: dict, log_path: Path) -> subprocess.Popen:

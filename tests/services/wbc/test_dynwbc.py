@@ -34,9 +34,10 @@ def _inputs(w: WBLC, rng: np.random.Generator, phase: str):
     return q, v, WblcInput(body, w.default_feet(contact), contact, swing)
 
 
-def _model_terms(w: WBLC, q: np.ndarray, v: np.ndarray):
-    """A (crba, rotor inertia included), b + g (rnea at zero acceleration), J_c and
-    Jc-dot q-dot from a fresh pinocchio Data: nothing shared with the controller's update."""
+def _fresh_dynamics(w: WBLC, q: np.ndarray, v: np.ndarray):
+    """(model, a fresh Data with kinematics, Jacobians and frames at q, v and qdd = 0, A by
+    crba with the rotor inertia, b + g by rnea at zero acceleration): nothing shared with the
+    controller's update."""
     m = w.robot.model
     d = m.createData()
     A = pin.crba(m, d, q)
@@ -45,6 +46,12 @@ def _model_terms(w: WBLC, q: np.ndarray, v: np.ndarray):
     pin.forwardKinematics(m, d, q, v, np.zeros(m.nv))
     pin.computeJointJacobians(m, d, q)
     pin.updateFramePlacements(m, d)
+    return m, d, A, h
+
+
+def _model_terms(w: WBLC, q: np.ndarray, v: np.ndarray):
+    """A, b + g, J_c and Jc-dot q-dot (`_fresh_dynamics`)."""
+    m, d, A, h = _fresh_dynamics(w, q, v)
     W = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
     Jc = np.vstack([pin.getFrameJacobian(m, d, f, W)[:3] for f in w.robot.contact_frames])
     jd = np.concatenate(

@@ -16,7 +16,7 @@ import pinocchio as pin
 import pytest
 
 from tests.services.wbc.test_contacts import _generated
-from tests.services.wbc.test_dynwbc import _inputs, _mixed_inputs
+from tests.services.wbc.test_dynwbc import _fresh_dynamics, _inputs, _mixed_inputs
 from wblc_hil.services.config import ConfigError, RobotConfig, load_robot
 from wblc_hil.services.robot.description import Names
 from wblc_hil.services.robot.model import RobotModel
@@ -44,14 +44,7 @@ def surface_robot(surface_cfg: RobotConfig) -> RobotModel:
 def _surface_terms(w: WBLC, q: np.ndarray, v: np.ndarray):
     """A, b + g, J_c (sole frames, LOCAL, 6 rows per foot) and the sole frames' spatial
     accelerations at qdd = 0, from a fresh pinocchio Data (nothing shared with the WBLC)."""
-    m = w.robot.model
-    d = m.createData()
-    A = pin.crba(m, d, q)
-    A = np.triu(A) + np.triu(A, 1).T
-    h = pin.rnea(m, d, q, v, np.zeros(m.nv))
-    pin.forwardKinematics(m, d, q, v, np.zeros(m.nv))
-    pin.computeJointJacobians(m, d, q)
-    pin.updateFramePlacements(m, d)
+    m, d, A, h = _fresh_dynamics(w, q, v)
     frames = w.robot.sole_frames
     Jc = np.vstack([pin.getFrameJacobian(m, d, f, LOCAL) for f in frames])
     jd = np.concatenate([pin.getFrameAcceleration(m, d, f, LOCAL).vector for f in frames])
