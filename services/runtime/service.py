@@ -455,7 +455,7 @@ def _loop(svcs, steppers, stop, loop: threading.Event, health_period_s: float, d
                           svcs[0].bus.clock.now_ns() / 1e9)  # fmt: skip
                 os.kill(os.getpid(), signal.SIGKILL)
             for s, st in pairs:
-                if s._wake.is_set():
+                if s._wake.is_set() and not s.done:  # finish() wakes it: the loop then ends
                     s._wake.clear()
                     served = True
                     if s.period_s is not None:
@@ -468,7 +468,7 @@ def _loop(svcs, steppers, stop, loop: threading.Event, health_period_s: float, d
         now = clock()
         for s, st in periodic:  # real time: a step at each deadline, input or not
             due = next_period[id(s)]
-            if now >= due - SPIN_S:
+            if now >= due - SPIN_S and not s.done:
                 _spin_until(due)
                 s.lateness_s = clock() - due
                 due += s.period_s
