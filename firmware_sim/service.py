@@ -4,7 +4,8 @@ A thin shell over firmware_sim.plant.Plant, firmware_sim.sensors.SensorSuite and
 firmware_sim.board.BoardRack. Tick k is robot time t_k = k dt, dt = 1 / wbc.rate_hz, stamps
 are integer ns k * period_ns. Per tick it publishes one SensorFrame (IMU, the latest MoCap
 frame with its number and capture stamp, contact switches; `done` on the scenario's last tick)
-and the GroundTruth, both stamped t_k.
+and the GroundTruth, both stamped t_k (in real time the GroundTruth only every
+deployment.runtime.realtime_truth_rate_hz, and on the last tick).
 
 Lockstep (the default; deterministic):
   after `go`, at tick k with the plant at t_k: apply the scenario's disturbances due at t_k
@@ -160,10 +161,13 @@ class PlantService(Service):
         self.n_ticks = None if duration is None else round(duration * robot.wbc.rate_hz)
         self.lockstep = ctx.mode == "lockstep"
         self.wait_s = ctx.deployment.runtime.lockstep_wait_s
+        self.truth_every = 1  # ticks between GroundTruth messages
         if self.lockstep:
             self.idle_timeout_s = self.wait_s
         else:
             self.period_s = 1.0 / robot.wbc.rate_hz
+            rate = ctx.deployment.runtime.realtime_truth_rate_hz
+            self.truth_every = max(1, round(robot.wbc.rate_hz / rate))
         default_peers = [] if "bridge" in ctx.colocated else ["bridge"]
         self.peers = [] if ctx.single_process else list(opts.get("peers") or default_peers)
         if opts.get("support_s") is not None:
@@ -345,7 +349,8 @@ class PlantService(Service):
             self._mocap_frame, self._mocap_ns = self._mocap_frame + 1, stamp
         done = self.n_ticks is not None and self.k >= self.n_ticks
         frame = fill_sensor_frame(self._frame, f, self.k, self._mocap_frame, self._mocap_ns, done)
-        self.truth_pub.publish(fill_ground_truth(self._truth, self.plant), stamp)
+        if done or self.k % self.truth_every == 0:
+            self.truth_pub.publish(fill_ground_truth(self._truth, self.plant), stamp)
         self.sensor_pub.publish(frame, stamp)
         self.deadline = time.monotonic() + (self.idle_timeout_s or self.wait_s)
         if done:

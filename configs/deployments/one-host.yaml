@@ -56,6 +56,11 @@ runtime:
   lockstep_wait_s: 0.5
   dead_peer_misses: 20    # misses in a row: the controller is presumed dead ...
   dead_peer_wait_s: 0.002 # ... and the plant waits only this per tick (watchdog in seconds)
+  # Real time only: streams no control stage needs per tick go out slower (each message a
+  # process receives costs a Zenoh hop of CPU, tens of us here). Measured, 10 s step-in-place
+  # at 1.5 kHz, A/B in one run: misses 62-64 % -> 51-60 %, planner 126 -> 73-91 us/tick.
+  realtime_truth_rate_hz: 250.0    # GroundTruth: only logged (fall and landing checks)
+  realtime_planner_rate_hz: 500.0  # estimate/planner: phase switches up to 2 ms late
   startup_timeout_s: 30.0
   stop_timeouts_s: [5.0, 3.0]
 recorder:

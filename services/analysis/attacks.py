@@ -46,7 +46,12 @@ HIJACK_AHEAD = 1_000_000
 # how the bridge refuses a leaked-credential session's commands: not its controller; ahead of
 # the joint state (the hijack); over the size limit (the flood); older than the clock
 REFUSALS = ("foreign", "future_tick", "size", "stale", "sequence")
-LATE_ALLOWANCE = 5  # commands that arrive after the bridge's last Health
+# Commands that arrive after the bridge's last Health (it races the stack's last joint states,
+# and a starved rogue process lags by tens of them: 5 fixed made the check fail on a loaded
+# machine with every command refused). Not a loophole: a command the bridge took would move
+# the joints, and the trajectory is checked bit for bit against the undisturbed run's.
+LATE_ALLOWANCE = 5
+LATE_FRACTION = 0.03
 
 
 @dataclass
@@ -274,7 +279,7 @@ def checks(workdir: Path, attacked: dict, args: argparse.Namespace, clean_rc: in
         ),
         "leaked wblc credential: every command of it refused (mostly foreign)": (
             sent_w > 0
-            and refused >= sent_w - LATE_ALLOWANCE
+            and refused >= sent_w - max(LATE_ALLOWANCE, LATE_FRACTION * sent_w)
             and bridge.get(f"{key} foreign", 0) > sent_w / 2
             and same
         ),

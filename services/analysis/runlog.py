@@ -15,6 +15,7 @@ from wblc_hil.services import msgs
 from wblc_hil.services.analysis.landings import LandingTracker
 from wblc_hil.services.planner.messages import PlanDecodeError, reference_from_msg
 from wblc_hil.services.planner.tvr import WalkingTarget
+from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.mcap_io import McapScan, ScanStatus, segments_of
 
 PROGRESS_MIN_BYTES = 4_000_000  # about 2 s of robot time of the full stack
@@ -190,6 +191,10 @@ def _combined(statuses: list[ScanStatus]) -> ScanStatus:
     return out
 
 
+# real time: the planner's every-Nth copy of the estimates (keys.PLANNER_ESTIMATE)
+PLANNER_COPY = "/" + K.PLANNER_ESTIMATE.path
+
+
 def _load_segment(d: RunData, path: Path, threshold_n: float, progress) -> ScanStatus:
     scan = McapScan(path, progress=progress, progress_step=PROGRESS_STEP, schemas=WANTED)
     for rec in scan:
@@ -211,7 +216,7 @@ def _load_segment(d: RunData, path: Path, threshold_n: float, progress) -> ScanS
                 fz=fz,
             )
             d.by_truth.contacts(t, [f > threshold_n for f in fz], [p[:2] for p in feet])
-        elif s == "wblc_hil.BaseEstimate":
+        elif s == "wblc_hil.BaseEstimate" and not rec.topic.endswith(PLANNER_COPY):
             feet = [msgs.xyz(p) for p in m.foot_positions]
             d.estimate.add(
                 t,

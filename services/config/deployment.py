@@ -99,6 +99,22 @@ class Runtime(Strict):
         "cannot take the joints from a live controller (8 ticks: 5.3 ms at 1.5 kHz, well "
         "inside the boards' 25 ms watchdog)",
     )
+    realtime_truth_rate_hz: float = Field(
+        default=250.0,
+        gt=0,
+        description="real time: the plant publishes GroundTruth at most this often (a "
+        "simulation-only stream that nothing in the loop reads: only the log, the summary's "
+        "fall and landing checks and the live view; lockstep publishes it every tick). Each "
+        "message received costs a Zenoh hop of CPU (tens of us on these machines)",
+    )
+    realtime_planner_rate_hz: float = Field(
+        default=500.0,
+        gt=0,
+        description="real time: the estimator sends the planner every Nth estimate "
+        "(estimate/planner), at most this often. The planner acts on phase switches and "
+        "TVR decisions (section 6.1), which then come up to one planner period late (2 ms "
+        "at 500 Hz); lockstep plans on every tick",
+    )
     startup_timeout_s: float = Field(gt=0, description="launcher: every token must appear by then")
     stop_timeouts_s: tuple[float, float] = Field(
         description="launcher: SIGINT->SIGTERM and SIGTERM->SIGKILL grace periods"

@@ -146,8 +146,17 @@ class EstimatorService(Service):
         self._fresh = np.ones(n, dtype=bool)
 
     def setup(self) -> None:
-        self.inputs = {s: self.queue(topic) for s, topic in STREAMS.items()}
+        # real time: the joint state (sent after the CAN cycle that follows each sensor frame,
+        # on the same link, so after it) wakes the estimator; the sensor frames are pulled
+        pulled = set() if self.lockstep else {K.SENSORS}
+        self.inputs = {s: self.queue(t, pull=t in pulled) for s, t in STREAMS.items()}
         self.pub = self.publisher(K.BASE_ESTIMATE)
+        if not self.lockstep:  # real time: the planner's own, slower stream
+            rt, rate = self.ctx.deployment.runtime, self.cfg.wbc.rate_hz
+            self._period_ns = msgs.period_ns(rate)
+            self._planner_every = max(1, round(rate / rt.realtime_planner_rate_hz))
+            self._planner_next = 0  # the first tick that goes to the planner
+            self.pub_planner = self.publisher(K.PLANNER_ESTIMATE)
 
     # -- input ----------------------------------------------------------------------------
     def _reject(self, stream: str, reason: str, detail: str = "") -> None:
@@ -296,6 +305,11 @@ class EstimatorService(Service):
         self.last = base_estimate(est.base, est.foot_positions, self._out)
         self.pub.publish(self.last, stamp)
         self.counts["published"] += 1
+        if not self.lockstep:
+            k = stamp // self._period_ns
+            if k >= self._planner_next:  # the first estimate at or past the planner's due tick
+                self.pub_planner.publish(self.last, stamp)
+                self._planner_next = k + self._planner_every
 
     def _unsafe(self, t: float, b: BaseState | None) -> dict[str, str]:
         """Why an estimate at t may not be published, cause -> text (empty: it may)."""

@@ -201,6 +201,8 @@ def _completeness(summary: dict, args, result: dict) -> None:
     summary["complete"] = bool(ran and not summary["deaths"] and not summary["interrupted"])
     if "loop" in summary and stepped is not None:
         logged = summary["loop"].get("ticks")
+        if rate and summary.get("sim_time_s") is not None:  # real time logs truth decimated
+            logged = round(summary["sim_time_s"] * rate)
         summary["loop"]["ticks"] = stepped  # the plant's count: one source for every figure
         summary["loop"]["logged_ticks"] = logged
     if "checks_ok" in summary:

@@ -53,10 +53,13 @@ class PlannerService(Service):
         self._tick_msg = msgs.TickClock(period_ns=self.period_ns)
 
     def setup(self) -> None:
-        # real time: only the newest estimate is decoded and planned on (the ones it replaced
-        # are superseded, not decoded: a backlog must not cost the planner its rate)
-        est = K.BASE_ESTIMATE
-        self.estimates = self.queue(est) if self.lockstep else self.latest(est)
+        # real time: the estimator's slower stream for the planner, and only the newest
+        # estimate of it is decoded and planned on (the ones it replaced are superseded, not
+        # decoded: a backlog must not cost the planner its rate)
+        if self.lockstep:
+            self.estimates = self.queue(K.BASE_ESTIMATE)
+        else:
+            self.estimates = self.latest(K.PLANNER_ESTIMATE)
         self.user = self.latest(K.USER_COMMAND)
         self.pub_plan = self.publisher(K.PLAN)
         if self.lockstep:

@@ -41,6 +41,12 @@ class Subscription(Generic[M]):
     `reserve(session)`: that sender's samples (by their Header) get a FIFO of their own, so a
     burst from anyone else can evict only its own samples, never the reserved sender's;
     `drain()` still yields in arrival order.
+
+    `pull(try_recv)`: the samples wait in the transport's own ring (Zenoh's, in its threads:
+    no Python call and no wake per sample) and are moved in when the service takes them. For
+    a stream that always arrives before the one that wakes the service. A ring that
+    overflows drops its oldest uncounted, but a ring of `depth` overflows only after `depth`
+    periods without a read, beyond the staleness bound of every periodic stream.
     """
 
     def __init__(
@@ -66,6 +72,18 @@ class Subscription(Generic[M]):
         self.superseded = 0
         self._last: M | None = None
         self._unread = False  # peek() saw a message that no take() returned yet
+        self._try_recv: Callable[[], tuple[str, str, bytes] | None] | None = None
+
+    def pull(self, try_recv: Callable[[], tuple[str, str, bytes] | None]) -> None:
+        """Take samples from `try_recv` (None when empty) when the service reads, not on
+        arrival: `wake` is then never called."""
+        self._try_recv, self._wake = try_recv, None
+
+    def _refill(self) -> None:
+        recv = self._try_recv
+        if recv is not None:
+            while (got := recv()) is not None:
+                self.offer(*got)
 
     def reserve(self, session: int | None) -> None:
         """Give `session`'s samples their own FIFO from now on (None: share one again)."""
@@ -104,6 +122,7 @@ class Subscription(Generic[M]):
     def drain(self) -> Iterator[M]:
         """Every waiting sample that passes the checks, oldest first."""
         accept = self.validator.accept
+        self._refill()
         while (got := self._pop()) is not None:
             _, key, encoding, payload = got
             t0 = clock()
@@ -128,6 +147,7 @@ class Subscription(Generic[M]):
         return self._last
 
     def __len__(self) -> int:
+        self._refill()
         return len(self._raw) + len(self._held)
 
 

@@ -40,6 +40,10 @@ GROUND_TRUTH = Topic("truth/ground", msgs.GroundTruth, periodic=True)
 JOINT_STATE = Topic("joint/state", msgs.JointState, periodic=True)
 BASE_ESTIMATE = Topic("estimate/base", msgs.BaseEstimate, periodic=True)
 JOINT_COMMAND = Topic("joint/command", msgs.JointCommand, periodic=True)
+# Real time only: every Nth BaseEstimate, at the planner's rate
+# (deployment.runtime.realtime_planner_rate_hz): the planner needs no estimate per tick, and
+# each message it receives costs a Zenoh hop of CPU on the controllers' core.
+PLANNER_ESTIMATE = Topic("estimate/planner", msgs.BaseEstimate, periodic=True)
 # Lockstep only: the planner has consumed the estimate of this tick (and published any new plan).
 PLANNER_TICK = Topic("clock/planner", msgs.TickClock, periodic=True)
 # Events and metadata.
@@ -53,6 +57,7 @@ TOPICS: tuple[Topic, ...] = (
     GROUND_TRUTH,
     JOINT_STATE,
     BASE_ESTIMATE,
+    PLANNER_ESTIMATE,
     JOINT_COMMAND,
     PLANNER_TICK,
     PLAN,

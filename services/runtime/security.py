@@ -42,6 +42,7 @@ PUBLISHERS: dict[K.Topic, tuple[str, ...]] = {
     K.DISTURBANCE: ("plant",),
     K.JOINT_STATE: ("bridge",),
     K.BASE_ESTIMATE: ("estimator",),
+    K.PLANNER_ESTIMATE: ("estimator",),
     K.PLAN: ("planner",),
     K.PLANNER_TICK: ("planner",),
     K.JOINT_COMMAND: ("wblc", "wblc-standby"),

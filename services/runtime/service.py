@@ -183,11 +183,18 @@ class Service:
         *,
         max_age_s: float | None = _DEFAULT,
         wake: bool = True,
+        pull: bool = False,
     ) -> Subscription:
         """Bounded FIFO subscription for `topic` (`drain()`; oldest dropped and counted when
-        full); each arrival wakes `step()` unless `wake` is False."""
+        full); each arrival wakes `step()` unless `wake` is False. `pull`: no wake, and the
+        samples wait in Zenoh's ring until drained (no Python call per sample in another
+        process's stream: a GIL hand-off each)."""
         q = self.bus.subscribe(
-            topic, depth=depth, wake=self._wake.set if wake else None, max_age_s=max_age_s
+            topic,
+            depth=depth,
+            wake=self._wake.set if wake and not pull else None,
+            max_age_s=max_age_s,
+            pull=pull,
         )
         self.count_overflow(self.ctx.keys.key(topic), q)
         return q

@@ -95,6 +95,7 @@ class Bus(Protocol):
         latest: bool = ...,
         wake: Callable[[], None] | None = ...,
         max_age_s: float | None = ...,
+        pull: bool = ...,
     ) -> Subscription: ...
     def subscribe_raw(self, key_expr: str, callback: RawCallback) -> None: ...
     def put_raw(self, topic: Topic, payload: bytes) -> None: ...
@@ -277,11 +278,30 @@ class ZenohBus(_BusBase):
         latest: bool = False,
         wake: Callable[[], None] | None = None,
         max_age_s: float | None = _DEFAULT,
+        pull: bool = False,
     ) -> Subscription:
+        """`pull`: the samples wait in a Zenoh ring of the subscription's depth, taken when the
+        service reads (Subscription.pull): no callback, no wake per sample."""
         sub = self._subscription(topic, depth, latest, wake, max_age_s)
         key = self.keys.key(topic)
         offer = sub.offer
         exact = "*" not in key
+        if pull:
+            import zenoh
+
+            ring = 1 if latest else (depth or self.deployment.runtime.queue_depth)
+            z = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(ring))
+            self._entities.append(z)
+            recv = z.try_recv
+
+            def try_recv() -> tuple[str, str, bytes] | None:
+                s = recv()
+                if s is None or self._closed:
+                    return None
+                return key if exact else str(s.key_expr), str(s.encoding), s.payload.to_bytes()
+
+            sub.pull(try_recv)
+            return sub
 
         def on_sample(sample) -> None:
             if not self._closed:
@@ -437,8 +457,11 @@ class LocalBus(_BusBase):
         latest: bool = False,
         wake: Callable[[], None] | None = None,
         max_age_s: float | None = _DEFAULT,
+        pull: bool = False,
     ) -> Subscription:
-        sub = self._subscription(topic, depth, latest, wake, max_age_s)
+        """`pull`: delivered in place as ever (an in-process hand-off costs no hop), never
+        waking the service."""
+        sub = self._subscription(topic, depth, latest, None if pull else wake, max_age_s)
         offer = sub.offer
 
         def on_raw(key: str, encoding: str, payload: bytes) -> None:

@@ -91,11 +91,15 @@ class WblcService(Service):
         self.kp = np.array([a.kp for a in acts])
         self.kd = np.array([a.kd for a in acts])
         self.lockstep = ctx.mode == "lockstep"
-        self.idle_timeout_s = 0.5 * ctx.deployment.runtime.lockstep_wait_s
         self.max_joint_age_s = ctx.deployment.validation.max_joint_age_s
-        # real time: joint states keep waking this service, so the idle timeout never fires;
-        # hold once the newest joint state is this many ticks past the last command or
-        # estimate, and keep at most a second of unmatched inputs
+        # real time: estimates wake this service (the joint states are pulled), so with no
+        # estimate for max_joint_age_s the idle timeout fires and it holds, well inside the
+        # boards' 25 ms watchdog; a wake without a new command holds once the newest joint
+        # state is this many ticks past the last command or estimate; and at most a second of
+        # unmatched inputs is kept
+        self.idle_timeout_s = (
+            0.5 * ctx.deployment.runtime.lockstep_wait_s if self.lockstep else self.max_joint_age_s
+        )
         self._rt_hold_ticks = max(1, round(self.max_joint_age_s * cfg.wbc.rate_hz))
         self._rt_window_ticks = round(cfg.wbc.rate_hz)
         self.plan: Plan | None = None
@@ -120,7 +124,9 @@ class WblcService(Service):
         self.failovers = 0
 
     def setup(self) -> None:
-        self.states = self.queue(K.JOINT_STATE)
+        # real time: the estimate of tick k (computed from the joint state of tick k, which the
+        # bridge sent here at the same time) wakes the wblc; the joint states are pulled
+        self.states = self.queue(K.JOINT_STATE, pull=not self.lockstep)
         self.estimates = self.queue(K.BASE_ESTIMATE)
         self.plan_q = self.queue(K.PLAN)
         if self.lockstep:  # real time runs on the newest plan, never waiting for the planner

@@ -146,6 +146,24 @@ def test_realtime_dead_estimator_gets_a_hold_before_the_watchdog():
     assert svc.holds["no estimate"] == len(got) and len(svc._states) <= 16
 
 
+def test_realtime_estimator_silent_the_idle_timeout_holds():
+    """Real time: the joint states are pulled, they wake nothing; with no estimate the
+    runner's idle timeout (max_joint_age_s, inside the boards' watchdog) holds on the newest
+    joint state."""
+    from wblc_hil.services.runtime import keys as K
+
+    svc, other, cmds = _realtime_wblc()
+    assert svc.idle_timeout_s == svc.max_joint_age_s < 0.025
+    pub = other.publisher(K.JOINT_STATE)
+    for k in range(1, 6):
+        pub.publish(_joint_state(k, svc.n), k * 666_667)
+    assert not svc._wake.is_set()  # pulled: no wake per sample
+    svc.on_idle()
+    got = list(cmds.drain())
+    assert [(c.tick, c.mode) for c in got] == [(5, msgs.CommandMode.COMMAND_SAFE_HOLD)]
+    assert svc.holds["no estimate"] == 1
+
+
 def test_realtime_tick_naming_a_plan_not_received_holds_instead_of_failing():
     """Real time: no plan ever arrived (lost, or rejected), though the planner's lockstep clock
     names one: the wblc holds ('no plan') every tick; it used to raise KeyError each tick

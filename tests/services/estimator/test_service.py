@@ -321,3 +321,42 @@ def test_bad_input_rejected_counted_never_propagated():
 def test_never_started_without_a_stream_publishes_nothing(stream):
     est, fake = run(40, mutate=_drop({stream: (0, 40)}))
     assert not fake.estimates and est.counts["withheld"] == 40
+
+
+def test_realtime_the_planner_gets_every_nth_estimate():
+    """Real time: every estimate goes out on estimate/base, and the first one at or past each
+    planner period also on estimate/planner (deployment.runtime.realtime_planner_rate_hz), the
+    same message; the sensor frames are pulled and the joint state wakes the estimator."""
+    from wblc_hil.services.runtime.keys import Keys
+    from wblc_hil.services.runtime.transport import LocalBus, LocalHub
+
+    dep, hub = load_deployment(None), LocalHub()
+    keys = Keys("mercury", dep.prefix)
+    ctx = ServiceContext("estimator", "mercury", dep, LocalBus(hub, dep, keys, "estimator"),
+                         "realtime", False)  # fmt: skip
+    ctx._robot = CFG
+    svc = EstimatorService(ctx)
+    svc.setup()
+    other = LocalBus(hub, dep, keys, "robot")
+    every = round(CFG.wbc.rate_hz / dep.runtime.realtime_planner_rate_hz)
+    assert every == 3
+    base = other.subscribe(K.BASE_ESTIMATE, depth=100, max_age_s=None)
+    slow = other.subscribe(K.PLANNER_ESTIMATE, depth=100, max_age_s=None)
+    pubs = {s: other.publisher(t) for s, t in TOPIC.items()}
+    for k, (frame, _) in enumerate(recording()[:30]):
+        out, stamp = sensor_messages(k, frame), k * PERIOD_NS
+        other.clock.observe(stamp)
+        pubs["sensors"].publish(out["sensors"], stamp)
+        assert not svc._wake.is_set()  # pulled
+        pubs["joints"].publish(out["joints"], stamp)
+        assert svc._wake.is_set()
+        svc._wake.clear()
+        svc.step()
+    sent = {m.header.stamp_ns // PERIOD_NS: m for m in base.drain()}
+    assert list(sent) == list(range(30))
+    copies = {m.header.stamp_ns // PERIOD_NS: m for m in slow.drain()}
+    assert list(copies) == list(range(0, 30, every))
+    for k, m in copies.items():  # the same estimate (its own header: another stream)
+        m.ClearField("header")
+        sent[k].ClearField("header")
+        assert m == sent[k]

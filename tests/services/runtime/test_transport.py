@@ -277,6 +277,27 @@ def test_subscriptions_are_bounded_and_latest(pair):
     assert fifo.received == 5  # refused on arrival, never queued nor decoded
 
 
+def test_a_pulled_subscription_never_wakes_and_loses_nothing_it_can_hold(pair):
+    """`pull`: the samples wait (in Zenoh's ring, or in place in one process) and nothing
+    wakes the service; a drain yields every one in order, checked as any other (a NaN one is
+    refused and counted); a latest-only pull keeps the newest."""
+    a, b = pair
+    woke: list[int] = []
+    fifo = b.subscribe(K.DISTURBANCE, depth=8, wake=lambda: woke.append(1), pull=True)
+    newest = b.subscribe(K.PLAN, latest=True, wake=lambda: woke.append(1), pull=True)
+    _connected(a, b)
+    dist, plan = a.publisher(K.DISTURBANCE), a.publisher(K.PLAN)
+    for i in range(5):
+        dist.publish(msgs.Disturbance(id=i, mass=math.nan if i == 3 else 1.0), 0)
+        plan.publish(msgs.Plan(plan_id=i), 0)
+    assert wait_for(lambda: len(fifo) == 5)  # __len__ pulls what has arrived
+    assert [m.id for m in fifo.drain()] == [0, 1, 2, 4]
+    assert b.rejects.by_reason().get("nonfinite") == 1
+    assert wait_for(lambda: newest.peek() is not None and newest.peek().plan_id == 4)
+    assert newest.take().plan_id == 4 and newest.take() is None
+    assert woke == [] and fifo.dropped == 0
+
+
 def test_a_reserved_sender_is_never_evicted_by_a_burst(pair):
     """A burst from another sender (a leaked credential replaying commands) fills the shared
     FIFO and evicts only its own samples; the reserved sender's all come out, in arrival
