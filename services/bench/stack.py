@@ -233,6 +233,10 @@ def run(args: argparse.Namespace) -> int:
         "landing_p50_m": land,
         "steps": summary.get("steps"),
         "checks_ok": summary.get("checks_ok"),
+        # the fall and landing figures are the log's: they cover the whole run only if it does
+        "log_complete": summary.get("log_complete"),
+        "recorder_gaps": summary.get("recorder_gaps"),
+        "recorder_lost": summary.get("recorder_lost"),
         "security": summary.get("security"),
         "services": summary.get("services"),
         "exit_code": rc,

@@ -161,7 +161,32 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
     _completeness(summary, args, result)
     if "segments" in summary:
         summary["recorder_gaps"] = recorder_gaps(summary["segments"], result)
+        _log_coverage(summary)
     return summary
+
+
+LOG_TAIL_TOLERANCE_S = 0.02  # the last GroundTruth is the plant's last tick (decimated or not)
+
+
+def _log_coverage(summary: dict) -> None:
+    """`log_complete`: the log holds the run to its last stepped tick and the recorder counted
+    no message lost (`recorder_lost`: sequence gaps, by key). A log that stops early (the
+    recorder starved in real time, its link congested) is a gap at the tail, and the checks,
+    which saw only what was logged, do not pass."""
+    rec = summary["services"].get("recorder", {}).get("rejects", {})
+    lost = {k.rsplit(" ", 1)[0]: n for k, n in rec.items() if k.endswith(" lost")}
+    summary["recorder_lost"] = lost
+    stepped, segments = summary.get("stepped_s"), summary.get("segments") or []
+    end = segments[-1][2] if segments else None
+    tail = stepped is not None and end is not None and stepped - end > LOG_TAIL_TOLERANCE_S
+    if tail:
+        summary["recorder_gaps"].append(
+            {"from_s": end, "to_s": stepped, "gap_s": stepped - end, "segment": "tail",
+             "exit_code": None}
+        )  # fmt: skip
+    summary["log_complete"] = not tail and not lost and not summary["recorder_gaps"]
+    if tail and "checks_ok" in summary:
+        summary["checks_ok"] = False
 
 
 def recorder_gaps(segments: list, result: dict) -> list[dict]:

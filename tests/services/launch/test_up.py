@@ -132,3 +132,25 @@ def test_a_bad_config_is_one_line_and_exit_2_before_any_process(tmp_path, case):
     assert lines[0] == "wblc-hil: config error:" and len(lines) >= 2, lines
     assert "Traceback" not in p.stderr and "started" not in p.stderr
     assert not (tmp_path / "run.mcap.d").exists() and not log.exists()  # nothing started
+
+
+def test_a_log_that_stops_early_is_a_tail_gap_and_fails_the_checks():
+    """The plant stepped 10 s but the log ends at 6.5 s (a starved recorder): a `tail` gap,
+    `log_complete` false, `checks_ok` false; a whole log with sequence gaps is not complete
+    either, with the losses by key."""
+    from wblc_hil.services.launch.summary import _log_coverage
+
+    short = {"services": {}, "stepped_s": 10.0, "segments": [["run.mcap", 0.0, 6.484]],
+             "recorder_gaps": [], "checks_ok": True}  # fmt: skip
+    _log_coverage(short)
+    assert short["log_complete"] is False and short["checks_ok"] is False
+    gap = short["recorder_gaps"][-1]
+    assert gap["segment"] == "tail" and abs(gap["gap_s"] - 3.516) < 1e-9
+    whole = {"services": {}, "stepped_s": 10.0, "segments": [["run.mcap", 0.0, 10.0]],
+             "recorder_gaps": [], "checks_ok": True}  # fmt: skip
+    _log_coverage(whole)
+    assert whole["log_complete"] is True and whole["checks_ok"] is True
+    whole["services"] = {"recorder": {"rejects": {"wblc/mercury/sensors/frame lost": 7}}}
+    _log_coverage(whole)
+    assert whole["log_complete"] is False and whole["checks_ok"] is True
+    assert whole["recorder_lost"] == {"wblc/mercury/sensors/frame": 7}
