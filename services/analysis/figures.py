@@ -58,6 +58,21 @@ def _phase_lines(ax, landings: list[float], phases: list[float], t0=-math.inf, t
                 ax.axvline(t, color="0.3", lw=0.5, ls=":")
 
 
+EVENT_COLORS = {"WARNING": "tab:orange", "ERROR": "tab:red", "FATAL": "darkred"}
+
+
+def _event_lines(ax, events, t0=-math.inf, t1=math.inf) -> None:
+    """The services' warnings and errors (watchdog trips, failovers, refusals) as dashed
+    lines, one label per level."""
+    seen = set()
+    for e in events:
+        color = EVENT_COLORS.get(e.level)
+        if color and t0 <= e.t <= t1:
+            label = None if e.level in seen else f"{e.level.lower()} event"
+            seen.add(e.level)
+            ax.axvline(e.t, color=color, lw=0.9, ls="--", alpha=0.8, label=label)
+
+
 def _zoom_window(t: NDArray, swings) -> tuple[float, float]:
     """ZOOM_S from the first swing after the middle of the run (a few contact switches)."""
     if not len(t):
@@ -68,8 +83,11 @@ def _zoom_window(t: NDArray, swings) -> tuple[float, float]:
     return start - 0.05, start - 0.05 + ZOOM_S
 
 
-def _per_joint_figure(plt, names, rows_fn, swings, marks, t_all, title: str, ylabel: str):
-    """n joints x (whole run | close-up) with the phases marked; rows_fn(k, ax, window)."""
+def _per_joint_figure(
+    plt, names, rows_fn, swings, marks, t_all, title: str, ylabel: str, events=()
+):
+    """n joints x (whole run | close-up) with the phases and the services' warning and error
+    events marked; rows_fn(k, ax, window)."""
     n = max(len(names), 1)
     fig, axs = plt.subplots(n, 2, figsize=(14, 2.1 * n + 1), squeeze=False, sharex="col")
     z0, z1 = _zoom_window(t_all, swings)
@@ -79,6 +97,7 @@ def _per_joint_figure(plt, names, rows_fn, swings, marks, t_all, title: str, yla
             lo, hi = win if win else (-math.inf, math.inf)
             _shade_swings(ax, swings, lo, hi)
             _phase_lines(ax, *marks, lo, hi)
+            _event_lines(ax, events, lo, hi)
             if win:
                 ax.set_xlim(*win)
             ax.set_ylabel(f"{names[k] if k < len(names) else k}\n{ylabel}", fontsize=8)
@@ -176,6 +195,7 @@ def figures(cfg, d: RunData, out: Path, tail_s: float = TAIL_S) -> dict[str, Any
     fig = _per_joint_figure(
         plt, names, torque_rows, swings, marks, tc if len(tc) else tj,
         "joint torque: command and sensed (swings shaded, touchdowns as lines)", "N m",
+        d.events,
     )  # fmt: skip
     fig.savefig(out / "torque.png", dpi=100)
     plt.close(fig)
@@ -212,7 +232,7 @@ def figures(cfg, d: RunData, out: Path, tail_s: float = TAIL_S) -> dict[str, Any
 
     fig = _per_joint_figure(
         plt, names, joint_rows, swings, marks, tc if len(tc) else tj,
-        "joint position: command, joint side, motor side", "rad",
+        "joint position: command, joint side, motor side", "rad", d.events,
     )  # fmt: skip
     fig.savefig(out / "joints.png", dpi=100)
     plt.close(fig)

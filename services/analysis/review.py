@@ -18,7 +18,9 @@ estimated base point and the estimator's contacts stand in for it). Writes into 
 - `uncertainty.png`: the estimation error of the base point and the landing errors actually
   observed, against the section 5.2 ball (eq. 40) they imply and the feasible strip (eq. 41);
 - `timing.png`: wblc compute per tick, its distribution, loop latency and sensor period;
-- `review.json`: every number (printed too; `--json` prints only it, on stdout).
+- `review.json`: every number (printed too; `--json` prints only it, on stdout), and every
+  event the services logged (`events`: robot time, level, service, text; the warnings and
+  errors are the dashed lines on torque.png and joints.png).
 
 `--video OUT.mp4` also renders the ground truth into the robot's MuJoCo model, the camera
 following the base, robot time and walking phase written on each frame (`--fps`, `--size`;
@@ -34,6 +36,7 @@ import argparse
 import json
 import math
 import sys
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +117,10 @@ def review(log: Path, out: Path, robot: str | None, quiet: bool = True, tail_s: 
         "salvaged_messages": st.salvaged,
     }
     stats.update(figures(cfg, d, out, tail_s))
+    stats["events"] = [
+        {"t": e.t, "level": e.level, "service": e.service, "text": e.text} for e in d.events
+    ]
+    stats["event_counts"] = dict(Counter(e.level for e in d.events))
     return stats, st
 
 

@@ -33,7 +33,9 @@ WANTED = {
     "wblc_hil.Plan",
     "wblc_hil.Health",
     "wblc_hil.Disturbance",
+    "foxglove.Log",
 }
+LOG_LEVELS = {1: "DEBUG", 2: "INFO", 3: "WARNING", 4: "ERROR", 5: "FATAL"}  # foxglove.Log
 
 # wblc_hil.DisturbanceKind -> the scenario's `kind` (services.config.scenario)
 DISTURBANCE_KINDS = {1: "impulse", 2: "force"}
@@ -78,6 +80,17 @@ class Table:
         return np.frombuffer(self.cols[name], dtype=float).reshape(-1, w)
 
 
+@dataclass(frozen=True)
+class LoggedEvent:
+    """A service's event (its log/<name> channel, a Foxglove Log): a watchdog trip, a
+    failover, a refusal, a mode change; stamped with robot time."""
+
+    t: float
+    level: str
+    service: str
+    text: str
+
+
 @dataclass
 class PlanEvent:
     t: float  # header stamp, s
@@ -120,6 +133,7 @@ class RunData:
     loop: dict | None = None  # the bridge's Health.loop, the latest
     segments: list[tuple[str, float, float]] = field(default_factory=list)  # file, truth t0, t1
     disturbances: list[LoggedDisturbance] = field(default_factory=list)  # by first message
+    events: list[LoggedEvent] = field(default_factory=list)  # in log order
     by_truth: LandingTracker = field(default_factory=LandingTracker)
     by_estimate: LandingTracker = field(default_factory=LandingTracker)
     status: ScanStatus | None = None
@@ -199,6 +213,11 @@ def _load_segment(d: RunData, path: Path, threshold_n: float, progress) -> ScanS
     scan = McapScan(path, progress=progress, progress_step=PROGRESS_STEP, schemas=WANTED)
     for rec in scan:
         s, m = rec.schema, rec.message
+        if s == "foxglove.Log":  # no Header: its own robot-time stamp
+            ts = m.timestamp
+            lv = LOG_LEVELS.get(m.level, str(m.level))
+            d.events.append(LoggedEvent(ts.seconds + ts.nanos / 1e9, lv, m.name, m.message))
+            continue
         t = m.header.stamp_ns / 1e9  # as services.msgs.seconds: the planner's times exactly
         if s == "wblc_hil.GroundTruth":
             feet = [msgs.xyz(p) for p in m.foot_positions]

@@ -32,7 +32,7 @@ KEYS = {
     "log", "robot", "bytes", "messages", "truncated", "truncation", "salvaged_messages",
     "state_source", "sim_time_s", "steps", "landing_error_m", "landings", "phase",
     "tau_ff_max_jump_nm", "tau_ff_jump_p99_nm", "torque", "joints", "path", "uncertainty",
-    "timing", "wblc_total_us", "figures",
+    "timing", "wblc_total_us", "figures", "events", "event_counts",
 }  # fmt: skip
 SCENARIO = f"""\
 name: review-walk
@@ -111,6 +111,44 @@ def test_every_figure_and_key(run) -> None:
     # progress on stderr: the log is larger than PROGRESS_MIN_BYTES
     err = run["review_proc"].stderr
     assert "review: 100%" in err and "review:  50%" in err, err
+
+
+def test_events_are_the_logged_ones(run) -> None:
+    """review.json lists every Foxglove Log the services recorded (read here on its own), in
+    log order, robot-time stamped; the boards' motor-mode entry at start-up is among them."""
+    levels = {1: "DEBUG", 2: "INFO", 3: "WARNING", 4: "ERROR", 5: "FATAL"}
+    logged = [
+        {"t": m.timestamp.seconds + m.timestamp.nanos / 1e9, "level": levels[m.level],
+         "service": m.name, "text": m.message}
+        for rec in read_messages(run["log"]) if rec.schema == "foxglove.Log"
+        for m in [rec.message]
+    ]  # fmt: skip
+    r = run["review"]
+    assert r["events"] == logged and len(logged) > 0
+    assert any("entered motor mode" in e["text"] and e["service"] == "plant" for e in logged)
+    assert sum(r["event_counts"].values()) == len(logged)
+    assert all(0.0 <= e["t"] <= DURATION_S + 1e-3 for e in logged)
+
+
+def test_warnings_and_errors_are_marked_in_their_window() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from wblc_hil.services.analysis.figures import _event_lines
+    from wblc_hil.services.analysis.runlog import LoggedEvent
+
+    events = [LoggedEvent(1.0, "INFO", "plant", "mode"), LoggedEvent(2.0, "ERROR", "plant", "trip"),
+              LoggedEvent(2.5, "WARNING", "bridge", "refused"),
+              LoggedEvent(9.0, "ERROR", "wblc-standby", "failover")]  # fmt: skip
+    fig, ax = plt.subplots()
+    _event_lines(ax, events, 0.0, 5.0)
+    xs = sorted(line.get_xdata()[0] for line in ax.lines)
+    assert xs == [2.0, 2.5]  # INFO not drawn, 9.0 outside the window
+    labels = sorted(line.get_label() for line in ax.lines)
+    assert labels == ["error event", "warning event"]
+    plt.close(fig)
 
 
 def test_landing_errors_agree_with_the_summary(run) -> None:
