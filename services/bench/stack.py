@@ -39,6 +39,7 @@ import time
 from pathlib import Path
 
 from wblc_hil.services.config.deployment import load_deployment
+from wblc_hil.services.runtime.scheduling import rt_throttling
 from wblc_hil.services.util.cli import positive_seconds
 from wblc_hil.services.util.stats import write_result
 
@@ -226,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
         "loop_thread_cpu_percent": main,
         "cpu_window_s": window_s,
         "scheduling": {p: s.model_dump() for p, s in deployment.scheduling.items()},
+        "rt_throttling": rt_throttling(),  # None: off (or not Linux)
         "cpu_total_cores": round(sum(v for v in cpu.values() if v) / 100.0, 2),
         "cpu_us_per_tick": table,
         "cpu_us_per_tick_total": sum(cpu_per_tick) if cpu_per_tick else None,

@@ -13,6 +13,8 @@ import os
 from wblc_hil.services.config.deployment import Scheduling
 
 log = logging.getLogger("wblc.scheduling")
+RT_RUNTIME = "/proc/sys/kernel/sched_rt_runtime_us"
+RT_PERIOD = "/proc/sys/kernel/sched_rt_period_us"
 
 _POLICIES = {"fifo": "SCHED_FIFO", "rr": "SCHED_RR", "other": "SCHED_OTHER"}
 _HINT = {
@@ -64,4 +66,28 @@ def apply_scheduling(s: Scheduling, process: str) -> list[str]:
         log.warning("process %s: %s: %s; running on without it", process, describe(s), line)
     if not refused:
         log.info("process %s: scheduling %s", process, describe(s))
+        if s.policy != "other" and (why := rt_throttling()):
+            log.warning("process %s: %s", process, why)
     return refused
+
+
+def rt_throttling(runtime_path: str = RT_RUNTIME, period_path: str = RT_PERIOD) -> str | None:
+    """Why the kernel's real-time throttling can stop this process, or None if it is off
+    (sched_rt_runtime_us = -1) or unknown. With it on, SCHED_FIFO/RR threads that use more than
+    runtime of each period on a CPU are stopped for the rest of the period: 50 ms at Linux's
+    default 950 000 of 1 000 000 us, twice the boards' 25 ms watchdog."""
+    try:
+        with open(runtime_path) as f:
+            runtime = int(f.read())
+        with open(period_path) as f:
+            period = int(f.read())
+    except (OSError, ValueError):
+        return None
+    if runtime < 0:
+        return None
+    stop_ms = (period - runtime) / 1e3
+    return (
+        f"real-time throttling is on ({runtime} of every {period} us): past that share of a "
+        f"CPU the kernel stops its SCHED_FIFO/RR threads for {stop_ms:.0f} ms, longer than the "
+        f"boards' watchdog; `sysctl kernel.sched_rt_runtime_us=-1` turns it off"
+    )

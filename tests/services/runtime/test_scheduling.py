@@ -127,3 +127,16 @@ def test_a_process_takes_its_scheduling_in_real_time_only(tmp_path, mode):
     assert p.returncode == 0, p.stderr[-2000:]
     said = "process ping: scheduling SCHED_OTHER nice 3" in p.stderr
     assert said == (mode == "realtime"), p.stderr[-2000:]
+
+
+def test_rt_throttling_is_named_with_its_stop_time_and_the_fix(tmp_path):
+    from wblc_hil.services.runtime.scheduling import rt_throttling
+
+    runtime, period = tmp_path / "runtime", tmp_path / "period"
+    period.write_text("1000000\n")
+    runtime.write_text("950000\n")
+    why = rt_throttling(str(runtime), str(period))
+    assert why is not None and "50 ms" in why and "sched_rt_runtime_us=-1" in why
+    runtime.write_text("-1\n")
+    assert rt_throttling(str(runtime), str(period)) is None
+    assert rt_throttling(str(tmp_path / "absent"), str(period)) is None  # not Linux: unknown
