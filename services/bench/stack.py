@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 from wblc_hil.services.config.deployment import load_deployment
-from wblc_hil.services.runtime.scheduling import rt_throttling
+from wblc_hil.services.runtime.scheduling import fair_server, rt_throttling
 from wblc_hil.services.util.cli import positive_seconds
 from wblc_hil.services.util.stats import write_result
 
@@ -228,6 +228,7 @@ def run(args: argparse.Namespace) -> int:
         "cpu_window_s": window_s,
         "scheduling": {p: s.model_dump() for p, s in deployment.scheduling.items()},
         "rt_throttling": rt_throttling(),  # None: off (or not Linux)
+        "fair_server": fair_server(),  # None: a kernel without it
         "cpu_total_cores": round(sum(v for v in cpu.values() if v) / 100.0, 2),
         "cpu_us_per_tick": table,
         "cpu_us_per_tick_total": sum(cpu_per_tick) if cpu_per_tick else None,

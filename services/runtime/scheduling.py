@@ -66,9 +66,31 @@ def apply_scheduling(s: Scheduling, process: str) -> list[str]:
         log.warning("process %s: %s: %s; running on without it", process, describe(s), line)
     if not refused:
         log.info("process %s: scheduling %s", process, describe(s))
-        if s.policy != "other" and (why := rt_throttling()):
-            log.warning("process %s: %s", process, why)
+        if s.policy != "other":
+            for why in filter(None, (rt_throttling(), fair_server())):
+                log.warning("process %s: %s", process, why)
     return refused
+
+
+def fair_server(release: str | None = None) -> str | None:
+    """Linux 6.12 and later: the fair deadline server runs SCHED_OTHER tasks that real-time
+    threads have starved for 50 ms of every second (per CPU, by default), above every
+    SCHED_FIFO thread. Measured here (kernel 6.18, the stack saturating both CPUs, 10 s at
+    1.5 kHz): 9-14 steps of 50 ms wall with under 1 ms of CPU, in every process of the stack,
+    about one a second, with throttling off. None on older kernels."""
+    if release is None:
+        release = os.uname().release
+    try:
+        major, minor = (int(x) for x in release.split(".")[:2])
+    except ValueError:
+        return None
+    if (major, minor) < (6, 12):
+        return None
+    return (
+        f"kernel {release}: a SCHED_OTHER task that the SCHED_FIFO threads starve gets 50 ms of "
+        "each second above them (the fair server, /sys/kernel/debug/sched/fair_server/cpu*/"
+        "runtime): leave each CPU idle time, or that 50 ms lands on the loop"
+    )
 
 
 def rt_throttling(runtime_path: str = RT_RUNTIME, period_path: str = RT_PERIOD) -> str | None:

@@ -140,3 +140,11 @@ def test_rt_throttling_is_named_with_its_stop_time_and_the_fix(tmp_path):
     runtime.write_text("-1\n")
     assert rt_throttling(str(runtime), str(period)) is None
     assert rt_throttling(str(tmp_path / "absent"), str(period)) is None  # not Linux: unknown
+
+
+def test_the_fair_server_is_named_on_kernels_that_have_it():
+    from wblc_hil.services.runtime.scheduling import fair_server
+
+    assert "50 ms" in fair_server("6.18.44-fc-v3296") and "fair_server" in fair_server("6.12.0")
+    assert fair_server("6.11.9") is None and fair_server("5.15.0-91-generic") is None
+    assert fair_server("weird") is None
