@@ -40,7 +40,11 @@ scheduling:
   estimator: {policy: fifo, priority: 70, cpus: [1]}
   wblc:      {policy: fifo, priority: 70, cpus: [1]}
   planner:   {policy: fifo, priority: 75, cpus: [1]}
-  recorder:  {nice: 10}
+  # The recorder at the lowest SCHED_FIFO priority, not time-shared: a SCHED_OTHER task the
+  # FIFO threads starve gets 50 ms of each second above all of them (Linux >= 6.12's fair
+  # server; services/runtime/scheduling.py). Two pairs, 10 s: watchdog trips 6, 6 at nice 10
+  # -> 0, 0; the longest command gap 56-59 -> 37-44 ms; misses 55-56 % -> 61-63 %.
+  recorder:  {policy: fifo, priority: 1}
 validation:
   # A periodic stream (sensors, joint state/command, estimate) older than this, relative to the
   # newest robot time the receiver has seen, is stale: 15 ticks at 1.5 kHz.

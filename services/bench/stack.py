@@ -247,7 +247,8 @@ def run(args: argparse.Namespace) -> int:
         "bar": {
             "misses_under_1pct": frac is not None and frac < BAR_MISS_FRACTION,
             "p99_under_1500us": lat.get("p99") is not None and lat["p99"] < BAR_P99_US,
-            "no_fall": summary.get("fell") is False,
+            # from the log: a log that stops early cannot say the robot did not fall later
+            "no_fall": summary.get("fell") is False and summary.get("log_complete") is True,
             "landing_p50_under_1cm": land is not None and land < 0.01,
         },
     }
@@ -273,5 +274,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"{'all processes':<24s}{sum(cpu_per_tick):9.1f} us of CPU per tick "
               f"({len(cpu_per_tick)} processes)", file=out)  # fmt: skip
     print(f"fell {summary.get('fell')}, landing p50 {land}, bar: {result['bar']}", file=out)
+    for g in summary.get("recorder_gaps") or []:
+        span = f"{g['from_s']:.3f}-{g['to_s']:.3f} s ({g['segment']})"
+        print(f"WARNING: the log misses robot time {span}: fall and landing figures cover "
+              "only the rest", file=out)  # fmt: skip
     write_result(result, args.out, args.json, "stack")
     return 0 if rc == 0 else 1
