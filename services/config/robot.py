@@ -7,7 +7,7 @@ pinocchio control model are both generated from one `RobotConfig` (services.robo
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field, field_validator, model_validator
@@ -23,7 +23,12 @@ class Inertial(Strict):
     mass: float = Field(gt=0, description="kg")
     com: Vec3 = Field(description="centre of mass in the link frame, m")
     inertia: tuple[float, float, float] = Field(
-        description="principal moments Ixx, Iyy, Izz, kg m^2"
+        description="moments Ixx, Iyy, Izz about the CoM in the link axes (principal unless "
+        "`products` are given), kg m^2"
+    )
+    products: tuple[float, float, float] = Field(
+        default=(0.0, 0.0, 0.0),
+        description="products of inertia Ixy, Ixz, Iyz (a URDF's full tensor), kg m^2",
     )
 
     @field_validator("inertia")
@@ -35,6 +40,20 @@ class Inertial(Strict):
         if ixx + iyy < izz or iyy + izz < ixx or ixx + izz < iyy:
             raise ValueError(f"principal moments {v} violate the triangle inequality")
         return v
+
+    @model_validator(mode="after")
+    def _physical(self) -> Inertial:
+        # a full tensor is physical iff its eigenvalues are positive and obey the triangle
+        # inequality (the diagonal check above is necessary, not sufficient)
+        e = np.linalg.eigvalsh(self.tensor())
+        if e[0] <= 0 or e[0] + e[1] < e[2] * (1 - 1e-9):
+            raise ValueError(f"inertia tensor eigenvalues {e} are not physical")
+        return self
+
+    def tensor(self) -> np.ndarray:
+        """3 x 3 inertia about the CoM, link axes."""
+        (ixx, iyy, izz), (ixy, ixz, iyz) = self.inertia, self.products
+        return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
 
 
 class Box(Strict):
@@ -113,6 +132,13 @@ class Foot(Strict):
     )
     contact_switch: Vec3 = Field(description="contact switch site in the foot frame (front), m")
     switch_threshold_n: float = Field(gt=0, description="normal force that closes the switch")
+    switch_radius: float = Field(
+        default=0.015,
+        gt=0,
+        description="the switch's touch-sensor sphere, m: MuJoCo counts a contact whose ray "
+        "along the normal meets it, so a flat sole (contacts at its corners) needs one that "
+        "reaches them",
+    )
     boxes: list[Box] = []
     capsules: list[Capsule] = []
     friction: float = Field(gt=0, description="sliding friction coefficient of the sole")
@@ -182,12 +208,65 @@ class BaseLink(Strict):
         return v
 
 
+class UrdfSource(Strict):
+    """A body read from a URDF of an installed PyPI package (services.robot.urdf): it fills
+    `base.inertial` (the base with every welded joint's links merged), `leg.hip_mount`,
+    `leg.links` and `leg.foot.boxes`, which the YAML then must not give."""
+
+    package: str = Field(description="PyPI distribution holding the URDF (an optional extra)")
+    path: str = Field(description="URDF path below the package's robots/ directory")
+    leg_joints: list[str] = Field(min_length=2, description="left leg's URDF joints, root to tip")
+    right_leg_joints: list[str] = Field(
+        min_length=2, description="the right leg's URDF joints (kept unwelded, to check the mirror)"
+    )
+    joint_names: list[str] = Field(description="our joint name per leg joint (unsided)")
+    link_names: list[str] = Field(description="our link name per leg joint's child link")
+    actuators: list[str] = Field(description="key into `actuators` per leg joint")
+    welded: dict[str, float] = Field(
+        default_factory=dict,
+        description="URDF joint -> position (rad) it is welded at; every other non-leg joint at 0",
+    )
+
+
+_URDF_FILLED = (("base", "inertial"), ("leg", "hip_mount"), ("leg", "links"))
+
+
 class RobotBody(Strict):
     """Kinematic tree and actuators of a floating-base biped."""
 
+    urdf: UrdfSource | None = Field(
+        default=None, description="read base, leg and sole geometry from a URDF (Talos)"
+    )
     base: BaseLink
     leg: Leg
     actuators: dict[str, Actuator]
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_urdf(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or data.get("urdf") is None:
+            return data
+        from wblc_hil.services.robot.urdf import leg_from_urdf  # pinocchio: only when needed
+
+        src = UrdfSource.model_validate(data["urdf"])
+        given = [".".join(k) for k in _URDF_FILLED if k[1] in data.get(k[0], {})]
+        if "boxes" in data.get("leg", {}).get("foot", {}):
+            given.append("leg.foot.boxes")
+        if given:
+            raise ValueError(f"{given}: given by body.urdf, not in the YAML")
+        u = leg_from_urdf(src.model_dump())
+        for name, act in zip(src.joint_names, src.actuators, strict=True):
+            lim = data.get("actuators", {}).get(act, {}).get("torque_limit")
+            if lim is not None and max(abs(float(x)) for x in lim) > u["effort"][name]:
+                raise ValueError(
+                    f"actuators.{act}.torque_limit {lim} exceeds the URDF's effort limit "
+                    f"{u['effort'][name]} N m of {name}"
+                )
+        base = {**data.get("base", {}), "inertial": u["base_inertial"]}
+        leg = dict(data.get("leg", {}))
+        leg.update(hip_mount=u["hip_mount"], links=u["links"])
+        leg["foot"] = {**leg.get("foot", {}), "boxes": u["foot_boxes"]}
+        return {**data, "base": base, "leg": leg}
 
     @model_validator(mode="after")
     def _actuators_exist(self) -> RobotBody:

@@ -147,6 +147,17 @@ def _inertial(parent: ET.Element, inertial, side: str, mass_scale: float = 1.0, 
     com = mirror_pos(inertial.com, side)
     if com_offset is not None:
         com = com + np.asarray(com_offset)
+    if any(inertial.products):
+        # full tensor (a URDF's): the reflection y -> -y flips the sign of Ixy and Iyz
+        ixy, ixz, iyz = inertial.products
+        if side == "right":
+            ixy, iyz = -ixy, -iyz
+        full = np.array([*inertial.inertia, ixy, ixz, iyz]) * mass_scale
+        ET.SubElement(
+            parent, "inertial", pos=_fmt(com), mass=_fmt(inertial.mass * mass_scale),
+            fullinertia=_fmt(full),
+        )  # fmt: skip
+        return
     ET.SubElement(
         parent,
         "inertial",
@@ -329,7 +340,7 @@ def _foot(body: ET.Element, cfg: RobotConfig, side: str, variant: Variant) -> No
     )
     ET.SubElement(
         body, "site", name=Names.switch(side), pos=_fmt(mirror_pos(foot.contact_switch, side)),
-        size="0.015", type="sphere",
+        size=_fmt(foot.switch_radius), type="sphere",
     )  # fmt: skip
     if foot.surface is not None:
         # the surface contact's frame: the foot frame's axes (no rotation), on the sole

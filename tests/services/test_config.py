@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from wblc_hil.services.config import ROBOTS_DIR, ConfigError, load_robot
+from wblc_hil.services.robot.urdf import urdf_available
 
 
 def _write(tmp_path: Path, mutate) -> Path:
@@ -27,9 +28,16 @@ def _err(tmp_path: Path, mutate) -> str:
     return str(e.value)
 
 
-def test_shipped_configs_load() -> None:
-    for p in ROBOTS_DIR.glob("*.yaml"):
-        assert load_robot(p.stem).name == p.stem
+def _shipped(p: Path):
+    """A shipped robot; one read from a URDF package skips without that package."""
+    urdf = (yaml.safe_load(p.read_text())["body"].get("urdf") or {}).get("package")
+    skip = urdf is not None and not urdf_available(urdf)
+    return pytest.param(p.stem, marks=pytest.mark.skipif(skip, reason=f"{urdf} not installed"))
+
+
+@pytest.mark.parametrize("name", [_shipped(p) for p in sorted(ROBOTS_DIR.glob("*.yaml"))])
+def test_shipped_configs_load(name: str) -> None:
+    assert load_robot(name).name == name
 
 
 def test_unknown_key(tmp_path: Path) -> None:

@@ -1,0 +1,158 @@
+# Talos (PAL Robotics), a 32-DoF full-size humanoid with actuated ankles, from a public URDF:
+# example-robot-data's talos_reduced_box.urdf (PyPI example-robot-data 6, the optional extra
+# `pip install -e ".[humanoid]"`). An Atlas/Valkyrie-class robot for the paper's section 7.
+# Lengths m, masses kg, angles rad, torques N m.
+#
+# The URDF gives the base inertia, the legs (joints, axes, ranges, link inertias with their
+# products) and the sole boxes (services.robot.urdf). The torso, arms, head and grippers
+# are welded into the base at Talos's "half-sitting" posture (`body.urdf.welded`): the
+# controller and the plant have the 12 leg joints (6 + 12 DoF). The left leg is read and
+# mirrored for the right one, as for the hand-written robots; the URDF's own right leg is
+# its exact mirror (tests/services/robot/test_urdf.py).
+name: talos
+seed: 0
+
+body:
+  urdf:
+    package: example-robot-data
+    path: talos_data/robots/talos_reduced_box.urdf
+    leg_joints: [leg_left_1_joint, leg_left_2_joint, leg_left_3_joint, leg_left_4_joint,
+                 leg_left_5_joint, leg_left_6_joint]
+    right_leg_joints: [leg_right_1_joint, leg_right_2_joint, leg_right_3_joint,
+                       leg_right_4_joint, leg_right_5_joint, leg_right_6_joint]
+    joint_names: [hip_yaw, hip_roll, hip_pitch, knee, ankle_pitch, ankle_roll]
+    link_names: [hip_yaw_link, hip_roll_link, thigh, shank, ankle_link, foot]
+    actuators: [hip_yaw, hip_roll, hip_pitch, knee, ankle_pitch, ankle_roll]
+    # half-sitting (PAL's reference posture; left arm, right arm mirrored; torso pitch)
+    welded: {torso_2_joint: 0.006761,
+             arm_left_1_joint: 0.25847, arm_left_2_joint: 0.173046, arm_left_3_joint: -0.0002,
+             arm_left_4_joint: -0.525366, arm_left_7_joint: 0.1,
+             arm_right_1_joint: -0.25847, arm_right_2_joint: -0.173046,
+             arm_right_3_joint: 0.0002, arm_right_4_joint: -0.525366, arm_right_7_joint: 0.1}
+  base:
+    name: base_link
+    # Paper 6.3: the base point stands in for the CoM; here the whole-robot CoM in the
+    # half-sitting pose, in the base frame (model: [-0.0032, 0.0012, -0.1426]).
+    base_point: [-0.003, 0.0, -0.143]
+    # the URDF's imu_link (on torso_2, welded): [0.04925, 0, 0.078] above the torso joint
+    imu_pos: [0.049, 0.0, 0.150]
+    # not in the URDF: a triad on the chest and head, as on Mercury
+    mocap_leds: [[0.1, 0.12, 0.45], [0.1, -0.12, 0.45], [-0.05, 0.0, 0.6]]
+  leg:
+    foot:
+      # The sole: the URDF's foot collision box (0.21 x 0.13 x 0.02 m, centre 0.1 m below the
+      # ankle roll axis), its bottom 0.11 m below the ankle (the URDF's sole frame is at
+      # 0.107 m, inside the box). The controller's contact point and surface frame are on the
+      # box bottom.
+      contact_point: [0.0, 0.0, -0.11]
+      contact_height: 0.0
+      contact_switch: [0.0, 0.0, -0.11]
+      # the box's contacts are its corners, 0.124 m from the centre (see Foot.switch_radius)
+      switch_radius: 0.13
+      switch_threshold_n: 20.0
+      friction: 1.0
+      # The contact wrench cone's rectangle (services.wbc.contacts.SurfaceContact): the box,
+      # less 1.5 cm at each edge, so a CoP the QP puts at the bound is still inside the sole.
+      surface: {center: [0.0, 0.0, -0.11], half_length: 0.09, half_width: 0.05}
+  # Rigid actuators (Talos: brushless motors with harmonic drives, no series springs). The
+  # plant keeps the rotor of every actuator (reflected inertia, drivetrain friction) coupled to
+  # its link through the harmonic drive's torsional stiffness (k ~ 2e4 N m/rad, the order of
+  # the CSD-25/32 datasheets' k3), which eq. (20) compensates like an SEA's (tau / k_s: 5 mrad
+  # at 100 N m). Rotor inertias and friction are not in the URDF: plausible values.
+  # torque_limit: the URDF's effort limits.
+  actuators:
+    hip_yaw:     {spring_stiffness: 20000.0, spring_damping: 5.0, rotor_inertia: 0.1, gear_ratio: 100.0,
+                  viscous_friction: 0.5, coulomb_friction: 0.5, torque_limit: [-100.0, 100.0],
+                  kp: 1000.0, kd: 20.0}
+    hip_roll:    {spring_stiffness: 20000.0, spring_damping: 5.0, rotor_inertia: 0.1, gear_ratio: 100.0,
+                  viscous_friction: 0.5, coulomb_friction: 0.5, torque_limit: [-160.0, 160.0],
+                  kp: 1000.0, kd: 20.0}
+    hip_pitch:   {spring_stiffness: 20000.0, spring_damping: 5.0, rotor_inertia: 0.1, gear_ratio: 100.0,
+                  viscous_friction: 0.5, coulomb_friction: 0.5, torque_limit: [-160.0, 160.0],
+                  kp: 1000.0, kd: 20.0}
+    knee:        {spring_stiffness: 20000.0, spring_damping: 5.0, rotor_inertia: 0.1, gear_ratio: 100.0,
+                  viscous_friction: 0.5, coulomb_friction: 0.5, torque_limit: [-300.0, 300.0],
+                  kp: 1000.0, kd: 20.0}
+    ankle_pitch: {spring_stiffness: 20000.0, spring_damping: 5.0, rotor_inertia: 0.05, gear_ratio: 100.0,
+                  viscous_friction: 0.5, coulomb_friction: 0.5, torque_limit: [-160.0, 160.0],
+                  kp: 1000.0, kd: 20.0}
+    ankle_roll:  {spring_stiffness: 20000.0, spring_damping: 5.0, rotor_inertia: 0.05, gear_ratio: 100.0,
+                  viscous_friction: 0.5, coulomb_friction: 0.5, torque_limit: [-100.0, 100.0],
+                  kp: 1000.0, kd: 20.0}
+
+plant:
+  timestep_s: 5.0e-04
+  integrator: implicitfast
+  solref: [0.002, 1.0]
+  initial_clearance: 0.001
+  # half-sitting legs (PAL): the base 1.022 m above the sole, CoM 6 mm ahead of the ankles
+  initial_joints: {right_hip_pitch: -0.411354, right_knee: 0.859395, right_ankle_pitch: -0.448041,
+                   left_hip_pitch: -0.411354, left_knee: 0.859395, left_ankle_pitch: -0.448041}
+  model_error:
+    base_com_offset: [0.005, 0.0, 0.0]
+    mass_scale: 1.02
+    joint_offsets: {}
+  terrain: {kind: flat, friction: 1.0}
+
+sensors:
+  encoders: {joint_bits: 14, motor_counts_per_rev: 8192}
+  imu:
+    rate_hz: 1000.0
+    gyro_noise_density: 4.4e-5
+    gyro_bias_instability: 2.4e-6
+    gyro_bias_walk: 1.0e-7
+    accel_noise_density: 1.0e-3
+    accel_bias_instability: 5.0e-4
+    accel_bias_walk: 1.0e-5
+  mocap: {rate_hz: 500.0, position_noise: 0.005, occlusion_rate: 0.05, occlusion_mean_duration_s: 0.04}
+  contact_switch: {debounce_s: 0.0}
+
+wbc:
+  rate_hz: 1000.0
+  svd_threshold: 1.0e-3
+  body_height: 1.022
+  body_pitch: 0.0
+  kp_body: 200.0
+  kd_body: 28.0
+  kp_joint: 200.0
+  kd_joint: 28.0
+  w_qdd: 100.0
+  stance: {w_r: [1.0, 1.0, 0.01], w_c: 1000.0, fz_max: 1500.0}
+  swing:  {w_r: [5.0, 5.0, 0.5], w_c: 0.001, fz_max: 0.0}
+  mu: 0.5
+  qp_torque_limit: 300.0
+  solver: daqp
+  body_yaw: true
+  # the Atlas task set's lowest priority: a joint-position task on the whole body (legs) at
+  # the half-sitting posture
+  held_joints: {right_hip_yaw: 0.0, right_hip_roll: 0.0, right_hip_pitch: -0.411354,
+                right_knee: 0.859395, right_ankle_pitch: -0.448041, right_ankle_roll: 0.0,
+                left_hip_yaw: 0.0, left_hip_roll: 0.0, left_hip_pitch: -0.411354,
+                left_knee: 0.859395, left_ankle_pitch: -0.448041, left_ankle_roll: 0.0}
+
+planner:
+  # LIP height: the CoM above the sole in half-sitting (0.877 m)
+  height: 0.877
+  # Paper section 7 (Atlas, Valkyrie simulations): t' = 0.2, kappa = 0.16. With them a
+  # step (swing + 2 transitions + double stance) must be shorter than 2 t' = 0.4 s or the
+  # TVR loop (eq. 27) is unstable (T = 0.40: the sway mode is neutral; 0.43: max abs(eig)
+  # 1.19); T = 0.37 s (0.30 s swing): 0.85.
+  t_prime: [0.2, 0.2]
+  kappa: [0.16, 0.16]
+  step_width: 0.2
+  step_limits: {x: [-0.4, 0.4], y: [0.16, 0.5]}
+  phases: {double_stance_s: 0.01, transition_s: 0.03, swing_s: 0.30, lift_s: 1.0, initial_hold_s: 0.5}
+  swing: {height: 0.05, default_lateral: 0.1, landing_depth: 0.002, end_velocity_z: -0.15,
+          end_acceleration_z: 5.0, descend_speed: 0.1, min_fraction_before_contact: 0.5}
+  first_swing: right
+  prediction_transition_fraction: 0.5
+
+estimator:
+  accel_noise_density: 0.05
+  mocap: {occlusion: skip, max_age_s: 0.01, orientation_time_constant_s: 2.0}
+  leg: {position_noise: 0.002, foot_slip_noise: 0.002}
+  gate: {enabled: true, mocap_chi2: 30.66, leg_chi2: 30.66, rigid_chi2: 30.66, arm_frames: 100,
+         mocap_recovery_frames: 25, leg_recovery_ticks: 15}
+  contact: {method: switch}
+  streams: {max_imu_gap_s: 0.01, max_contacts_gap_s: 0.01, max_joint_gap_s: 0.01,
+            max_mocap_gap_s: 1.0, max_position_std: 0.02, max_velocity_std: 0.1}
