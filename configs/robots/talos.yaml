@@ -123,22 +123,28 @@ wbc:
   qp_torque_limit: 300.0
   solver: daqp
   body_yaw: true
-  # the Atlas task set's lowest priority: a joint-position task on the whole body (legs) at
-  # the half-sitting posture
-  held_joints: {right_hip_yaw: 0.0, right_hip_roll: 0.0, right_hip_pitch: -0.411354,
-                right_knee: 0.859395, right_ankle_pitch: -0.448041, right_ankle_roll: 0.0,
-                left_hip_yaw: 0.0, left_hip_roll: 0.0, left_hip_pitch: -0.411354,
-                left_knee: 0.859395, left_ankle_pitch: -0.448041, left_ankle_roll: 0.0}
+  # the Atlas task set: the swing foot task holds the foot flat (an actuated ankle)
+  swing_foot_orientation: true
+  # No joint-position task (the Atlas task set's lowest priority): with the upper body
+  # welded, the foot (6 rows), pelvis (height, orientation: 4) and stance contact (6) leave
+  # the 18-DoF model 2 directions, the pelvis's horizontal position over the stance foot. A
+  # joint task on the legs fills them: it holds the stance leg's posture, so the ankle torque
+  # pulls the CoM back over the stance foot against the LIP that TVR plans on (5 s stepping in
+  # place, truth state: landing p50 16 mm, max 0.36 m, 1.3 m drift, 4 clipped steps; without
+  # it 5 mm, 20 mm, 0.03 m, none).
 
 planner:
   # LIP height: the CoM above the sole in half-sitting (0.877 m)
   height: 0.877
-  # Paper section 7 (Atlas, Valkyrie simulations): t' = 0.2, kappa = 0.16. With them a
+  # Paper section 7 (Atlas, Valkyrie simulations): t' = 0.2, kappa = 0.16. With t'_y = 0.2 a
   # step (swing + 2 transitions + double stance) must be shorter than 2 t' = 0.4 s or the
-  # TVR loop (eq. 27) is unstable (T = 0.40: the sway mode is neutral; 0.43: max abs(eig)
-  # 1.19); T = 0.37 s (0.30 s swing): 0.85.
-  t_prime: [0.2, 0.2]
-  kappa: [0.16, 0.16]
+  # lateral TVR loop (eq. 27) is unstable (T = 0.40: the sway mode is neutral; 0.43: max
+  # |eig| 1.19); T = 0.37 s (0.30 s swing): 0.85. Sagittally the paper's values left a
+  # standing period-2 scissor (feet +0.13 / -0.19 m in x, landing max 11 cm, 12 s stepping
+  # in place, truth state): t'_x = 0.3, kappa_x = 0.3 as Mercury's (|eig| 0.38) give, 10 s,
+  # landing p50 3.3 mm / max 5.4 mm, drift 0.04 m, heading 0.003 rad.
+  t_prime: [0.3, 0.2]
+  kappa: [0.6, 0.16]
   step_width: 0.2
   step_limits: {x: [-0.4, 0.4], y: [0.16, 0.5]}
   phases: {double_stance_s: 0.01, transition_s: 0.03, swing_s: 0.30, lift_s: 1.0, initial_hold_s: 0.5}

@@ -19,7 +19,9 @@ robot's log of the same stack, is scored the same way:
   peak CoM speed of a step is back within the undisturbed gait's envelope (the steps before
   the first disturbance) for two steps in a row (paper Fig. 10-11: "recovers within a few
   steps"), and the seconds from its end to the touchdown from which the gait is back;
-- `progress_m`: CoM displacement along x from release to the end (terrain: walked across).
+- `progress_m`: CoM displacement along x from release to the end (terrain: walked across);
+- `in_place_drift_m`: stepping in place, the largest horizontal distance of the CoM from where
+  it was at release until the first target that moves (a nonzero velocity) or the end.
 
 And, for any scenario with disturbances, `disturbances`: each one as the plant applied it (the
 Disturbance messages: time, body, the impulse it measured delivered) against the scenario; and
@@ -367,6 +369,20 @@ def evaluate(scenario, d, release_time: float) -> dict[str, Check]:
         v = float(com[-1, 0] - com[i0, 0])
         ok = lay is None and v >= ex.progress_m
         out["progress_m"] = Check(v, ex.progress_m, ok, None, lay)
+    if ex.in_place_drift_m is not None:
+        moving = [
+            g.t
+            for g in scenario.targets
+            if g.mode == "position" or (g.velocity and any(g.velocity))
+        ]
+        t_end = min([*moving, t[-1] + 1.0])
+        span = free & (t < t_end)
+        v = float(np.hypot(*(com[span, :2] - com[i0, :2]).T).max()) if span.any() else None
+        ok = v is not None and (t_fall is None or t_fall >= t_end) and v < ex.in_place_drift_m
+        why = None if v is not None else "no sample between the release and the first move"
+        if v is not None and not ok and t_fall is not None and t_fall < t_end:
+            why = f"the robot fell at {t_fall:.3f} s, while stepping in place"
+        out["in_place_drift_m"] = Check(v, ex.in_place_drift_m, ok, None, why)
     if ex.tracking_error_m is not None or ex.velocity_error_m_s is not None:
         _segment_checks(ex, d, t, com, release_time, t_fall, out)
     if ex.recovery_steps is not None:

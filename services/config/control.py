@@ -72,6 +72,11 @@ class Wbc(Strict):
         description="swing foot task: desired velocity less this fraction of what the body's "
         "roll and pitch rates move the foot by (services.wbc.tasks.SwingFootTask); 0: the paper",
     )
+    swing_foot_orientation: bool = Field(
+        default=False,
+        description="the swing foot task also holds the foot's orientation (flat, at the body "
+        "task's yaw): the Atlas/Valkyrie task set of paper section 7, for actuated ankles",
+    )
 
     @model_validator(mode="after")
     def _weights_order(self) -> Wbc:

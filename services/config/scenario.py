@@ -177,6 +177,11 @@ class Expect(Strict):
         default=None, ge=1, description="per disturbance: back to the undisturbed gait within"
     )
     progress_m: float | None = Field(default=None, description="CoM x travel after release")
+    in_place_drift_m: float | None = Field(
+        default=None,
+        gt=0,
+        description="max horizontal CoM distance from release until the first moving target",
+    )
 
 
 class Scenario(Strict):

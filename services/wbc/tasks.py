@@ -145,7 +145,8 @@ class BodyPostureTask(Task):
 
 
 class SwingFootTask(Task):
-    """3-D position of a foot's contact point, floating-base Jacobian columns zeroed (section 6.2).
+    """3-D position of a foot's contact point, floating-base Jacobian columns zeroed (section 6.2);
+    with `orientation=True` also the foot's orientation (Atlas/Valkyrie, section 7: 6 rows).
 
     Zeroing the base columns dedicates the swing leg's actuators to the foot while the stance
     leg holds the body. J-dot q-dot is the derivative of that modified Jacobian: with the base
@@ -154,18 +155,32 @@ class SwingFootTask(Task):
         J_mod-dot v = a_classical - w x p_dot,
 
     w the world angular velocity of the base and p_dot the world velocity of the point.
+
+    The orientation rows are the foot's world angular Jacobian rows, base columns zeroed; their
+    J_mod-dot v is the foot's angular acceleration at qdd = 0 unchanged (the base's angular
+    columns map v_b to the base's world angular velocity w, whose derivative at constant v_b
+    is w x w = 0). Error: log3(R_des R^T), R_des = Rz(yaw) Ry(pitch) Rx(roll) of the target
+    (position, roll, pitch, yaw).
     """
 
     name = "swing_foot"
 
-    def __init__(self, robot: RobotModel, side: str, *, tilt_velocity: float = 0.0):
+    def __init__(
+        self,
+        robot: RobotModel,
+        side: str,
+        *,
+        tilt_velocity: float = 0.0,
+        orientation: bool = False,
+    ):
         """`tilt_velocity` (cfg.wbc.swing_tilt_velocity): subtract this fraction of the foot
         velocity that the base's roll and pitch rates produce, w_xy x (p_foot - p_base), from
         the desired velocity, so that eq. (9)'s joint velocity (and eq. (17)'s damping toward
         it) is the one that keeps the foot on its world trajectory while the body tilts; at 0
         the joints are damped toward a velocity computed as if the body did not move (the
         paper)."""
-        super().__init__(robot.nv, 3)
+        super().__init__(robot.nv, 6 if orientation else 3)
+        self.orientation = orientation
         if side not in robot.cfg.sides:
             raise ValueError(f"unknown side '{side}', expected one of {robot.cfg.sides}")
         self.side = side
@@ -174,14 +189,18 @@ class SwingFootTask(Task):
         self.tilt_velocity = float(tilt_velocity)
 
     def position(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
-        return robot.data.oMf[self.frame].translation.copy()
+        oMf = robot.data.oMf[self.frame]
+        if not self.orientation:
+            return oMf.translation.copy()
+        return np.concatenate([oMf.translation, pin.rpy.matrixToRpy(oMf.rotation)])
 
     def compute(self, robot: RobotModel, q: np.ndarray) -> None:
         model, data = robot.model, robot.data
-        px, py, pz = pin.updateFramePlacement(model, data, self.frame).translation.tolist()
-        tx, ty, tz = self._target
+        oMf = pin.updateFramePlacement(model, data, self.frame)
+        px, py, pz = oMf.translation.tolist()
+        tx, ty, tz = self._target[:3]
         J, acc = robot.frame_motion(self.frame)
-        self.jacobian[:, 6:] = J[:3, 6:]  # base columns stay zero (set once)
+        self.jacobian[:, 6:] = J[: self.dim, 6:]  # base columns stay zero (set once)
         vx, vy, vz = pin.getFrameVelocity(model, data, self.frame, WORLD_ALIGNED).linear.tolist()
         w = pin.getFrameVelocity(model, data, self._base_frame, WORLD_ALIGNED).angular
         wx, wy, wz = w.tolist()
@@ -196,9 +215,15 @@ class SwingFootTask(Task):
             ).translation.tolist()
             rx, ry, rz = px - bx, py - by, pz - bz
             f = self.tilt_velocity
-            dx, dy, dz = vel
-            vel = [dx - f * (wy * rz), dy - f * (-wx * rz), dz - f * (wx * ry - wy * rx)]
-        self._fill([tx - px, ty - py, tz - pz], jdot, vel)
+            dx, dy, dz = vel[:3]
+            vel = [dx - f * (wy * rz), dy - f * (-wx * rz), dz - f * (wx * ry - wy * rx), *vel[3:]]
+        err = [tx - px, ty - py, tz - pz]
+        if self.orientation:
+            roll, pitch, yaw = self._target[3:]
+            R_des = pin.rpy.rpyToMatrix(roll, pitch, yaw)
+            err += pin.log3(R_des @ oMf.rotation.T).tolist()  # world frame
+            jdot += acc.tolist()[3:]
+        self._fill(err, jdot, vel)
 
 
 class JointTask(Task):

@@ -106,7 +106,10 @@ class WBLC:
         )
         self.body_task = BodyPostureTask(r, yaw=w.body_yaw)
         self.swing_tasks = {
-            s: SwingFootTask(r, s, tilt_velocity=w.swing_tilt_velocity) for s in cfg.sides
+            s: SwingFootTask(
+                r, s, tilt_velocity=w.swing_tilt_velocity, orientation=w.swing_foot_orientation
+            )
+            for s in cfg.sides
         }
         self.joint_task = JointTask(r, joint_tasks) if joint_tasks else None
         self.kp = np.r_[np.full(6, w.kp_body), np.full(r.n_joints, w.kp_joint)]
@@ -228,7 +231,15 @@ class WBLC:
             st = self.swing_tasks.get(inp.swing.side)
             if st is None:
                 raise ValueError(f"unknown swing side '{inp.swing.side}'")
-            st.set_target(inp.swing.position, inp.swing.velocity, inp.swing.acceleration)
+            sw = inp.swing
+            if st.orientation:  # the foot flat, at the body's yaw; at rest in orientation
+                st.set_target(
+                    [*sw.position, 0.0, 0.0, b.yaw],
+                    None if sw.velocity is None else [*sw.velocity, 0.0, 0.0, 0.0],
+                    None if sw.acceleration is None else [*sw.acceleration, 0.0, 0.0, 0.0],
+                )
+            else:
+                st.set_target(sw.position, sw.velocity, sw.acceleration)
             st.compute(r, q)
             tasks.append(st)
         if self.joint_task is not None:
