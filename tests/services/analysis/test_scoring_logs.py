@@ -231,3 +231,44 @@ def test_step_period_of_the_synthetic_gait():
     tds = SynthRun(2.0).touchdown_times()
     assert [t for t, _ in tds] == pytest.approx([STEP_S * (k + 1) for k in range(5)])
     assert [s for _, s in tds] == [0, 1, 0, 1, 0]
+
+
+def test_in_place_drift_stops_at_the_first_moving_target(tmp_path):
+    """Stepping in place the CoM sways +/- CALM_PEAK x 0.4 s x 2 / pi laterally; from 4 s it
+    walks at 0.05 m/s (0.2 m by 8 s). The in-place drift is the sway's largest distance from
+    the release point, measured here by integrating the synthetic gait independently; the walk
+    is no part of it (nor of a fall after it)."""
+    run = SynthRun(8.0, walk_from=4.0)
+    d = load(run.write(tmp_path / "run.mcap"), threshold_n=5.0)
+    t = [k * 1e-3 for k in range(8001)]
+    y, ys = 0.0, []
+    for tk in t:
+        y += (
+            CALM_PEAK
+            * abs(math.sin(math.pi * (tk % STEP_S) / STEP_S))
+            * 1e-3
+            * (1 if int(tk // STEP_S) % 2 else -1)
+        )
+        ys.append(y)
+    y0 = ys[round(RELEASE / 1e-3)]
+    want = max(abs(v - y0) for tk, v in zip(t, ys, strict=True) if RELEASE <= tk < 4.0)
+    sc = Scenario.model_validate(
+        {
+            "name": "synthetic",
+            "duration_s": 8.0,
+            "targets": [
+                {"t": 0.0, "mode": "velocity", "velocity": [0.0, 0.0]},
+                {"t": 4.0, "mode": "velocity", "velocity": [0.05, 0.0]},
+            ],
+            "fall": {"min_base_height_m": 0.5, "max_tilt_rad": 0.6},
+            "expect": {"in_place_drift_m": 0.1, "base_drift_m": 0.1},
+        }
+    )
+    c = evaluate(sc, d, RELEASE)
+    assert c["in_place_drift_m"].value == pytest.approx(want, abs=2e-4)
+    assert 0.02 < want < 0.1 and c["in_place_drift_m"].ok
+    assert not c["base_drift_m"].ok  # the whole run's end point: the walk counts there
+    tight = sc.model_copy(
+        update={"expect": sc.expect.model_copy(update={"in_place_drift_m": 0.02})}
+    )
+    assert not evaluate(tight, d, RELEASE)["in_place_drift_m"].ok

@@ -174,3 +174,37 @@ def test_frame_motion_cache_follows_the_state(robot: RobotModel) -> None:
     q2, v2 = random_state(robot, rng)
     robot.frame_jdot_qdot(f, q2, v2)
     assert robot.frame_motion(f)[0] is not J
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_swing_foot_orientation_rows(robot: RobotModel, seed: int) -> None:
+    """The 6-row swing foot task (Atlas/Valkyrie: foot position and orientation): the position
+    rows are the 3-row task's, the angular rows the foot's world angular velocity when only the
+    joints move (base columns zeroed), J-dot q-dot the derivative of that J, the error the
+    world-frame log map to the target orientation."""
+    q, v = random_state(robot, np.random.default_rng(seed))
+    plain, full = SwingFootTask(robot, "left"), SwingFootTask(robot, "left", orientation=True)
+    assert full.dim == 6
+    target = [0.1, 0.2, -0.3, 0.05, -0.1, 0.4]
+    plain.set_target(target[:3])
+    full.set_target(target)
+    _at(robot, plain, q, v)
+    J = _at(robot, full, q, v).jacobian.copy()
+    jd = full.jdot_qdot.copy()
+    np.testing.assert_array_equal(J[:3], plain.jacobian)
+    np.testing.assert_array_equal(full.error[:3], plain.error)
+    np.testing.assert_array_equal(jd[:3], plain.jdot_qdot)
+    assert np.all(J[:, :6] == 0)
+    R = robot.data.oMf[full.frame].rotation
+    np.testing.assert_allclose(
+        full.error[3:], pin.log3(pin.rpy.rpyToMatrix(*target[3:]) @ R.T), atol=1e-12
+    )
+    v_j = v.copy()
+    v_j[:6] = 0.0
+    qp, qm = pin.integrate(robot.model, q, H * v_j), pin.integrate(robot.model, q, -H * v_j)
+    robot.update(qp, v)
+    Rp = robot.data.oMf[full.frame].rotation.copy()
+    robot.update(qm, v)
+    Rm = robot.data.oMf[full.frame].rotation.copy()
+    np.testing.assert_allclose(J[3:] @ v, pin.log3(Rp @ Rm.T) / (2 * H), atol=1e-6)
+    np.testing.assert_allclose(jd, _fd_jdot(robot, full, q, v), atol=1e-5)
