@@ -4,11 +4,12 @@
 # Lengths m, masses kg, angles rad, torques N m.
 #
 # The URDF gives the base inertia, the legs (joints, axes, ranges, link inertias with their
-# products) and the sole boxes (services.robot.urdf). The torso, arms, head and grippers
-# are welded into the base at Talos's "half-sitting" posture (`body.urdf.welded`): the
-# controller and the plant have the 12 leg joints (6 + 12 DoF). The left leg is read and
+# products), the sole boxes and the upper-body limbs (services.robot.urdf). Of the upper
+# body the torso (2), left shoulder and elbow (4) and head (2) stay joints; the right arm,
+# the left wrist and the grippers are welded at Talos's "half-sitting" posture
+# (`body.urdf.welded`): 12 leg + 8 upper-body joints, 6 + 20 DoF. The left leg is read and
 # mirrored for the right one, as for the hand-written robots; the URDF's own right leg is
-# its exact mirror (tests/services/robot/test_urdf.py).
+# its mirror to 0.4 mm in three link CoMs (tests/services/robot/test_urdf.py).
 name: talos
 seed: 0
 
@@ -23,7 +24,28 @@ body:
     joint_names: [hip_yaw, hip_roll, hip_pitch, knee, ankle_pitch, ankle_roll]
     link_names: [hip_yaw_link, hip_roll_link, thigh, shank, ankle_link, foot]
     actuators: [hip_yaw, hip_roll, hip_pitch, knee, ankle_pitch, ankle_roll]
-    # half-sitting (PAL's reference posture; left arm, right arm mirrored; torso pitch)
+    # The upper body kept as joints (paper section 7: the torso, hand and head tasks): the
+    # torso (yaw, pitch), the left arm's shoulder and elbow (4 joints: the hand's position
+    # task needs 3; wrist and gripper welded) and the head (2). Task frames: the torso and
+    # head link origins, the left hand 0.1 m beyond the gripper's base.
+    limbs:
+      - name: torso
+        joints: [torso_1_joint, torso_2_joint]
+        link_names: [torso_1_link, torso]
+        actuators: [torso_yaw, torso_pitch]
+        sites: {torso_frame: [torso_2_link, [0.0, 0.0, 0.0]]}
+      - name: left_arm
+        joints: [arm_left_1_joint, arm_left_2_joint, arm_left_3_joint, arm_left_4_joint]
+        link_names: [l_arm_1, l_arm_2, l_arm_3, l_forearm]
+        actuators: [shoulder_1, shoulder_2, shoulder_3, elbow]
+        sites: {left_hand: [gripper_left_base_link, [0.0, 0.0, -0.1]]}
+      - name: head
+        joints: [head_1_joint, head_2_joint]
+        link_names: [head_1_link, head]
+        actuators: [head_1, head_2]
+        sites: {head_frame: [head_2_link, [0.0, 0.0, 0.0]]}
+    # The posture of the other joints, welded there: PAL's half-sitting (right arm, left
+    # wrist); the limbs' joints start at plant.initial_joints.
     welded: {torso_2_joint: 0.006761,
              arm_left_1_joint: 0.25847, arm_left_2_joint: 0.173046, arm_left_3_joint: -0.0002,
              arm_left_4_joint: -0.525366, arm_left_7_joint: 0.1,
@@ -79,6 +101,33 @@ body:
     ankle_roll:  {spring_stiffness: 20000.0, spring_damping: 5.0, rotor_inertia: 0.05, gear_ratio: 100.0,
                   viscous_friction: 0.5, coulomb_friction: 0.5, torque_limit: [-100.0, 100.0],
                   kp: 1000.0, kd: 20.0}
+    # the upper body: URDF effort limits; the arm and head links are light, so their drive
+    # stiffness is lower (the plant's stiffest mode sqrt(k (1/J_rotor + 1/J_link)) x the 0.5 ms
+    # step stays below ~1)
+    torso_yaw:   {spring_stiffness: 20000.0, spring_damping: 5.0, rotor_inertia: 0.1, gear_ratio: 100.0,
+                  viscous_friction: 0.5, coulomb_friction: 0.5, torque_limit: [-78.0, 78.0],
+                  kp: 1000.0, kd: 20.0}
+    torso_pitch: {spring_stiffness: 20000.0, spring_damping: 5.0, rotor_inertia: 0.1, gear_ratio: 100.0,
+                  viscous_friction: 0.5, coulomb_friction: 0.5, torque_limit: [-78.0, 78.0],
+                  kp: 1000.0, kd: 20.0}
+    shoulder_1:  {spring_stiffness: 5000.0, spring_damping: 2.0, rotor_inertia: 0.05, gear_ratio: 100.0,
+                  viscous_friction: 0.2, coulomb_friction: 0.2, torque_limit: [-44.0, 44.0],
+                  kp: 300.0, kd: 6.0}
+    shoulder_2:  {spring_stiffness: 5000.0, spring_damping: 2.0, rotor_inertia: 0.05, gear_ratio: 100.0,
+                  viscous_friction: 0.2, coulomb_friction: 0.2, torque_limit: [-22.0, 22.0],
+                  kp: 300.0, kd: 6.0}
+    shoulder_3:  {spring_stiffness: 5000.0, spring_damping: 2.0, rotor_inertia: 0.05, gear_ratio: 100.0,
+                  viscous_friction: 0.2, coulomb_friction: 0.2, torque_limit: [-17.0, 17.0],
+                  kp: 300.0, kd: 6.0}
+    elbow:       {spring_stiffness: 5000.0, spring_damping: 2.0, rotor_inertia: 0.05, gear_ratio: 100.0,
+                  viscous_friction: 0.2, coulomb_friction: 0.2, torque_limit: [-17.0, 17.0],
+                  kp: 300.0, kd: 6.0}
+    head_1:      {spring_stiffness: 2000.0, spring_damping: 1.0, rotor_inertia: 0.02, gear_ratio: 100.0,
+                  viscous_friction: 0.1, coulomb_friction: 0.1, torque_limit: [-8.0, 8.0],
+                  kp: 100.0, kd: 2.0}
+    head_2:      {spring_stiffness: 2000.0, spring_damping: 1.0, rotor_inertia: 0.02, gear_ratio: 100.0,
+                  viscous_friction: 0.1, coulomb_friction: 0.1, torque_limit: [-4.0, 4.0],
+                  kp: 100.0, kd: 2.0}
 
 plant:
   timestep_s: 5.0e-04
@@ -86,8 +135,12 @@ plant:
   solref: [0.002, 1.0]
   initial_clearance: 0.001
   # half-sitting legs (PAL): the base 1.022 m above the sole, CoM 6 mm ahead of the ankles
+  # upper body: the torso upright, the left hand 0.35 m ahead of, 0.2 m left of and 0.25 m
+  # above the pelvis, in front of the chest (the arm's inverse kinematics)
   initial_joints: {right_hip_pitch: -0.411354, right_knee: 0.859395, right_ankle_pitch: -0.448041,
-                   left_hip_pitch: -0.411354, left_knee: 0.859395, left_ankle_pitch: -0.448041}
+                   left_hip_pitch: -0.411354, left_knee: 0.859395, left_ankle_pitch: -0.448041,
+                   torso_2_joint: 0.006761, arm_left_1_joint: 0.3981, arm_left_2_joint: 0.2281,
+                   arm_left_3_joint: -0.6416, arm_left_4_joint: -2.1823}
   model_error:
     base_com_offset: [0.005, 0.0, 0.0]
     mass_scale: 1.02
@@ -123,15 +176,21 @@ wbc:
   qp_torque_limit: 300.0
   solver: daqp
   body_yaw: true
+  # The Atlas task set (paper section 7), after the pelvis and the swing foot: the torso
+  # orientation, then (lowest) a joint-position task on the upper body at its start posture.
+  tasks:
+    - {name: torso, frame: torso_frame, kind: orientation, target: [0.0, 0.0, 0.0]}
+  held_joints: {torso_1_joint: 0.0, torso_2_joint: 0.006761, arm_left_1_joint: 0.3981,
+                arm_left_2_joint: 0.2281, arm_left_3_joint: -0.6416, arm_left_4_joint: -2.1823,
+                head_1_joint: 0.0, head_2_joint: 0.0}
   # the Atlas task set: the swing foot task holds the foot flat (an actuated ankle)
   swing_foot_orientation: true
-  # No joint-position task (the Atlas task set's lowest priority): with the upper body
-  # welded, the foot (6 rows), pelvis (height, orientation: 4) and stance contact (6) leave
-  # the 18-DoF model 2 directions, the pelvis's horizontal position over the stance foot. A
-  # joint task on the legs fills them: it holds the stance leg's posture, so the ankle torque
-  # pulls the CoM back over the stance foot against the LIP that TVR plans on (5 s stepping in
-  # place, truth state: landing p50 16 mm, max 0.36 m, 1.3 m drift, 4 clipped steps; without
-  # it 5 mm, 20 mm, 0.03 m, none).
+  # The joint task holds no leg joint: the foot (6 rows), pelvis (height, orientation: 4) and
+  # stance contact (6) leave the legs 2 directions, the pelvis's horizontal position over the
+  # stance foot. A joint task on the legs fills them: it holds the stance leg's posture, so
+  # the ankle torque pulls the CoM back over the stance foot against the LIP that TVR plans
+  # on (5 s stepping in place, truth state, upper body welded: landing p50 16 mm, max 0.36 m,
+  # 1.3 m drift, 4 clipped steps; without it 5 mm, 20 mm, 0.03 m, none).
 
 planner:
   # LIP height: the CoM above the sole in half-sitting (0.877 m)

@@ -83,8 +83,10 @@ class RobotConfig(Strict):
 
     @property
     def joint_names(self) -> list[str]:
-        """Actuated joints in control order: right leg then left, root to tip."""
-        return [f"{s}_{link.joint.name}" for s in self.sides for link in self.body.actuated_links]
+        """Actuated joints in control order: right leg then left, root to tip, then the
+        upper body's limbs (body.limbs) as listed."""
+        legs = [f"{s}_{link.joint.name}" for s in self.sides for link in self.body.actuated_links]
+        return legs + [link.joint.name for link in self.body.limb_links]
 
     @property
     def passive_joint_names(self) -> list[str]:
@@ -101,6 +103,9 @@ class RobotConfig(Strict):
             for link in self.body.actuated_links:
                 if f"{s}_{link.joint.name}" == joint_name:
                     return self.body.actuators[link.joint.actuator]
+        for link in self.body.limb_links:
+            if link.joint.name == joint_name:
+                return self.body.actuators[link.joint.actuator]
         raise KeyError(joint_name)
 
 

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from wblc_hil.services.config.base import Strict, check_range
+from wblc_hil.services.config.base import Strict, Vec3, check_range
 
 Vec2 = tuple[float, float]
 
@@ -24,6 +24,36 @@ class ContactWeights(Strict):
         if min(v) <= 0:
             raise ValueError(f"weights must be > 0, got {v}")
         return v
+
+
+class Sinusoid(Strict):
+    """x(t) = amplitude sin(2 pi t / period): a task target's motion (e.g. the hand's)."""
+
+    amplitude: Vec3 = Field(description="per axis, m (or rad)")
+    period_s: float = Field(gt=0)
+
+
+class FrameTaskConfig(Strict):
+    """One configured task on a frame of the control model (services.wbc.tasks.FrameTask),
+    after the swing foot in priority (paper section 7: torso and head orientation, hand)."""
+
+    name: str
+    frame: str = Field(description="a body or site of the control model (a limb's task frame)")
+    kind: Literal["orientation", "position", "relative_position"]
+    target: Vec3 = Field(
+        description="orientation: world roll, pitch, yaw (yaw added to the body task's); "
+        "position: world, m; relative_position: frame less base origin in the body task's "
+        "yaw frame, m"
+    )
+    motion: Sinusoid | None = Field(
+        default=None, description="added to the target (not orientation)"
+    )
+
+    @model_validator(mode="after")
+    def _motion(self) -> FrameTaskConfig:
+        if self.motion is not None and self.kind == "orientation":
+            raise ValueError(f"tasks.{self.name}: an orientation target takes no motion")
+        return self
 
 
 class Wbc(Strict):
@@ -71,6 +101,11 @@ class Wbc(Strict):
         le=1,
         description="swing foot task: desired velocity less this fraction of what the body's "
         "roll and pitch rates move the foot by (services.wbc.tasks.SwingFootTask); 0: the paper",
+    )
+    tasks: list[FrameTaskConfig] = Field(
+        default_factory=list,
+        description="frame tasks after the swing foot, highest priority first (Valkyrie's "
+        "torso, hand, head); the joint task (held_joints) stays last",
     )
     swing_foot_orientation: bool = Field(
         default=False,

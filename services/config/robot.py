@@ -106,6 +106,22 @@ class Link(Strict):
     inertial: Inertial
     capsules: list[Capsule] = []
     boxes: list[Box] = []
+    sites: dict[str, Vec3] = Field(
+        default_factory=dict, description="named task frames on the link (hand, head), m"
+    )
+
+
+class Limb(Strict):
+    """An unmirrored chain of links (torso, one arm, head) attached to the base or to a link
+    of an earlier limb: the upper body of a humanoid, for its torso, hand and head tasks
+    (paper section 7, Valkyrie). Its joint names are used as given (no side prefix)."""
+
+    name: str
+    parent: str | None = Field(
+        default=None, description="the link it hangs from: None for the base, else a limb link"
+    )
+    mount: Vec3 = Field(description="the first joint's origin in the parent link frame, m")
+    links: list[Link] = Field(min_length=1)
 
 
 class SoleSurface(Strict):
@@ -208,6 +224,17 @@ class BaseLink(Strict):
         return v
 
 
+class UrdfLimb(Strict):
+    """A `Limb` read from the URDF: its joints keep their URDF names, their child links are
+    named `link_names`; `sites` (our name -> [URDF link, position in it]) become task frames."""
+
+    name: str
+    joints: list[str] = Field(min_length=1, description="URDF joints, root to tip")
+    link_names: list[str]
+    actuators: list[str]
+    sites: dict[str, tuple[str, Vec3]] = Field(default_factory=dict)
+
+
 class UrdfSource(Strict):
     """A body read from a URDF of an installed PyPI package (services.robot.urdf): it fills
     `base.inertial` (the base with every welded joint's links merged), `leg.hip_mount`,
@@ -224,7 +251,11 @@ class UrdfSource(Strict):
     actuators: list[str] = Field(description="key into `actuators` per leg joint")
     welded: dict[str, float] = Field(
         default_factory=dict,
-        description="URDF joint -> position (rad) it is welded at; every other non-leg joint at 0",
+        description="URDF joint -> position (rad): the posture of the non-leg joints; those in "
+        "no limb are welded there (every other at 0)",
+    )
+    limbs: list[UrdfLimb] = Field(
+        default_factory=list, description="upper-body chains kept as joints (torso, arm, head)"
     )
 
 
@@ -239,6 +270,7 @@ class RobotBody(Strict):
     )
     base: BaseLink
     leg: Leg
+    limbs: list[Limb] = Field(default_factory=list, description="upper body (unmirrored)")
     actuators: dict[str, Actuator]
 
     @model_validator(mode="before")
@@ -250,12 +282,17 @@ class RobotBody(Strict):
 
         src = UrdfSource.model_validate(data["urdf"])
         given = [".".join(k) for k in _URDF_FILLED if k[1] in data.get(k[0], {})]
+        if "limbs" in data:
+            given.append("limbs")
         if "boxes" in data.get("leg", {}).get("foot", {}):
             given.append("leg.foot.boxes")
         if given:
             raise ValueError(f"{given}: given by body.urdf, not in the YAML")
         u = leg_from_urdf(src.model_dump())
-        for name, act in zip(src.joint_names, src.actuators, strict=True):
+        limb_acts = [
+            (j, a) for lb in src.limbs for j, a in zip(lb.joints, lb.actuators, strict=True)
+        ]
+        for name, act in [*zip(src.joint_names, src.actuators, strict=True), *limb_acts]:
             lim = data.get("actuators", {}).get(act, {}).get("torque_limit")
             if lim is not None and max(abs(float(x)) for x in lim) > u["effort"][name]:
                 raise ValueError(
@@ -266,14 +303,26 @@ class RobotBody(Strict):
         leg = dict(data.get("leg", {}))
         leg.update(hip_mount=u["hip_mount"], links=u["links"])
         leg["foot"] = {**leg.get("foot", {}), "boxes": u["foot_boxes"]}
-        return {**data, "base": base, "leg": leg}
+        return {**data, "base": base, "leg": leg, "limbs": u["limbs"]}
 
     @model_validator(mode="after")
     def _actuators_exist(self) -> RobotBody:
         names = {link.name for link in self.leg.links}
         if len(names) != len(self.leg.links):
             raise ValueError("leg.links: link names must be unique")
-        for link in self.leg.links:
+        seen: set[str] = set()
+        for limb in self.limbs:
+            if limb.parent is not None and limb.parent not in seen:
+                raise ValueError(
+                    f"limbs.{limb.name}.parent: '{limb.parent}' is no earlier limb link"
+                )
+            for link in limb.links:
+                if link.name in seen or link.name in names or link.name == self.base.name:
+                    raise ValueError(f"limbs.{limb.name}: link name '{link.name}' is taken")
+                if link.joint.actuator is None:
+                    raise ValueError(f"limbs.{limb.name}.{link.name}: limb joints are actuated")
+                seen.add(link.name)
+        for link in [*self.leg.links, *self.limb_links]:
             a = link.joint.actuator
             if a is not None and a not in self.actuators:
                 raise ValueError(
@@ -284,7 +333,13 @@ class RobotBody(Strict):
 
     @property
     def actuated_links(self) -> list[Link]:
+        """The legs' actuated links (each once, unsided)."""
         return [link for link in self.leg.links if link.joint.actuator is not None]
+
+    @property
+    def limb_links(self) -> list[Link]:
+        """The upper body's links, limb by limb, root to tip."""
+        return [link for limb in self.limbs for link in limb.links]
 
 
 class ModelError(Strict):

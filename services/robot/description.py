@@ -17,6 +17,7 @@ sagittal plane: positions (x, y, z) -> (x, -y, z); rotation axes, being pseudo-v
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -140,6 +141,16 @@ def robot_bodies(cfg: RobotConfig) -> dict[str, BodyShape]:
                     *((v3(c.start, side), v3(c.end, side), float(c.radius)) for c in caps),
                 ),
             )
+    for limb in cfg.body.limbs:  # the upper body, unmirrored
+        for k, link in enumerate(limb.links):
+            nxt = limb.links[k + 1].joint.pos if k + 1 < len(limb.links) else (0.0, 0.0, 0.0)
+            out[link.name] = BodyShape(
+                boxes=tuple((v3(b.pos), v3(b.half_size)) for b in link.boxes),
+                segments=(
+                    ((0.0, 0.0, 0.0), v3(nxt), 0.0),
+                    *((v3(c.start), v3(c.end), float(c.radius)) for c in link.capsules),
+                ),
+            )
     return out
 
 
@@ -228,52 +239,23 @@ def build_mjcf(
                 if k == 0
                 else mirror_pos(link.joint.pos, side)
             )
-            jname = Names.joint(side, link.joint.name)
-            axis = mirror_axis(link.joint.axis, side)
-            act = body_cfg.actuators.get(link.joint.actuator) if link.joint.actuator else None
-            attrs = {"name": Names.link(side, link.name), "pos": _fmt(pos)}
-            offset = err.joint_offsets.get(jname, 0.0) if err else 0.0
-            if offset:
-                # Calibration error: the controller believes the child frame is rotated
-                # about the joint axis by `offset` relative to the truth.
-                attrs["quat"] = _fmt(_axis_angle_quat(axis, offset))
-            child = ET.SubElement(parent, "body", attrs)
-            jattrs = {
-                "name": jname,
-                "type": "hinge",
-                "axis": _fmt(axis),
-                "range": _fmt(link.joint.range),
-                "limited": "true",
-            }
-            if link.joint.stiffness:
-                jattrs["stiffness"] = _fmt(link.joint.stiffness)
-                jattrs["springref"] = _fmt(link.joint.spring_ref)
-            if link.joint.damping:
-                jattrs["damping"] = _fmt(link.joint.damping)
-            if act is not None and variant == "control":
-                jattrs["armature"] = _fmt(act.rotor_inertia)
-            if variant == "plant" or act is not None:
-                # The control model welds passive joints (Mercury's ankles): the controller
-                # has 6 + n_actuated DoF, as the authors' 12-DoF Mercury model.
-                ET.SubElement(child, "joint", jattrs)
-            _inertial(child, link.inertial, side, mass_scale)
-            _link_geoms(child, link, side)
-            if k == n_links - 1:
-                _foot(child, cfg, side, variant)
-            if act is not None and variant == "plant":
-                rotor = ET.SubElement(parent, "body", name=f"{jname}_rotor", pos=_fmt(pos))
-                ET.SubElement(
-                    rotor, "joint", name=Names.motor_joint(jname), type="hinge",
-                    axis=_fmt(axis), armature=_fmt(act.rotor_inertia),
-                    damping=_fmt(act.viscous_friction), frictionloss=_fmt(act.coulomb_friction),
-                )  # fmt: skip
-                m = cfg.plant.motor_body_mass
-                ET.SubElement(
-                    rotor, "inertial", pos="0 0 0", mass=_fmt(m), diaginertia=_fmt([m] * 3)
-                )
-                springs.append((jname, act.spring_stiffness, act.spring_damping))
-                motors.append((jname, act.torque_limit))
-            parent = child
+            last = k == n_links - 1
+            parent = _add_link(
+                parent, link, Names.link(side, link.name), Names.joint(side, link.joint.name),
+                pos, side, cfg, variant, err, springs, motors,
+                (lambda c, s=side: _foot(c, cfg, s, variant)) if last else None,
+            )  # fmt: skip
+    # the upper body (body.limbs): unmirrored, each limb from the base or an earlier limb link
+    links_by_name = {body_cfg.base.name: b}
+    for limb in body_cfg.limbs:
+        parent = links_by_name[limb.parent or body_cfg.base.name]
+        for k, link in enumerate(limb.links):
+            pos = np.asarray(link.joint.pos) + (np.asarray(limb.mount) if k == 0 else 0.0)
+            parent = _add_link(
+                parent, link, link.name, link.joint.name, pos, "left", cfg, variant, err,
+                springs, motors, None,
+            )  # fmt: skip
+            links_by_name[link.name] = parent
 
     if variant == "plant":
         tendon = ET.SubElement(root, "tendon")
@@ -301,6 +283,69 @@ def build_mjcf(
             ET.SubElement(sensor, "touch", name=Names.switch(side), site=Names.switch(side))
     ET.indent(root)
     return ET.tostring(root, encoding="unicode")
+
+
+def _add_link(
+    parent: ET.Element,
+    link: Link,
+    body_name: str,
+    jname: str,
+    pos: np.ndarray,
+    side: str,
+    cfg: RobotConfig,
+    variant: Variant,
+    err,
+    springs: list[tuple[str, float, float]],
+    motors: list[tuple[str, tuple[float, float]]],
+    extra: Callable[[ET.Element], None] | None,
+) -> ET.Element:
+    """One link body under `parent` (joint, inertia, geoms, sites, then `extra`, the foot), and
+    in the plant its actuator's rotor (a sibling body) with its spring and motor; returns it."""
+    axis = mirror_axis(link.joint.axis, side)
+    act = cfg.body.actuators.get(link.joint.actuator) if link.joint.actuator else None
+    attrs = {"name": body_name, "pos": _fmt(pos)}
+    offset = err.joint_offsets.get(jname, 0.0) if err else 0.0
+    if offset:
+        # Calibration error: the controller believes the child frame is rotated
+        # about the joint axis by `offset` relative to the truth.
+        attrs["quat"] = _fmt(_axis_angle_quat(axis, offset))
+    child = ET.SubElement(parent, "body", attrs)
+    jattrs = {
+        "name": jname,
+        "type": "hinge",
+        "axis": _fmt(axis),
+        "range": _fmt(link.joint.range),
+        "limited": "true",
+    }
+    if link.joint.stiffness:
+        jattrs["stiffness"] = _fmt(link.joint.stiffness)
+        jattrs["springref"] = _fmt(link.joint.spring_ref)
+    if link.joint.damping:
+        jattrs["damping"] = _fmt(link.joint.damping)
+    if act is not None and variant == "control":
+        jattrs["armature"] = _fmt(act.rotor_inertia)
+    if variant == "plant" or act is not None:
+        # The control model welds passive joints (Mercury's ankles): the controller
+        # has 6 + n_actuated DoF, as the authors' 12-DoF Mercury model.
+        ET.SubElement(child, "joint", jattrs)
+    _inertial(child, link.inertial, side, err.mass_scale if err else 1.0)
+    _link_geoms(child, link, side)
+    for name, p in link.sites.items():
+        ET.SubElement(child, "site", name=name, pos=_fmt(mirror_pos(p, side)), size="0.01")
+    if extra is not None:
+        extra(child)
+    if act is not None and variant == "plant":
+        rotor = ET.SubElement(parent, "body", name=f"{jname}_rotor", pos=_fmt(pos))
+        ET.SubElement(
+            rotor, "joint", name=Names.motor_joint(jname), type="hinge",
+            axis=_fmt(axis), armature=_fmt(act.rotor_inertia),
+            damping=_fmt(act.viscous_friction), frictionloss=_fmt(act.coulomb_friction),
+        )  # fmt: skip
+        m = cfg.plant.motor_body_mass
+        ET.SubElement(rotor, "inertial", pos="0 0 0", mass=_fmt(m), diaginertia=_fmt([m] * 3))
+        springs.append((jname, act.spring_stiffness, act.spring_damping))
+        motors.append((jname, act.torque_limit))
+    return child
 
 
 def _link_geoms(body: ET.Element, link: Link, side: str) -> None:

@@ -108,10 +108,68 @@ def _foot_boxes(root: ET.Element, link: str) -> list[dict[str, Any]]:
     return out
 
 
+def _link(red, xj: dict[str, ET.Element], uj: str, name: str, link: str, act: str) -> dict:
+    """One services.config.robot.Link (as a dict) of URDF joint `uj` in the reduced model."""
+    jid = red.getJointId(uj)
+    M = red.jointPlacements[jid]
+    if not np.allclose(M.rotation, np.eye(3), atol=1e-12):
+        raise ValueError(f"urdf: {uj} has a rotated origin (not supported)")
+    x = xj[uj]
+    lim = x.find("limit")
+    return {
+        "name": link,
+        "joint": {
+            "name": name,
+            "axis": _vec(x.find("axis"), "xyz", "1 0 0").tolist(),
+            "pos": M.translation.tolist(),
+            "range": [float(lim.get("lower")), float(lim.get("upper"))],
+            "actuator": act,
+        },
+        "inertial": _inertial(red.inertias[jid]),
+    }
+
+
+def _limbs(red, xj: dict[str, ET.Element], limbs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """services.config.robot.Limb dicts of `urdf.limbs`: each hangs from the base or from the
+    link of an earlier limb's joint; sites are placed on the link whose joint moves them."""
+    link_of: dict[int, str] = {}  # reduced-model joint id -> our link name
+    out = []
+    for lb in limbs:
+        ids = [red.getJointId(j) for j in lb["joints"]]
+        parent = red.parents[ids[0]]
+        if parent != 1 and parent not in link_of:
+            raise ValueError(f"urdf: limb {lb['name']} hangs from no base or earlier limb link")
+        links = []
+        for k, (uj, link, act) in enumerate(
+            zip(lb["joints"], lb["link_names"], lb["actuators"], strict=True)
+        ):
+            if k > 0 and red.parents[ids[k]] != ids[k - 1]:
+                raise ValueError(f"urdf: {uj} is not the next joint of limb {lb['name']}")
+            links.append(_link(red, xj, uj, uj, link, act))
+            link_of[ids[k]] = link
+        mount = links[0]["joint"]["pos"]
+        links[0]["joint"]["pos"] = [0.0, 0.0, 0.0]
+        for site, (urdf_link, pos) in lb.get("sites", {}).items():
+            f = red.frames[red.getFrameId(urdf_link)]
+            if f.parentJoint not in ids:
+                raise ValueError(f"urdf: site {site} ({urdf_link}) is not on limb {lb['name']}")
+            k = ids.index(f.parentJoint)
+            links[k].setdefault("sites", {})[site] = f.placement.act(np.asarray(pos)).tolist()
+        out.append(
+            {
+                "name": lb["name"],
+                "parent": None if parent == 1 else link_of[parent],
+                "mount": mount,
+                "links": links,
+            }
+        )
+    return out
+
+
 def leg_from_urdf(spec: dict[str, Any]) -> dict[str, Any]:
     """Fill a robot YAML's `body` from `body.urdf` (services.config.robot.UrdfSource's fields):
-    base inertial, leg hip mount and links (joints, ranges, inertias), foot boxes. YAML values
-    for these keys are refused (one source); everything else is kept as given."""
+    base inertial, leg hip mount and links (joints, ranges, inertias), foot boxes, limbs. YAML
+    values for these keys are refused (one source); everything else is kept as given."""
     urdf = resolve_urdf(spec["package"], spec["path"])
     root = ET.parse(urdf).getroot()
     xj = _xml_joints(root)
@@ -119,43 +177,29 @@ def leg_from_urdf(spec: dict[str, Any]) -> dict[str, Any]:
     names, links, acts = spec["joint_names"], spec["link_names"], spec["actuators"]
     if not (len(leg) == len(names) == len(links) == len(acts)):
         raise ValueError("urdf: leg_joints, joint_names, link_names, actuators differ in length")
-    red = reduced_model(urdf, [*leg, *spec["right_leg_joints"]], spec.get("welded", {}))
-    base_id = 1
+    limbs = spec.get("limbs", [])
+    limb_joints = [j for lb in limbs for j in lb["joints"]]
+    red = reduced_model(
+        urdf, [*leg, *spec["right_leg_joints"], *limb_joints], spec.get("welded", {})
+    )
     out_links = []
-    hip_mount = None
     for k, (uj, name, link, act) in enumerate(zip(leg, names, links, acts, strict=True)):
-        jid = red.getJointId(uj)
-        parent = red.parents[jid]
-        if (k == 0) != (parent == base_id) or (k > 0 and red.names[parent] != leg[k - 1]):
+        parent = red.parents[red.getJointId(uj)]
+        if (k == 0) != (parent == 1) or (k > 0 and red.names[parent] != leg[k - 1]):
             raise ValueError(f"urdf: {uj} is not the next joint of the leg chain")
-        M = red.jointPlacements[jid]
-        if not np.allclose(M.rotation, np.eye(3), atol=1e-12):
-            raise ValueError(f"urdf: {uj} has a rotated origin (not supported)")
-        x = xj[uj]
-        lim = x.find("limit")
-        pos = M.translation.tolist()
-        if k == 0:
-            hip_mount, pos = pos, [0.0, 0.0, 0.0]
-        out_links.append(
-            {
-                "name": link,
-                "joint": {
-                    "name": name,
-                    "axis": _vec(x.find("axis"), "xyz", "1 0 0").tolist(),
-                    "pos": pos,
-                    "range": [float(lim.get("lower")), float(lim.get("upper"))],
-                    "actuator": act,
-                },
-                "inertial": _inertial(red.inertias[jid]),
-            }
-        )
+        out_links.append(_link(red, xj, uj, name, link, act))
+    hip_mount = out_links[0]["joint"]["pos"]
+    out_links[0]["joint"]["pos"] = [0.0, 0.0, 0.0]
     foot_link = xj[leg[-1]].find("child").get("link")
+    effort = {
+        n: float(xj[uj].find("limit").get("effort")) for uj, n in zip(leg, names, strict=True)
+    }
+    effort |= {j: float(xj[j].find("limit").get("effort")) for j in limb_joints}
     return {
-        "base_inertial": _inertial(red.inertias[base_id]),
+        "base_inertial": _inertial(red.inertias[1]),
         "hip_mount": hip_mount,
         "links": out_links,
         "foot_boxes": _foot_boxes(root, foot_link),
-        "effort": {
-            n: float(xj[uj].find("limit").get("effort")) for uj, n in zip(leg, names, strict=True)
-        },
+        "limbs": _limbs(red, xj, limbs),
+        "effort": effort,
     }

@@ -249,3 +249,60 @@ class JointTask(Task):
         self._fill(
             [t - c for t, c in zip(self._target, cur, strict=True)], self._zeros, self._velocity
         )
+
+
+class FrameTask(Task):
+    """A configured task on a named frame (wbc.tasks; paper section 7's Valkyrie set: torso
+    and head orientation, hand position), full floating-base Jacobian, world-aligned rows.
+
+    - "orientation": the frame's world angular rows; error log3(R_des R^T), R_des =
+      Rz(yaw) Ry(pitch) Rx(roll) of the target (roll, pitch, yaw); J-dot q-dot its angular
+      acceleration at qdd = 0.
+    - "position": the frame's world position; J-dot q-dot its classical acceleration.
+    - "relative_position": the frame's position less the base frame's, world axes (a hand
+      held in front of the chest while the robot walks): J = J_frame - J_base (linear rows),
+      J-dot q-dot the difference of their classical accelerations.
+    """
+
+    name = "frame"
+
+    def __init__(self, robot: RobotModel, frame_name: str, kind: str, name: str | None = None):
+        super().__init__(robot.nv, 3)
+        if kind not in ("orientation", "position", "relative_position"):
+            raise ValueError(f"unknown frame task kind '{kind}'")
+        if not robot.model.existFrame(frame_name):
+            raise ValueError(f"the control model has no frame '{frame_name}'")
+        self.frame = robot.model.getFrameId(frame_name)
+        self.kind = kind
+        self.name = name or frame_name
+        self._base = robot.base_frame
+
+    def position(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
+        oMf = robot.data.oMf[self.frame]
+        if self.kind == "orientation":
+            return pin.rpy.matrixToRpy(oMf.rotation)
+        if self.kind == "position":
+            return oMf.translation.copy()
+        return oMf.translation - robot.data.oMf[self._base].translation
+
+    def compute(self, robot: RobotModel, q: np.ndarray) -> None:
+        model, data = robot.model, robot.data
+        oMf = pin.updateFramePlacement(model, data, self.frame)
+        J, acc = robot.frame_motion(self.frame)
+        t = self._target
+        if self.kind == "orientation":
+            self.jacobian[:] = J[3:]
+            err = pin.log3(pin.rpy.rpyToMatrix(*t) @ oMf.rotation.T).tolist()
+            self._fill(err, acc.tolist()[3:], self._velocity)
+            return
+        p = oMf.translation.tolist()
+        jdot = acc.tolist()[:3]
+        if self.kind == "relative_position":
+            Jb, accb = robot.frame_motion(self._base)
+            np.subtract(J[:3], Jb[:3], out=self.jacobian)
+            pb = pin.updateFramePlacement(model, data, self._base).translation.tolist()
+            p = [a - b for a, b in zip(p, pb, strict=True)]
+            jdot = [a - b for a, b in zip(jdot, accb.tolist()[:3], strict=True)]
+        else:
+            self.jacobian[:] = J[:3]
+        self._fill([a - b for a, b in zip(t, p, strict=True)], jdot, self._velocity)

@@ -112,7 +112,9 @@ class WalkingController:
         out = w.step(
             q,
             v,
-            WblcInput(body=body, feet=feet, contact=support, swing=swing, joints=self._held),
+            WblcInput(
+                body=body, feet=feet, contact=support, swing=swing, joints=self._held, time=t
+            ),
             model_updated=True,
         )
         q_des = out.q_des.copy()

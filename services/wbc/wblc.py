@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wblc_hil.services.config import RobotConfig
+from wblc_hil.services.config.control import FrameTaskConfig
 from wblc_hil.services.robot.model import RobotModel
 from wblc_hil.services.wbc._blas import limit_blas_threads
 from wblc_hil.services.wbc.contacts import SurfaceContact
@@ -28,7 +29,13 @@ from wblc_hil.services.wbc.dynwbc import (
 )
 from wblc_hil.services.wbc.kinwbc import KinWBC, KinWBCResult
 from wblc_hil.services.wbc.qp import QPSolver
-from wblc_hil.services.wbc.tasks import BodyPostureTask, JointTask, SwingFootTask, Task
+from wblc_hil.services.wbc.tasks import (
+    BodyPostureTask,
+    FrameTask,
+    JointTask,
+    SwingFootTask,
+    Task,
+)
 
 
 @dataclass
@@ -62,6 +69,7 @@ class WblcInput:
     contact: tuple[bool, bool]  # feet in contact: KinWBC's N_0 and the hard-contact variant
     swing: SwingTarget | None = None
     joints: Mapping[str, float] = field(default_factory=dict)  # joint-hold targets, if any
+    time: float = 0.0  # robot time: the configured frame tasks' target motion (wbc.tasks)
 
 
 @dataclass
@@ -111,6 +119,7 @@ class WBLC:
             )
             for s in cfg.sides
         }
+        self.frame_tasks = [(FrameTask(r, c.frame, c.kind, c.name), c) for c in w.tasks]
         self.joint_task = JointTask(r, joint_tasks) if joint_tasks else None
         self.kp = np.r_[np.full(6, w.kp_body), np.full(r.n_joints, w.kp_joint)]
         self.kd = np.r_[np.full(6, w.kd_body), np.full(r.n_joints, w.kd_joint)]
@@ -242,6 +251,10 @@ class WBLC:
                 st.set_target(sw.position, sw.velocity, sw.acceleration)
             st.compute(r, q)
             tasks.append(st)
+        for ft, c in self.frame_tasks:
+            _frame_target(ft, c, inp.time, b.yaw)
+            ft.compute(r, q)
+            tasks.append(ft)
         if self.joint_task is not None:
             jt = self.joint_task
             try:
@@ -293,3 +306,23 @@ class WBLC:
         z = min(r.data.oMf[f].translation[2] for f in r.contact_frames)
         q[2] = self.cfg.body.leg.foot.contact_height + clearance - z
         return q, np.zeros(r.nv)
+
+
+def _frame_target(task: FrameTask, c: FrameTaskConfig, t: float, yaw: float) -> None:
+    """A configured frame task's target at time t (wbc.tasks), in the body task's yaw."""
+    if c.kind == "orientation":
+        roll, pitch, dyaw = c.target
+        task.set_target((roll, pitch, yaw + dyaw))
+        return
+    x, v, a = np.asarray(c.target, dtype=float), np.zeros(3), np.zeros(3)
+    if c.motion is not None:
+        w = 2.0 * math.pi / c.motion.period_s
+        amp = np.asarray(c.motion.amplitude, dtype=float)
+        x = x + amp * math.sin(w * t)
+        v = amp * w * math.cos(w * t)
+        a = -amp * w * w * math.sin(w * t)
+    if c.kind == "relative_position":
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        x, v, a = Rz @ x, Rz @ v, Rz @ a
+    task.set_target(x, v, a)

@@ -1,7 +1,7 @@
 """Talos from its URDF (services.robot.urdf): the MuJoCo plant and the pinocchio control model
 generated from configs/robots/talos.yaml agree with pinocchio's own reading of the URDF
-(mass, CoM, feet placements at random leg configurations, both legs: the right leg is the
-mirrored left one), and with each other.
+(mass, CoM, mass matrix, feet and task-frame placements at random configurations; both legs:
+the right leg is the mirrored left one; the upper-body limbs), and with each other.
 
 The URDF's right leg is the left one's mirror in its kinematics and masses, but not exactly in
 three links' CoM (y off by 0.18, 0.42, 0.38 mm: hip yaw, hip roll, foot) and inertias (up to
@@ -35,8 +35,9 @@ def talos():
 @pytest.fixture(scope="module")
 def urdf_model(talos):
     u = talos.body.urdf
+    limbs = [j for lb in u.limbs for j in lb.joints]
     red = reduced_model(
-        resolve_urdf(u.package, u.path), [*u.leg_joints, *u.right_leg_joints], u.welded
+        resolve_urdf(u.package, u.path), [*u.leg_joints, *u.right_leg_joints, *limbs], u.welded
     )
     return red, red.createData()
 
@@ -54,6 +55,9 @@ def _urdf_q(talos, red, q_ours: np.ndarray) -> np.ndarray:
             flip = side == "right" and abs(link.joint.axis[1]) < 0.5  # roll, yaw
             q[red.joints[red.getJointId(uj)].idx_q] = -val if flip else val
             assert k < 6
+    for lb in u.limbs:  # unmirrored, the URDF's names
+        for uj in lb.joints:
+            q[red.joints[red.getJointId(uj)].idx_q] = q_ours[7 + talos.joint_names.index(uj)]
     return q
 
 
@@ -67,6 +71,9 @@ def _urdf_v_map(talos, red) -> np.ndarray:
             i = 6 + talos.joint_names.index(f"{side}_{link.joint.name}")
             flip = side == "right" and abs(link.joint.axis[1]) < 0.5
             P[red.joints[red.getJointId(uj)].idx_v, i] = -1.0 if flip else 1.0
+    for lb in u.limbs:
+        for uj in lb.joints:
+            P[red.joints[red.getJointId(uj)].idx_v, 6 + talos.joint_names.index(uj)] = 1.0
     return P
 
 
@@ -75,7 +82,7 @@ def test_control_model_matches_urdf(talos, urdf_model) -> None:
 
     red, rd = urdf_model
     r = RobotModel(talos, model_error=False)
-    assert r.nv == 18 and abs(r.total_mass - sum(i.mass for i in red.inertias)) < 1e-9
+    assert r.nv == 26 and abs(r.total_mass - sum(i.mass for i in red.inertias)) < 1e-9
     rng = np.random.default_rng(0)
     lo, hi = r.model.lowerPositionLimit[7:], r.model.upperPositionLimit[7:]
     for _ in range(5):
@@ -96,6 +103,12 @@ def test_control_model_matches_urdf(talos, urdf_model) -> None:
                 ours.translation, sole.act(np.array([0.0, 0.0, -0.003])), atol=1e-9
             )
             np.testing.assert_allclose(ours.rotation, sole.rotation, atol=1e-9)
+        # the limbs' task frames where the URDF puts their links (the sites' offsets there)
+        for lb in talos.body.urdf.limbs:
+            for site, (link, off) in lb.sites.items():
+                want = rd.oMf[red.getFrameId(link)].act(np.asarray(off))
+                got = r.data.oMf[r.model.getFrameId(site)].translation
+                np.testing.assert_allclose(got, want, atol=1e-9)
         # the mass matrix too (inertia tensors with products, mirrored): joint-space blocks
         # of both models at the same state, rotor inertia aside
         P = _urdf_v_map(talos, red)

@@ -208,3 +208,40 @@ def test_swing_foot_orientation_rows(robot: RobotModel, seed: int) -> None:
     Rm = robot.data.oMf[full.frame].rotation.copy()
     np.testing.assert_allclose(J[3:] @ v, pin.log3(Rp @ Rm.T) / (2 * H), atol=1e-6)
     np.testing.assert_allclose(jd, _fd_jdot(robot, full, q, v), atol=1e-5)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("kind", ["orientation", "position", "relative_position"])
+def test_frame_task_against_finite_differences(robot: RobotModel, seed: int, kind: str) -> None:
+    """A configured frame task (wbc.tasks: torso, hand, head) on a foot site: full
+    floating-base Jacobian, J-dot q-dot the derivative of J times v, error to the target."""
+    from wblc_hil.services.wbc.tasks import FrameTask
+
+    q, v = random_state(robot, np.random.default_rng(seed))
+    task = FrameTask(robot, "left_contact", kind)
+    target = np.array([0.1, -0.2, 0.3])
+    task.set_target(target)
+    J = _at(robot, task, q, v).jacobian.copy()
+    jd = task.jdot_qdot.copy()
+    x = task.position(robot, q)
+    qp, qm = pin.integrate(robot.model, q, H * v), pin.integrate(robot.model, q, -H * v)
+    if kind == "orientation":
+        robot.update(qp, v)
+        Rp = robot.data.oMf[task.frame].rotation.copy()
+        robot.update(qm, v)
+        Rm = robot.data.oMf[task.frame].rotation.copy()
+        fd = pin.log3(Rp @ Rm.T) / (2 * H)
+        robot.update(q, v)
+        R = robot.data.oMf[task.frame].rotation
+        err = pin.log3(pin.rpy.rpyToMatrix(*target) @ R.T)
+    else:
+        _at(robot, task, qp, v)
+        xp = task.position(robot, qp)
+        _at(robot, task, qm, v)
+        fd = (xp - task.position(robot, qm)) / (2 * H)
+        err = target - x
+    np.testing.assert_allclose(J @ v, fd, atol=1e-6)
+    assert np.any(J[:, :6] != 0)  # the base columns are kept
+    np.testing.assert_allclose(jd, _fd_jdot(robot, task, q, v), atol=1e-5)
+    _at(robot, task, q, v)
+    np.testing.assert_allclose(task.error, err, atol=1e-12)
