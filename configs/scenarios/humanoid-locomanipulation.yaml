@@ -20,4 +20,5 @@ robot:
       - {name: left_hand, frame: left_hand, kind: relative_position, target: [0.35, 0.2, 0.25],
          motion: {amplitude: [0.0, 0.075, 0.0], period_s: 4.0}}
       - {name: head, frame: head_frame, kind: orientation, target: [0.0, 0.0, 0.0]}
-expect: {min_steps: 20, landing_error_p50_m: 0.02, in_place_drift_m: 0.3, progress_m: 0.96}
+expect: {min_steps: 20, landing_error_p50_m: 0.02, in_place_drift_m: 0.3, progress_m: 0.96,
+         task_tracking: {task: left_hand, p50_m: 0.02, max_m: 0.05}}

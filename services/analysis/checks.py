@@ -20,6 +20,10 @@ robot's log of the same stack, is scored the same way:
   the first disturbance) for two steps in a row (paper Fig. 10-11: "recovers within a few
   steps"), and the seconds from its end to the touchdown from which the gait is back;
 - `progress_m`: CoM displacement along x from release to the end (terrain: walked across);
+- `task_tracking`: a configured frame task (the hand, wbc.tasks) from the release to the end
+  (or a fall): p50 and max of |frame - target|, the frame by forward kinematics of the logged
+  true state (base pose, joints) on the exact model, the target as the controller sets it
+  (services.wbc.wblc.frame_target) in the pelvis's measured heading (the body task holds it);
 - `in_place_drift_m`: stepping in place, the largest horizontal distance of the CoM from where
   it was at release until the first target that moves (a nonzero velocity) or the end.
 
@@ -327,9 +331,10 @@ def _segment_checks(ex, d, t, com, release_time, t_fall, out: dict[str, Check]) 
         out[name] = Check(worst, bar, ok, shown, reason)
 
 
-def evaluate(scenario, d, release_time: float) -> dict[str, Check]:
+def evaluate(scenario, d, release_time: float, cfg=None) -> dict[str, Check]:
     """Score `scenario.expect` on a loaded log `d` (services.analysis.runlog.RunData), and
-    (any scenario with disturbances) how the disturbances were applied."""
+    (any scenario with disturbances) how the disturbances were applied. `cfg`: the run's
+    RobotConfig (what `task_tracking` needs)."""
     out: dict[str, Check] = {}
     t = d.truth.times()
     if not len(t):
@@ -383,6 +388,8 @@ def evaluate(scenario, d, release_time: float) -> dict[str, Check]:
         if v is not None and not ok and t_fall is not None and t_fall < t_end:
             why = f"the robot fell at {t_fall:.3f} s, while stepping in place"
         out["in_place_drift_m"] = Check(v, ex.in_place_drift_m, ok, None, why)
+    if ex.task_tracking is not None:
+        out["task_tracking"] = _task_tracking(ex.task_tracking, cfg, d, t, free, t_fall)
     if ex.tracking_error_m is not None or ex.velocity_error_m_s is not None:
         _segment_checks(ex, d, t, com, release_time, t_fall, out)
     if ex.recovery_steps is not None:
@@ -409,3 +416,40 @@ def plant_errors(health) -> Check:
 
 def as_json(checks: dict[str, Check]) -> dict[str, Any]:
     return {k: asdict(c) for k, c in checks.items()}
+
+
+def _task_tracking(tt, cfg, d, t: NDArray, free: NDArray, t_fall: float | None) -> Check:
+    """`task_tracking` (see the module doc), every 10 ms of ground truth after the release."""
+    import pinocchio as pin
+
+    from wblc_hil.services.robot.model import RobotModel
+    from wblc_hil.services.wbc.tasks import FrameTask
+    from wblc_hil.services.wbc.wblc import frame_target
+
+    bar = {"p50_m": tt.p50_m, "max_m": tt.max_m}
+    specs = {c.name: c for c in cfg.wbc.tasks} if cfg is not None else {}
+    c = specs.get(tt.task)
+    if c is None or c.kind == "orientation":
+        why = f"no position task '{tt.task}' in the robot's wbc.tasks ({sorted(specs)})"
+        return Check(None, bar, False, None, why)
+    robot = RobotModel(cfg, model_error=False)  # the plant's own model
+    task = FrameTask(robot, c.frame, c.kind, c.name)
+    q_j, base, quat = d.truth.col("q"), d.truth.col("base"), d.truth.col("quat")
+    span = free & ((t < t_fall) if t_fall is not None else True)
+    idx = np.flatnonzero(span)[::10]
+    if not len(idx) or q_j.shape[1] != robot.n_joints:
+        return Check(None, bar, False, None, "no ground truth with joints after the release")
+    errs = []
+    v0 = np.zeros(robot.nv)
+    for i in idx:
+        q = np.concatenate([base[i], quat[i], q_j[i]])
+        robot.update(q, v0)
+        yaw = float(pin.rpy.matrixToRpy(robot.data.oMf[robot.base_frame].rotation)[2])
+        frame_target(task, c, float(t[i]), yaw)
+        task.compute(robot, q)
+        errs.append(float(np.linalg.norm(task.error)))
+    p = pct(errs)
+    ok = p["p50"] < tt.p50_m and p["max"] < tt.max_m and t_fall is None
+    fell = f" (the robot fell at {t_fall:.3f} s)" if t_fall is not None else ""
+    why = None if ok else f"p50 {p['p50']:.4g} m, max {p['max']:.4g} m{fell}"
+    return Check({"p50_m": p["p50"], "max_m": p["max"]}, bar, ok, None, why)

@@ -209,6 +209,7 @@ def _load_segment(d: RunData, path: Path, threshold_n: float, progress) -> ScanS
                 com_vel=msgs.xyz(m.com_velocity),
                 feet=[c for p in feet for c in p],
                 fz=fz,
+                q=m.q,  # link-side joints: task frames by forward kinematics (checks)
             )
             d.by_truth.contacts(t, [f > threshold_n for f in fz], [p[:2] for p in feet])
         elif s == "wblc_hil.BaseEstimate":

@@ -159,6 +159,15 @@ class FallCriterion(Strict):
     max_tilt_rad: float = Field(gt=0, le=math.pi)
 
 
+class TaskTracking(Strict):
+    """A configured frame task's (wbc.tasks) position error over the run after the release:
+    the frame by forward kinematics of the logged true state, against its target."""
+
+    task: str = Field(description="a wbc.tasks name of kind position or relative_position")
+    p50_m: float = Field(gt=0)
+    max_m: float = Field(gt=0)
+
+
 class Expect(Strict):
     """What a run must show besides not falling; scored from its log by
     services.analysis.checks (the `up` summary's `checks`). Every bar is optional."""
@@ -177,6 +186,7 @@ class Expect(Strict):
         default=None, ge=1, description="per disturbance: back to the undisturbed gait within"
     )
     progress_m: float | None = Field(default=None, description="CoM x travel after release")
+    task_tracking: TaskTracking | None = None
     in_place_drift_m: float | None = Field(
         default=None,
         gt=0,

@@ -146,7 +146,7 @@ def build_summary(args: argparse.Namespace, result: dict) -> dict:
         summary["segments"] = [list(x) for x in d.segments]
         summary["loop"].update(loop_of(result["health"], args.mode))
         if cfg is not None:
-            found = evaluate(sc, d, sc.support_release_time(cfg))
+            found = evaluate(sc, d, sc.support_release_time(cfg), cfg)
             found["plant_errors"] = plant_errors(result["health"].get("plant"))
             checks = as_json(found)
             summary["disturbances"] = checks["disturbances"]["detail"] if sc.disturbances else []

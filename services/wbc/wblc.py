@@ -252,7 +252,7 @@ class WBLC:
             st.compute(r, q)
             tasks.append(st)
         for ft, c in self.frame_tasks:
-            _frame_target(ft, c, inp.time, b.yaw)
+            frame_target(ft, c, inp.time, b.yaw)
             ft.compute(r, q)
             tasks.append(ft)
         if self.joint_task is not None:
@@ -308,7 +308,7 @@ class WBLC:
         return q, np.zeros(r.nv)
 
 
-def _frame_target(task: FrameTask, c: FrameTaskConfig, t: float, yaw: float) -> None:
+def frame_target(task: FrameTask, c: FrameTaskConfig, t: float, yaw: float) -> None:
     """A configured frame task's target at time t (wbc.tasks), in the body task's yaw."""
     if c.kind == "orientation":
         roll, pitch, dyaw = c.target
