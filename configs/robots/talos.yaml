@@ -10,6 +10,13 @@
 # (`body.urdf.welded`): 12 leg + 8 upper-body joints, 6 + 20 DoF. The left leg is read and
 # mirrored for the right one, as for the hand-written robots; the URDF's own right leg is
 # its mirror to 0.4 mm in three link CoMs (tests/services/robot/test_urdf.py).
+# Status (wblc-hil up --single-process --robot talos, 20 s): humanoid-walk no fall, 53 steps,
+# landing p50 1.06 cm / max 4.3 cm, drift in place 0.09 m, 1.11 m walked of 1.2 m;
+# humanoid-locomanipulation the same gait (53 steps, p50 1.13 cm, 1.13 m) with the left hand
+# p50 0.9 cm / max 3.1 cm from its moving target (the elbow's 17 N m saturates twice, at 12.6
+# and 13.3 s). Walking it limps (one foot ~0.2 m ahead, lateral steps clipped at 0.16 m): the
+# base point is the planner's CoM (paper 6.3) and the legs are 39 % of the mass; on the true
+# CoM (closed_loop --state com) it walks evenly, no step clipped.
 name: talos
 seed: 0
 

@@ -177,3 +177,38 @@ def test_zero_sensor_noise_is_fine_with_an_estimator_noise():
         },
     )
     assert cfg.sensors.mocap.position_noise == 0.0
+
+
+ARM = {
+    "name": "arm",
+    "mount": [0.0, 0.15, 0.2],
+    "links": [
+        {
+            "name": "upper_arm",
+            "joint": {"name": "shoulder", "axis": [0, 1, 0], "pos": [0, 0, 0],
+                      "range": [-1.0, 1.0], "actuator": "knee"},
+            "inertial": {"mass": 1.0, "com": [0.0, 0.0, -0.1], "inertia": [0.01, 0.01, 0.002]},
+            "sites": {"hand": [0.0, 0.0, -0.3]},
+        }
+    ],
+}  # fmt: skip
+
+
+def test_limbs_add_unmirrored_joints_after_the_legs() -> None:
+    """body.limbs (an upper body) on a hand-written robot: its joints follow the legs in
+    control order, unsided, in both models; a limb must hang from the base or an earlier
+    limb link, and a frame task must name an existing frame."""
+    from wblc_hil.services.robot.model import RobotModel
+
+    cfg = load_robot("mercury", {"body": {"limbs": [ARM]}})
+    assert cfg.joint_names[-1] == "shoulder" and len(cfg.joint_names) == 7
+    assert cfg.actuator_of("shoulder") is cfg.body.actuators["knee"]
+    r = RobotModel(cfg)
+    assert r.nv == 6 + 7 and r.model.existFrame("hand")
+    bad = dict(ARM, parent="no_such_link")
+    with pytest.raises(ConfigError, match="no earlier limb link"):
+        load_robot("mercury", {"body": {"limbs": [bad]}})
+    task = {"name": "t", "frame": "hand", "kind": "orientation", "target": [0, 0, 0],
+            "motion": {"amplitude": [0.1, 0, 0], "period_s": 1.0}}  # fmt: skip
+    with pytest.raises(ConfigError, match="takes no motion"):
+        load_robot("mercury", {"body": {"limbs": [ARM]}, "wbc": {"tasks": [task]}})
