@@ -288,7 +288,10 @@ class RobotBody(Strict):
             given.append("leg.foot.boxes")
         if given:
             raise ValueError(f"{given}: given by body.urdf, not in the YAML")
-        u = leg_from_urdf(src.model_dump())
+        try:
+            u = leg_from_urdf(src.model_dump())
+        except FileNotFoundError as e:  # the optional extra is missing: a config error
+            raise ValueError(str(e)) from None
         limb_acts = [
             (j, a) for lb in src.limbs for j, a in zip(lb.joints, lb.actuators, strict=True)
         ]
