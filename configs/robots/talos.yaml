@@ -11,12 +11,9 @@
 # mirrored for the right one, as for the hand-written robots; the URDF's own right leg is
 # its mirror to 0.4 mm in three link CoMs (tests/services/robot/test_urdf.py).
 # Status (wblc-hil up --single-process --robot talos, 20 s): humanoid-walk no fall, 53 steps,
-# landing p50 1.06 cm / max 4.3 cm, drift in place 0.09 m, 1.11 m walked of 1.2 m;
-# humanoid-locomanipulation the same gait (53 steps, p50 1.13 cm, 1.13 m) with the left hand
-# p50 0.9 cm / max 3.1 cm from its moving target (the elbow's 17 N m saturates twice, at 12.6
-# and 13.3 s). Walking it limps (one foot ~0.2 m ahead, lateral steps clipped at 0.16 m): the
-# base point is the planner's CoM (paper 6.3) and the legs are 39 % of the mass; on the true
-# CoM (closed_loop --state com) it walks evenly, no step clipped.
+# landing p50 1.34 cm / max 1.95 cm, drift in place 0.03 m, 1.05 m walked of 1.2 m;
+# humanoid-locomanipulation: see README.md (Results). The swing foot lands ~1 cm inside its
+# TVR point laterally (touchdowns early, the foot trailing its trajectory).
 name: talos
 seed: 0
 
@@ -217,6 +214,12 @@ planner:
   swing: {height: 0.05, default_lateral: 0.1, landing_depth: 0.002, end_velocity_z: -0.15,
           end_acceleration_z: 5.0, descend_speed: 0.1, min_fraction_before_contact: 0.5}
   first_swing: right
+  # The CoM TVR plans on: the control model's at the estimated state, not the paper's base
+  # point (6.3). Talos's legs are 39 % of its mass, so a swinging leg moves the CoM ~4 cm
+  # against the pelvis. On the base point it walked with a limp (one foot ~0.2 m ahead of
+  # the other, lateral steps clipped at the 0.16 m minimum: 16 of 52 in 20 s of
+  # humanoid-walk, truth state); on the model's CoM evenly, none clipped.
+  com_estimate: model
   prediction_transition_fraction: 0.5
 
 estimator:

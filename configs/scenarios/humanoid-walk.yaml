@@ -1,6 +1,7 @@
 # Paper section 7 (Atlas, Fig. 14): a humanoid with actuated ankles steps in place on TVR
 # footsteps, then walks forward at 0.1 m/s; surface contacts (contact wrench cone) and the
-# Atlas task set (foot position and orientation, pelvis height and orientation).
+# Atlas task set of configs/robots/talos.yaml (foot position and orientation, pelvis height and
+# orientation, torso orientation, an upper-body joint-position task).
 name: humanoid-walk
 description: Talos steps in place for 8 s, then walks forward at 0.1 m/s
 robot_name: talos

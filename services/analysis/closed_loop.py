@@ -210,6 +210,8 @@ class ClosedLoop:
         """CoM stand-in seen by the planner: the base point (paper 6.3) or the true CoM."""
         if self.state == "com":
             return g.com.copy(), g.com_vel.copy()
+        if self.cfg.planner.com_estimate == "model":  # the control model's CoM, true state
+            return self.robot.com_state(g.q_pin(), g.v_pin())
         R = quat_xyzw_to_matrix(g.base_quat)
         r = R @ self._base_point
         vel = g.base_lin_vel + np.cross(R @ g.base_ang_vel, r)

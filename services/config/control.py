@@ -233,6 +233,12 @@ class Planner(Strict):
         description="nominal lateral foot distance stepping in place, m (services.planner.tvr); "
         "0: eq. (26) as written",
     )
+    com_estimate: Literal["base_point", "model"] = Field(
+        default="base_point",
+        description="the CoM TVR plans on: 'base_point', the paper's (6.3) fixed torso point, "
+        "or 'model', the control model's CoM at the estimated state (legs heavy against the "
+        "body: a swinging leg moves the CoM against the base point)",
+    )
     prediction_transition_fraction: float = Field(
         ge=0, le=1, description="horizon = remaining swing + this fraction of the transition"
     )

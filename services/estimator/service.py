@@ -125,6 +125,7 @@ class EstimatorService(Service):
         self.idle_timeout_s = max(self.bounds.input_wait_s, wait)
         # The bridge reports motor rates joint-referred (JointState.motor_qd).
         self.math = StateEstimator(cfg, motor_velocity_is_joint_referred=True)
+        self._model_com = cfg.planner.com_estimate == "model"
         n, n_sides = len(cfg.joint_names), len(cfg.sides)
         self.n_joints, self.n_leds = n, len(cfg.body.base.mocap_leds)
         self._pending: dict[int, dict[str, Message]] = {}
@@ -294,6 +295,10 @@ class EstimatorService(Service):
             self.counts["withheld"] += 1
             return
         self.last = base_estimate(est.base, est.foot_positions, self._out)
+        if self._model_com:  # planner.com_estimate: the model's CoM replaces the base point
+            c, vc = self.math.robot.com_state(est.q, est.v)
+            for dst, val in ((self.last.position, c), (self.last.velocity, vc)):
+                dst.x, dst.y, dst.z = val.tolist()
         self.pub.publish(self.last, stamp)
         self.counts["published"] += 1
 

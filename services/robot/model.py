@@ -78,6 +78,16 @@ class RobotModel:
         self._motion_local: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._keep: dict[int, pin.Motion] = {}
         self.updates = 0  # counts `update` calls: lets a caller tell whether data moved on
+        self._com_data: pin.Data | None = None  # com_state's own Data, made on first use
+
+    def com_state(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """CoM position and velocity (world) at (q, v), on a Data of its own: `data` and the
+        frame caches of the last `update` are left as they are."""
+        d = self._com_data
+        if d is None:
+            d = self._com_data = self.model.createData()
+        c = pin.centerOfMass(self.model, d, q, v)
+        return c.copy(), d.vcom[0].copy()
 
     def neutral(self) -> np.ndarray:
         q = pin.neutral(self.model)

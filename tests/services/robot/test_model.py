@@ -125,3 +125,24 @@ def test_plant_and_control_model_agree_on_link_kinematics(mercury: RobotConfig) 
     rm.update(gt.q_pin(), np.zeros(rm.nv))
     for k, f in enumerate(rm.contact_frames):
         np.testing.assert_allclose(rm.frame_position(f), gt.contact_points[k], atol=1e-9)
+
+
+def test_com_state_leaves_the_updated_model_alone(mercury: RobotConfig) -> None:
+    """planner.com_estimate 'model': the CoM and its world velocity at (q, v), by finite
+    differences of the CoM along v, computed without touching the last update's data."""
+    r = RobotModel(mercury)
+    rng = np.random.default_rng(5)
+    q = pin.randomConfiguration(r.model, -np.ones(r.nq), np.ones(r.nq))
+    v = rng.normal(size=r.nv)
+    q2 = pin.randomConfiguration(r.model, -np.ones(r.nq), np.ones(r.nq))
+    r.update(q2, v)
+    J_before = r.frame_motion(r.contact_frames[0])[0].copy()
+    com, vcom = r.com_state(q, v)
+    h = 1e-6
+    d = r.model.createData()
+    cp = pin.centerOfMass(r.model, d, pin.integrate(r.model, q, h * v)).copy()
+    cm = pin.centerOfMass(r.model, d, pin.integrate(r.model, q, -h * v)).copy()
+    np.testing.assert_allclose(com, pin.centerOfMass(r.model, d, q), atol=1e-12)
+    np.testing.assert_allclose(vcom, (cp - cm) / (2 * h), atol=1e-6)
+    np.testing.assert_array_equal(r.frame_motion(r.contact_frames[0])[0], J_before)
+    np.testing.assert_allclose(r.com(), pin.centerOfMass(r.model, d, q2), atol=1e-12)
