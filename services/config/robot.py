@@ -324,6 +324,11 @@ class RobotBody(Strict):
                     raise ValueError(f"limbs.{limb.name}: link name '{link.name}' is taken")
                 if link.joint.actuator is None:
                     raise ValueError(f"limbs.{limb.name}.{link.name}: limb joints are actuated")
+                if link.joint.name.startswith(("right", "left")):
+                    # the legs' joints are told apart by that prefix (e.g. the touchdown blend)
+                    raise ValueError(
+                        f"limbs.{limb.name}: joint '{link.joint.name}' may not begin with a side"
+                    )
                 seen.add(link.name)
         for link in [*self.leg.links, *self.limb_links]:
             a = link.joint.actuator

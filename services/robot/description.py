@@ -11,7 +11,9 @@ both sides share one source.
 
 Mirroring: the leg is described for the left side. The right leg is its reflection in the
 sagittal plane: positions (x, y, z) -> (x, -y, z); rotation axes, being pseudo-vectors,
-(ax, ay, az) -> (-ax, ay, -az). So a positive abduction moves either leg outward.
+(ax, ay, az) -> (-ax, ay, -az). So a positive abduction moves either leg outward. The upper
+body's limbs (body.limbs: torso, an arm, the head) are not mirrored; each hangs from the base or
+from an earlier limb's link, with the legs' joint, rotor and spring rules.
 """
 
 from __future__ import annotations

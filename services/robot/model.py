@@ -3,7 +3,8 @@
 Conventions (pinocchio's, used by the whole control side):
 - q = [base position (world), base quaternion (x, y, z, w), actuated joints]
 - v = [base linear velocity (base frame), base angular velocity (base frame), joint rates]
-- actuated joints in `RobotConfig.joint_names` order (right leg, then left; root to tip)
+- actuated joints in `RobotConfig.joint_names` order (right leg, then left; root to tip; then
+  the upper body's limbs, body.limbs)
 - contact quantities per side in `RobotConfig.sides` order, 3-D points, world-aligned; a
   surface contact (`body.leg.foot.surface`) in its sole frame's own axes (`frame_motion_local`).
 

@@ -205,6 +205,14 @@ def test_limbs_add_unmirrored_joints_after_the_legs() -> None:
     assert cfg.actuator_of("shoulder") is cfg.body.actuators["knee"]
     r = RobotModel(cfg)
     assert r.nv == 6 + 7 and r.model.existFrame("hand")
+    sided = {
+        **ARM,
+        "links": [
+            {**ARM["links"][0], "joint": {**ARM["links"][0]["joint"], "name": "left_shoulder"}}
+        ],
+    }
+    with pytest.raises(ConfigError, match="may not begin with a side"):
+        load_robot("mercury", {"body": {"limbs": [sided]}})
     bad = dict(ARM, parent="no_such_link")
     with pytest.raises(ConfigError, match="no earlier limb link"):
         load_robot("mercury", {"body": {"limbs": [bad]}})
