@@ -93,6 +93,8 @@ def test_talos_steps_in_place_on_tvr_footsteps() -> None:
     # released at the first TVR decision (~1.65 s), a step every ~0.36 s
     assert res.steps >= 6
     errs = [td.error_m for td in res.touchdowns if td.error_m is not None]
-    assert np.median(errs) < 0.01 and max(errs) < 0.03, errs
+    # measured: p50 9.4 mm, max 13 mm (the swing foot lands ~1 cm inside its TVR point
+    # laterally), drift 0.02 m; humanoid-walk's bar is p50 < 2 cm
+    assert np.median(errs) < 0.015 and max(errs) < 0.03, errs
     assert res.base_drift_max_m < 0.1
     assert res.qp_failures == 0
