@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from wblc_hil.services.config import ROBOTS_DIR, ConfigError, load_robot
+from wblc_hil.services.robot.urdf import urdf_available
 
 
 def _write(tmp_path: Path, mutate) -> Path:
@@ -27,9 +28,16 @@ def _err(tmp_path: Path, mutate) -> str:
     return str(e.value)
 
 
-def test_shipped_configs_load() -> None:
-    for p in ROBOTS_DIR.glob("*.yaml"):
-        assert load_robot(p.stem).name == p.stem
+def _shipped(p: Path):
+    """A shipped robot; one read from a URDF package skips without that package."""
+    urdf = (yaml.safe_load(p.read_text())["body"].get("urdf") or {}).get("package")
+    skip = urdf is not None and not urdf_available(urdf)
+    return pytest.param(p.stem, marks=pytest.mark.skipif(skip, reason=f"{urdf} not installed"))
+
+
+@pytest.mark.parametrize("name", [_shipped(p) for p in sorted(ROBOTS_DIR.glob("*.yaml"))])
+def test_shipped_configs_load(name: str) -> None:
+    assert load_robot(name).name == name
 
 
 def test_unknown_key(tmp_path: Path) -> None:
@@ -169,3 +177,46 @@ def test_zero_sensor_noise_is_fine_with_an_estimator_noise():
         },
     )
     assert cfg.sensors.mocap.position_noise == 0.0
+
+
+ARM = {
+    "name": "arm",
+    "mount": [0.0, 0.15, 0.2],
+    "links": [
+        {
+            "name": "upper_arm",
+            "joint": {"name": "shoulder", "axis": [0, 1, 0], "pos": [0, 0, 0],
+                      "range": [-1.0, 1.0], "actuator": "knee"},
+            "inertial": {"mass": 1.0, "com": [0.0, 0.0, -0.1], "inertia": [0.01, 0.01, 0.002]},
+            "sites": {"hand": [0.0, 0.0, -0.3]},
+        }
+    ],
+}  # fmt: skip
+
+
+def test_limbs_add_unmirrored_joints_after_the_legs() -> None:
+    """body.limbs (an upper body) on a hand-written robot: its joints follow the legs in
+    control order, unsided, in both models; a limb must hang from the base or an earlier
+    limb link, and a frame task must name an existing frame."""
+    from wblc_hil.services.robot.model import RobotModel
+
+    cfg = load_robot("mercury", {"body": {"limbs": [ARM]}})
+    assert cfg.joint_names[-1] == "shoulder" and len(cfg.joint_names) == 7
+    assert cfg.actuator_of("shoulder") is cfg.body.actuators["knee"]
+    r = RobotModel(cfg)
+    assert r.nv == 6 + 7 and r.model.existFrame("hand")
+    sided = {
+        **ARM,
+        "links": [
+            {**ARM["links"][0], "joint": {**ARM["links"][0]["joint"], "name": "left_shoulder"}}
+        ],
+    }
+    with pytest.raises(ConfigError, match="may not begin with a side"):
+        load_robot("mercury", {"body": {"limbs": [sided]}})
+    bad = dict(ARM, parent="no_such_link")
+    with pytest.raises(ConfigError, match="no earlier limb link"):
+        load_robot("mercury", {"body": {"limbs": [bad]}})
+    task = {"name": "t", "frame": "hand", "kind": "orientation", "target": [0, 0, 0],
+            "motion": {"amplitude": [0.1, 0, 0], "period_s": 1.0}}  # fmt: skip
+    with pytest.raises(ConfigError, match="takes no motion"):
+        load_robot("mercury", {"body": {"limbs": [ARM]}, "wbc": {"tasks": [task]}})
