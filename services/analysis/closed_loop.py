@@ -53,7 +53,7 @@ from wblc_hil.services.config.scenario import (
 )
 from wblc_hil.services.estimator.contact import LegLoadContact
 from wblc_hil.services.planner.plan import Phase
-from wblc_hil.services.planner.service import walking_target
+from wblc_hil.services.planner.service import planned_heading, walking_target
 from wblc_hil.services.planner.state_machine import PlannerInput, WalkingStateMachine
 from wblc_hil.services.robot.model import RobotModel
 from wblc_hil.services.util.cli import positive_seconds
@@ -218,7 +218,8 @@ class ClosedLoop:
     def _apply_scenario(self, t: float, com: np.ndarray) -> None:
         """Walking targets and disturbances whose time has come (services.config.scenario)."""
         while self._targets and self._targets[0].t <= t + 1e-12:
-            target = walking_target(self._targets.pop(0), t, com[:2])
+            psi = planned_heading(self.planner.target, t)
+            target = walking_target(self._targets.pop(0), t, com[:2], psi)
             self.planner.walking = target is not None
             if target is not None:
                 self.planner.set_target(target)

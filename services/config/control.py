@@ -62,6 +62,13 @@ class Wbc(Strict):
         description="joint -> position (rad) held by a lowest-priority joint task (paper 7.3: "
         "DRACO's hip yaw)",
     )
+    heading_joints: dict[str, str] = Field(
+        default_factory=dict,
+        description="side -> the joint that turns that foot about the vertical (DRACO's hip "
+        "yaw): a lowest-priority joint task turns the body to the planned heading through the "
+        "stance feet and the swing foot to the heading planned for its landing "
+        "(services.wbc.walking); a joint also in held_joints is held instead",
+    )
     contact_null_space: bool = Field(
         default=True, description="KinWBC starts in the stance contact's null space (N_0)"
     )

@@ -7,7 +7,8 @@ config. Times are robot (sim) seconds from the start of the run.
     duration_s: 60.0            # run length (`--duration` overrides)
     seed: 0                     # every random source of the run (sensor noise, occlusions)
     targets:                    # walking targets over time, sorted by t; the last one holds
-      - {t: 0.0, mode: velocity, velocity: [0.0, 0.0]}          # m/s, world x/y
+      - {t: 0.0, mode: velocity, velocity: [0.0, 0.0]}          # m/s, heading frame
+      - {t: 5.0, mode: velocity, velocity: [0.1, 0.0], yaw_rate: 0.1}   # an arc, rad/s
       - {t: 10.0, mode: position, position: [0.5, 0.0]}         # m, world x/y
       - {t: 20.0, mode: stop}
     disturbances:
@@ -17,6 +18,9 @@ config. Times are robot (sim) seconds from the start of the run.
     terrain: {kind: flat, friction: 0.8}      # optional: deep-merged over plant.terrain
     sensors: {mocap: {occlusion_rate: 0.2}}   # optional: deep-merged over the robot's sensors
     robot: {planner: {kappa: [0.25, 0.16]}}   # optional: deep-merged over the robot config
+    The heading frame (forward, left) starts along world x and turns at each velocity
+    target's yaw_rate (rad/s, default 0; services.planner.tvr.WalkingTarget): with no yaw rate
+    anywhere it is the world frame. A turn in place is a zero velocity with a yaw rate.
     robot_name: draco           # optional: the robot the scenario is for (others are refused)
     fall: {min_base_height_m: 0.5, max_tilt_rad: 0.6}   # the summary's `fell` criterion
     expect: {landing_error_p50_m: 0.01, recovery_steps: 4}  # optional bars, the summary's
@@ -53,13 +57,23 @@ POINT_TOLERANCE_M = 0.05
 Vec2 = tuple[float, float]
 
 
-class Target(Strict):
-    """A walking target from time t on: walk at a velocity, walk to a position, or stop."""
+MAX_YAW_RATE = 1.0  # rad/s: a walking turn; more is a typo (degrees?) or a spin
 
-    t: float = Field(ge=0)
+
+class Target(Strict):
+    """A walking target from time t on: walk at a velocity (heading frame, optionally turning
+    at yaw_rate), walk to a position (world), or stop."""
+
+    t: float = Field(ge=0, allow_inf_nan=False)
     mode: Literal["velocity", "position", "stop"]
     velocity: Vec2 | None = None
     position: Vec2 | None = None
+    yaw_rate: float | None = Field(
+        default=None,
+        allow_inf_nan=False,
+        description="rad/s, velocity mode only: the heading turns at this rate (paper's TVR "
+        "in the heading frame; DRACO's hip yaw)",
+    )
 
     @model_validator(mode="after")
     def _payload(self) -> Target:
@@ -71,6 +85,21 @@ class Target(Strict):
             raise ValueError(f"mode {self.mode} takes no '{other}'")
         if self.mode == "stop" and (self.velocity or self.position):
             raise ValueError("mode stop takes neither velocity nor position")
+        for name in ("velocity", "position"):
+            v = getattr(self, name)
+            if v is not None and not all(math.isfinite(x) for x in v):
+                raise ValueError(f"{name} must be finite, got {list(v)}")
+        if self.yaw_rate is not None:
+            if self.mode != "velocity":
+                raise ValueError(
+                    f"yaw_rate is for mode velocity only (a turn in place: velocity [0, 0]), "
+                    f"not mode {self.mode}"
+                )
+            if abs(self.yaw_rate) > MAX_YAW_RATE:
+                raise ValueError(
+                    f"yaw_rate {self.yaw_rate} rad/s is beyond +/-{MAX_YAW_RATE} rad/s "
+                    "(radians per second, not degrees)"
+                )
         return self
 
 

@@ -10,7 +10,13 @@ from __future__ import annotations
 import numpy as np
 
 from wblc_hil.services import msgs
-from wblc_hil.services.planner.plan import BodyHeightProfile, Phase, Plan, TouchdownBlend
+from wblc_hil.services.planner.plan import (
+    BodyHeightProfile,
+    HeadingProfile,
+    Phase,
+    Plan,
+    TouchdownBlend,
+)
 from wblc_hil.services.planner.schedule import ContactSchedule, FootRamp, FootWeights
 from wblc_hil.services.planner.swing import SwingParams, SwingTrajectory
 from wblc_hil.services.planner.tvr import WalkingTarget
@@ -103,6 +109,11 @@ def plan_to_msg(plan: Plan, out: msgs.Plan | None = None) -> msgs.Plan:
         msgs.set_vec3(m.reference_position, (*r.position, 0.0))
         msgs.set_vec3(m.com_target_velocity, (*r.velocity, 0.0))
         m.reference_t0_s = r.t0
+        m.reference_heading, m.reference_yaw_rate = r.heading, r.yaw_rate
+    m.has_heading = plan.heading is not None
+    if plan.heading is not None:
+        h = plan.heading
+        m.heading_yaw, m.heading_yaw_rate, m.heading_t0_s = h.yaw, h.yaw_rate, h.t0
     return m
 
 
@@ -112,9 +123,22 @@ def reference_from_msg(m: msgs.Plan) -> WalkingTarget | None:
     if not getattr(m, "has_reference", False):
         return None
     p, v = m.reference_position, m.com_target_velocity
-    if not np.all(np.isfinite([p.x, p.y, v.x, v.y, m.reference_t0_s])):
+    # a log from before the heading fields reads 0: the world frame, as it was
+    psi = getattr(m, "reference_heading", 0.0)
+    rate = getattr(m, "reference_yaw_rate", 0.0)
+    if not np.all(np.isfinite([p.x, p.y, v.x, v.y, m.reference_t0_s, psi, rate])):
         raise PlanDecodeError("plan reference is not finite")
-    return WalkingTarget((p.x, p.y), (v.x, v.y), t0=m.reference_t0_s)
+    return WalkingTarget((p.x, p.y), (v.x, v.y), t0=m.reference_t0_s, heading=psi, yaw_rate=rate)
+
+
+def heading_from_msg(m: msgs.Plan) -> HeadingProfile | None:
+    """The planned heading a Plan message carries (None: the world frame)."""
+    if not getattr(m, "has_heading", False):
+        return None
+    vals = (m.heading_yaw, m.heading_yaw_rate, m.heading_t0_s)
+    if not np.all(np.isfinite(vals)):
+        raise PlanDecodeError("plan heading is not finite")
+    return HeadingProfile(*vals)
 
 
 def _side(v: int, what: str, allow_none: bool = False) -> str | None:
@@ -181,6 +205,7 @@ def plan_from_msg(m: msgs.Plan) -> Plan:
             footstep=msgs.xyz(m.footstep_target) if m.has_footstep else None,
             touchdown_blend=blend,
             reference=reference_from_msg(m),
+            heading=heading_from_msg(m),
         )
     except PlanDecodeError:
         raise

@@ -56,6 +56,37 @@ class BodyHeightProfile:
 
 
 @dataclass(frozen=True)
+class HeadingProfile:
+    """Planned heading psi(t) = yaw + yaw_rate (t - t0), rad (the walking target's,
+    services.planner.tvr.WalkingTarget): what the wblc turns the body and the feet to."""
+
+    yaw: float
+    yaw_rate: float
+    t0: float
+
+    def at(self, t: float) -> tuple[float, float]:
+        """(heading, rate) at t."""
+        return self.yaw + self.yaw_rate * (t - self.t0), self.yaw_rate
+
+    @classmethod
+    def of(cls, target: WalkingTarget | None) -> HeadingProfile | None:
+        """The target's heading; None if it never leaves the world frame (heading 0)."""
+        if target is None or not target.turns:
+            return None
+        return cls(float(target.heading), float(target.yaw_rate), float(target.t0))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"yaw": self.yaw, "yaw_rate": self.yaw_rate, "t0": self.t0}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> HeadingProfile:
+        vals = (float(d["yaw"]), float(d["yaw_rate"]), float(d["t0"]))
+        if not np.all(np.isfinite(vals)):
+            raise ValueError(f"heading profile must be finite, got {d}")
+        return cls(*vals)
+
+
+@dataclass(frozen=True)
 class TouchdownBlend:
     """Section 6.1: blend the swing leg's end-of-swing joint command into KinWBC's."""
 
@@ -93,6 +124,8 @@ class Plan:
     # x_des(t) of eq. (26) in force when the plan was published (the planner service fills it,
     # so a log shows the path against its reference, Fig. 9b); None: not published
     reference: WalkingTarget | None = None
+    # the planned heading in force (None: the world frame, heading 0)
+    heading: HeadingProfile | None = None
 
     @property
     def stance_side(self) -> str | None:
@@ -116,6 +149,7 @@ class Plan:
             if self.touchdown_blend is None
             else self.touchdown_blend.to_dict(),
             "reference": None if self.reference is None else self.reference.to_dict(),
+            "heading": None if self.heading is None else self.heading.to_dict(),
         }
 
     @classmethod
@@ -145,4 +179,5 @@ class Plan:
             reference=None
             if d.get("reference") is None
             else WalkingTarget.from_dict(d["reference"]),
+            heading=None if d.get("heading") is None else HeadingProfile.from_dict(d["heading"]),
         )

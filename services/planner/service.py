@@ -28,14 +28,29 @@ def yaw_of(q: msgs.Quat) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
-def walking_target(target: Target, t: float, com_xy: np.ndarray) -> WalkingTarget | None:
+def walking_target(
+    target: Target, t: float, com_xy: np.ndarray, heading: float = 0.0
+) -> WalkingTarget | None:
     """A scenario target in force from time t, as the TVR's moving x_des (eq. 26);
-    None for "stop". A velocity target starts from where the CoM is now."""
+    None for "stop". A velocity target starts from where the CoM is now; `heading` is the
+    planned heading at t (the previous target's), which the new one continues from at its
+    yaw rate (its velocity is in that heading frame)."""
     if target.mode == "velocity":
-        return WalkingTarget((float(com_xy[0]), float(com_xy[1])), tuple(target.velocity), t0=t)
+        return WalkingTarget(
+            (float(com_xy[0]), float(com_xy[1])),
+            tuple(target.velocity),
+            t0=t,
+            heading=float(heading),
+            yaw_rate=float(target.yaw_rate or 0.0),
+        )
     if target.mode == "position":
-        return WalkingTarget(tuple(target.position), t0=t)
+        return WalkingTarget(tuple(target.position), t0=t, heading=float(heading))
     return None
+
+
+def planned_heading(target: WalkingTarget | None, t: float) -> float:
+    """The heading a new target continues from: the current one's at t (0: none yet)."""
+    return 0.0 if target is None else target.heading_at(t)
 
 
 class PlannerService(Service):
@@ -67,15 +82,17 @@ class PlannerService(Service):
             targets = self.scenario.targets
             while self._target_index + 1 < len(targets) and targets[self._target_index + 1].t <= t:
                 self._target_index += 1
-                self._set(walking_target(targets[self._target_index], t, com_xy))
+                psi = planned_heading(self.sm.target, t)
+                self._set(walking_target(targets[self._target_index], t, com_xy, psi))
         cmd = self.user.take()
         if cmd is not None:
+            psi = planned_heading(self.sm.target, t)  # a user velocity: in the heading frame
             if cmd.mode == msgs.UserCommandMode.USER_VELOCITY:
                 v = (cmd.target_velocity.x, cmd.target_velocity.y)
-                self._set(WalkingTarget((float(com_xy[0]), float(com_xy[1])), v, t0=t))
+                self._set(WalkingTarget((float(com_xy[0]), float(com_xy[1])), v, t0=t, heading=psi))
             elif cmd.mode == msgs.UserCommandMode.USER_POSITION:
                 p = (cmd.target_position.x, cmd.target_position.y)
-                self._set(WalkingTarget(p, t0=t))
+                self._set(WalkingTarget(p, t0=t, heading=psi))
             else:
                 self._set(None)
 

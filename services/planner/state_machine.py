@@ -21,7 +21,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from wblc_hil.services.planner.plan import BodyHeightProfile, Phase, Plan, TouchdownBlend
+from wblc_hil.services.planner.plan import (
+    BodyHeightProfile,
+    HeadingProfile,
+    Phase,
+    Plan,
+    TouchdownBlend,
+)
 from wblc_hil.services.planner.schedule import ContactSchedule, FootWeights
 from wblc_hil.services.planner.swing import SwingTrajectory
 from wblc_hil.services.planner.tvr import Footstep, TVRPlanner, WalkingTarget, lateral_sign
@@ -101,10 +107,16 @@ class WalkingStateMachine:
         self.footsteps: list[Footstep] = []
         self.touchdowns: list[tuple[str, float, bool]] = []  # (side, time, early)
         self._seq = 0
+        self._heading_due = False  # set_target changed the planned heading
 
     def set_target(self, target: WalkingTarget) -> None:
-        """A new (possibly moving) walking target; used from the next footstep on."""
+        """A new (possibly moving, possibly turning) walking target; used from the next
+        footstep on. A new planned heading is published at once (the next `update` re-issues
+        the current plan with it): the wblc turns the body to it every tick."""
         self.target = target
+        self._heading_due = self.plan is not None and self.plan.heading != HeadingProfile.of(
+            target
+        )
 
     # ---- phase entry -------------------------------------------------------------------
     def _new(self, phase: Phase, t0: float, end: float | None, **kw) -> Plan:
@@ -122,7 +134,8 @@ class WalkingStateMachine:
         if body is None:
             z = prev.body_height.z1 if prev else self.standing_height
             body = BodyHeightProfile(z, z, t0, t0)
-        return Plan(self._seq, phase, t0, end, side, schedule, body, **kw)
+        heading = HeadingProfile.of(self.target)
+        return Plan(self._seq, phase, t0, end, side, schedule, body, heading=heading, **kw)
 
     def _enter_next(self, t0: float, inp: PlannerInput) -> Plan:
         """The phase that follows self.plan, starting at t0."""
@@ -237,6 +250,10 @@ class WalkingStateMachine:
             self.plan = self._new(Phase.LIFT, t, t + self.pc.phases.lift_s, body_height=lift)
         elif t < self.plan.start_time:
             raise ValueError(f"planner time went backwards: {t} < {self.plan.start_time}")
+        if self._heading_due:  # the same phase, the new heading (a new seq: published)
+            self._seq += 1
+            self.plan = replace(self.plan, seq=self._seq, heading=HeadingProfile.of(self.target))
+        self._heading_due = False
         for _ in range(16):  # a long tick may cross several short phases
             cur = self.plan
             if cur.phase == Phase.SWING:

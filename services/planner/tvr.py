@@ -138,29 +138,81 @@ class StepLimits:
         )
 
 
+def rotation(angle: float) -> NDArray:
+    """2-D rotation by `angle` (rad): heading frame -> world."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
 @dataclass(frozen=True)
 class WalkingTarget:
-    """A moving target x_des(t) = position + velocity (t - t0) for the kappa term of eq. (26)."""
+    """A moving target x_des(t) for the kappa term of eq. (26), with a planned heading.
+
+    The heading psi(t) = heading + yaw_rate (t - t0) (rad, world yaw); `velocity` is in the
+    heading frame (forward, left), so x_des moves along an arc when yaw_rate != 0:
+
+        x_des(t) = position + int_t0^t R(psi(s)) velocity ds.
+
+    With heading = yaw_rate = 0 (every Mercury scenario) this is position + velocity (t - t0),
+    computed exactly as before, and the heading frame is the world frame."""
 
     position: tuple[float, float]
     velocity: tuple[float, float] = (0.0, 0.0)
     t0: float = 0.0
+    heading: float = 0.0
+    yaw_rate: float = 0.0
+
+    @property
+    def turns(self) -> bool:
+        """True if the heading frame is not the world frame at some time."""
+        return self.heading != 0.0 or self.yaw_rate != 0.0
+
+    def heading_at(self, t: float) -> float:
+        """Planned heading psi(t), rad."""
+        if self.yaw_rate == 0.0:
+            return self.heading
+        return self.heading + self.yaw_rate * (t - self.t0)
 
     def at(self, t: float) -> NDArray:
-        return np.asarray(self.position, float) + np.asarray(self.velocity, float) * (t - self.t0)
+        p, v = np.asarray(self.position, float), np.asarray(self.velocity, float)
+        if self.yaw_rate == 0.0:
+            if self.heading == 0.0:
+                return p + v * (t - self.t0)
+            return p + rotation(self.heading) @ v * (t - self.t0)
+        # closed form of the integral: int R(psi0 + w s) ds = [[C, -S], [S, C]]
+        w, psi0 = self.yaw_rate, self.heading
+        psi = psi0 + w * (t - self.t0)
+        c = (np.sin(psi) - np.sin(psi0)) / w
+        s = (np.cos(psi0) - np.cos(psi)) / w
+        return p + np.array([[c, -s], [s, c]]) @ v
+
+    def velocity_at(self, t: float) -> NDArray:
+        """World velocity of x_des at t: R(psi(t)) velocity."""
+        v = np.asarray(self.velocity, float)
+        if not self.turns:
+            return v
+        return rotation(self.heading_at(t)) @ v
 
     def to_dict(self) -> dict[str, Any]:
-        return {"position": list(self.position), "velocity": list(self.velocity), "t0": self.t0}
+        d = {"position": list(self.position), "velocity": list(self.velocity), "t0": self.t0}
+        if self.turns:
+            d |= {"heading": self.heading, "yaw_rate": self.yaw_rate}
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> WalkingTarget:
-        """Inverse of to_dict; refuses anything but 2 + 2 + 1 finite numbers."""
+        """Inverse of to_dict; refuses anything but 2 + 2 + 1 (+ 2) finite numbers."""
         pos = tuple(float(v) for v in d["position"])
         vel = tuple(float(v) for v in d["velocity"])
         t0 = float(d["t0"])
-        if len(pos) != 2 or len(vel) != 2 or not np.all(np.isfinite([*pos, *vel, t0])):
-            raise ValueError(f"a walking target needs 2 + 2 + 1 finite numbers, got {d}")
-        return cls(pos, vel, t0)
+        heading, rate = float(d.get("heading", 0.0)), float(d.get("yaw_rate", 0.0))
+        if (
+            len(pos) != 2
+            or len(vel) != 2
+            or not np.all(np.isfinite([*pos, *vel, t0, heading, rate]))
+        ):
+            raise ValueError(f"a walking target needs 2 + 2 + 1 (+ 2) finite numbers, got {d}")
+        return cls(pos, vel, t0, heading, rate)
 
 
 @dataclass(frozen=True)
@@ -253,14 +305,23 @@ class TVRPlanner:
         target: WalkingTarget,
         heading: float = 0.0,
     ) -> Footstep:
-        """Predict the CoM to landing (time + horizon), apply eq. (26), then the step limits."""
+        """Predict the CoM to landing (time + horizon), apply eq. (26) in the target's planned
+        heading frame at landing, then the step-width offset and the step limits in the
+        measured heading frame (`heading`: the legs' geometry)."""
         for name, a in (("com", com), ("vel", vel), ("stance", stance)):
             if not np.all(np.isfinite(np.asarray(a, dtype=float)[:2])):
                 raise ValueError(f"TVR input {name} is not finite: {a}")
         xc, vc = self.predict(com, vel, stance, horizon)
         t_land = time + horizon
         x_des = target.at(t_land)
-        raw = self.raw_footstep(xc, vc, x_des)
+        psi = target.heading_at(t_land)
+        if psi == 0.0:  # the heading frame is the world frame (no rotation: bit-identical)
+            raw = self.raw_footstep(xc, vc, x_des)
+        else:
+            # eq. (26) per axis of the planned heading frame (sagittal x, lateral y): rotate
+            # the LIP state and the target in, apply the gains, rotate the point back
+            rot = rotation(psi)
+            raw = rot @ self.raw_footstep(rot.T @ xc, rot.T @ vc, rot.T @ x_des)
         if self.lateral_offset:
             c, s = np.cos(heading), np.sin(heading)
             raw = raw + lateral_sign(swing_side) * self.lateral_offset * np.array([-s, c])
