@@ -89,6 +89,9 @@ class Result:
     base_drift_m: float  # final horizontal distance of the base point from its start
     base_drift_max_m: float  # largest such distance during the walk
     heading_drift_max_rad: float  # largest |base yaw - yaw at release| during the walk
+    # base yaw - planned heading (the walking target's psi(t)): at the end, largest in the walk
+    heading_error_final_rad: float
+    heading_error_max_rad: float
     clipped_steps: int
     qp_failures: int
     controller_us: dict[str, float]
@@ -193,6 +196,8 @@ class ClosedLoop:
         self.drift_max = 0.0
         self.heading_origin: float | None = None
         self.heading_drift_max = 0.0
+        self.heading_error = 0.0
+        self.heading_error_max = 0.0
         self._plan = None
         self.trace: dict[str, list] | None = None
 
@@ -285,6 +290,9 @@ class ClosedLoop:
             self.drift_max = max(self.drift_max, float(np.linalg.norm(com[:2] - self.walk_origin)))
             turn = abs(np.angle(np.exp(1j * (heading - self.heading_origin))))
             self.heading_drift_max = max(self.heading_drift_max, float(turn))
+            psi = planned_heading(self.planner.target, t)
+            self.heading_error = float(np.angle(np.exp(1j * (heading - psi))))
+            self.heading_error_max = max(self.heading_error_max, abs(self.heading_error))
         self._plan = plan
         if self.trace is not None:
             self._record_trace(g, plan, contact, com, com_vel, cmd, q_m)
@@ -350,6 +358,8 @@ class ClosedLoop:
             base_drift_m=self.drift(),
             base_drift_max_m=self.drift_max,
             heading_drift_max_rad=self.heading_drift_max,
+            heading_error_final_rad=self.heading_error,
+            heading_error_max_rad=self.heading_error_max,
             clipped_steps=sum(any(td.clipped) for td in free),
             qp_failures=self.qp_failures,
             controller_us=_percentiles(self.controller_us),
