@@ -148,6 +148,21 @@ wbc:
   kp_joint: 400.0
   kd_joint: 40.0
   w_qdd: 100.0
+  # w_qdd_base: eq. (11)'s W_qdd on the 6 floating-base rows (the joints keep w_qdd). With a
+  # point foot the stance contact cannot hold the moments the heavy swing leg's acceleration
+  # asks of the base (eq. 15), so the QP relaxes some qdd: with the paper's uniform weight it
+  # took most of it from the swing leg (the leg is 74 % of the mass), tau_ff lacked ~10 N m at
+  # the swing hip at the end of each swing and the board PD held the foot 2-2.5 cm ahead of
+  # its trajectory (q_des - q 0.02 rad at the hip pitch; it did not move with kp_joint, kd_joint,
+  # a time lead of the swing target, or the base's linear velocity subtracted as
+  # swing_tilt_velocity does the rotation). A cheaper base acceleration makes the QP let the
+  # torso take it. Truth state (python -m wblc_hil.services.analysis.closed_loop), landing
+  # error p50 / max: draco-balance 20 s: uniform 1.8 / 5.4 cm, w_qdd_base 10 0.62 / 1.6 cm, 1
+  # 0.45 / 4.8 cm (heading drift 0.13 rad); 12 s forward at 0.1 m/s: uniform 2.7 cm (mean
+  # 2.4 cm ahead), 30 1.7 cm, 10 0.82 cm, 3 0.81, 1 0.75, 0.1 0.73 cm; 1000 fell at 7 s;
+  # draco-walk 60 s: 10 0.85 / 4.1 cm, 1 0.67 / 3.4 cm. 10: most of the gain, the torso
+  # still weighted.
+  w_qdd_base: 10.0
   stance: {w_r: [1.0, 1.0, 0.01], w_c: 1000.0, fz_max: 500.0}
   swing:  {w_r: [5.0, 5.0, 0.5], w_c: 0.001, fz_max: 0.0}
   mu: 0.3
@@ -158,6 +173,14 @@ wbc:
   # us (11-14 interior-point iterations, stopping at its tolerance).
   solver: daqp
   body_yaw: true  # DRACO's body task also holds yaw (paper section 7, simulation)
+  # Turning (issue 14; the paper's future work): the hip yaw joints turn the body to the planned
+  # heading through the planted feet and the swing foot to the heading planned for its landing
+  # (services.wbc.walking). The body task alone cannot turn DRACO: its point feet do not resist
+  # yaw in the controller's model, so the body yaw row with the hip yaws held fell at 10.9 s of
+  # forward walking (truth state, heading 0.36 rad off). draco-balance holds the hip yaws
+  # (held_joints win). draco-walk 60 s truth state, with body_yaw on / off: landing p50 0.83 /
+  # 0.85 cm, heading error after the 90-degree turn 0.3 / 0.5 deg, no fall either way.
+  heading_joints: {right: right_hip_yaw, left: left_hip_yaw}
   # The swing foot task's Jacobian has its floating-base columns zeroed (paper 6.2), so
   # KinWBC's joint velocity for the swing leg (eq. 9) is the one that would move the foot along
   # its world trajectory if the body stood still, and eq. (17)'s kd_joint term damps the swing

@@ -22,10 +22,7 @@ targets:
   - {t: 42.0, mode: velocity, velocity: [0.1, 0.0]}
   - {t: 52.0, mode: velocity, velocity: [0.0, 0.0]}
 disturbances: []
-robot:
-  wbc:
-    # yaw is steered by the hip yaw joints through the planted feet, not by the body task
-    body_yaw: false
-    heading_joints: {right: right_hip_yaw, left: left_hip_yaw}
 fall: {min_base_height_m: 0.6, max_tilt_rad: 0.6}
-expect: {landing_error_p50_m: 0.02, min_steps: 120}
+# Bars (issue 14): landing p50 under 2 cm; the heading within 10 degrees (0.1745 rad) of the
+# planned one at the end of every segment, the turn's included.
+expect: {landing_error_p50_m: 0.02, min_steps: 120, heading_error_rad: 0.1745, tail_s: 2.0}

@@ -19,7 +19,9 @@ robot's log of the same stack, is scored the same way:
   peak CoM speed of a step is back within the undisturbed gait's envelope (the steps before
   the first disturbance) for two steps in a row (paper Fig. 10-11: "recovers within a few
   steps"), and the seconds from its end to the touchdown from which the gait is back;
-- `progress_m`: CoM displacement along x from release to the end (terrain: walked across).
+- `progress_m`: CoM displacement along x from release to the end (terrain: walked across);
+- `heading_error_rad`: per walking-reference segment, the p50 of |base yaw - planned heading|
+  over its last `tail_s` (the heading reached after a turn; services.planner.tvr.WalkingTarget).
 
 And, for any scenario with disturbances, `disturbances`: each one as the plant applied it (the
 Disturbance messages: time, body, the impulse it measured delivered) against the scenario; and
@@ -50,7 +52,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from wblc_hil.services.analysis.metrics import quat_matrices, reference_segments, tracking_errors
+from wblc_hil.services.analysis.metrics import (
+    base_yaw,
+    heading_errors,
+    quat_matrices,
+    reference_segments,
+    tracking_errors,
+)
 from wblc_hil.services.util.stats import pct
 
 ENVELOPE_WINDOW_S = 2.0  # the undisturbed gait: steps in this window before a disturbance
@@ -302,7 +310,8 @@ def _segment_checks(ex, d, t, com, release_time, t_fall, out: dict[str, Check]) 
                 "average the velocity over"
             )
         else:
-            out_row["velocity_error_m_s"] = float(np.hypot(*(v_mean - np.asarray(s.velocity))))
+            v_des = np.asarray(s.velocity) if not s.turns else s.velocity_at(t1)
+            out_row["velocity_error_m_s"] = float(np.hypot(*(v_mean - v_des)))
     none = "no walking-reference segment has its tail after the release" + (
         "" if shown else " (no Plan carries a reference)"
     )
@@ -323,6 +332,36 @@ def _segment_checks(ex, d, t, com, release_time, t_fall, out: dict[str, Check]) 
         if reason is None and not ok:
             reason = f"worst segment {worst:.4g}, not below {bar}"
         out[name] = Check(worst, bar, ok, shown, reason)
+
+
+def _heading_check(ex, d, t, release_time, t_fall) -> Check:
+    """The `heading_error_rad` bar: the worst segment's tail p50 (module docstring)."""
+    segs = reference_segments(d.plans)
+    err = heading_errors(t, base_yaw(d.truth.col("quat")), segs)
+    rows: list[dict[str, Any]] = []
+    for i, s in enumerate(segs):
+        t1 = segs[i + 1].t0 if i + 1 < len(segs) else float(t[-1])
+        t0 = max(s.t0, t1 - ex.tail_s)
+        row: dict[str, Any] = {"t0": s.t0, "t1": t1, "heading_rad": s.heading_at(t1),
+                               "tail_error_p50_rad": None, "reason": None}  # fmt: skip
+        if t0 < release_time:
+            continue  # the bring-up: nothing steered yet
+        rows.append(row)
+        tail = (t >= t0) & (t <= t1)
+        if t_fall is not None and t_fall < t1:
+            row["reason"] = f"the robot fell at {t_fall:.3f} s, before the segment ended"
+        elif not tail.any():
+            row["reason"] = f"no ground truth in its tail [{t0:.3f}, {t1:.3f}] s"
+        else:
+            row["tail_error_p50_rad"] = float(np.median(err[tail]))
+    vals = [r["tail_error_p50_rad"] for r in rows if r["tail_error_p50_rad"] is not None]
+    worst = max(vals) if vals else None
+    bad = [f"segment t0={r['t0']:g}: {r['reason']}" for r in rows if r["reason"]]
+    reason = "; ".join(bad) or (None if rows else "no reference segment after the release")
+    ok = bool(rows) and not bad and worst < ex.heading_error_rad
+    if reason is None and not ok:
+        reason = f"worst segment {worst:.4g} rad, not below {ex.heading_error_rad}"
+    return Check(worst, ex.heading_error_rad, ok, rows, reason)
 
 
 def evaluate(scenario, d, release_time: float) -> dict[str, Check]:
@@ -369,6 +408,8 @@ def evaluate(scenario, d, release_time: float) -> dict[str, Check]:
         out["progress_m"] = Check(v, ex.progress_m, ok, None, lay)
     if ex.tracking_error_m is not None or ex.velocity_error_m_s is not None:
         _segment_checks(ex, d, t, com, release_time, t_fall, out)
+    if ex.heading_error_rad is not None:
+        out["heading_error_rad"] = _heading_check(ex, d, t, release_time, t_fall)
     if ex.recovery_steps is not None:
         speed = np.hypot(com_vel[:, 0], com_vel[:, 1])
         out["recovery_steps"] = _recovery_check(

@@ -97,7 +97,7 @@ def reference_segments(plans: list[PlanEvent]) -> list[WalkingTarget]:
     for p in plans:
         r = p.reference
         if r is not None:
-            seen.setdefault((r.t0, r.position, r.velocity), r)
+            seen.setdefault((r.t0, r.position, r.velocity, r.heading, r.yaw_rate), r)
     return sorted(seen.values(), key=lambda r: r.t0)
 
 
@@ -113,7 +113,30 @@ def reference_path(segments: list[WalkingTarget], t: ArrayLikeF) -> NDArray:
     for i, s in enumerate(segments):
         m = k == i
         if m.any():
-            out[m] = np.asarray(s.position) + np.outer(t[m] - s.t0, s.velocity)
+            if s.turns:  # the velocity is in a heading frame (WalkingTarget.at)
+                out[m] = np.array([s.at(float(x)) for x in t[m]])
+            else:
+                out[m] = np.asarray(s.position) + np.outer(t[m] - s.t0, s.velocity)
+    return out
+
+
+def base_yaw(quat: NDArray) -> NDArray:
+    """Heading (rad) of (n, 4) base quaternions (x, y, z, w): the yaw of the x axis."""
+    R = quat_matrices(quat)
+    return np.arctan2(R[:, 1, 0], R[:, 0, 0])
+
+
+def heading_errors(t: NDArray, yaw: NDArray, segments: list[WalkingTarget]) -> NDArray:
+    """|yaw - psi(t)| (rad, wrapped) against the planned heading of the segment in force
+    (WalkingTarget.heading_at), NaN before the first one."""
+    out = np.full(t.size, np.nan)
+    if not segments:
+        return out
+    k = np.searchsorted(np.array([s.t0 for s in segments]), t, side="right") - 1
+    for i, s in enumerate(segments):
+        m = k == i
+        psi = s.heading + s.yaw_rate * (t[m] - s.t0)
+        out[m] = np.abs(np.angle(np.exp(1j * (yaw[m] - psi))))
     return out
 
 

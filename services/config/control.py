@@ -38,6 +38,12 @@ class Wbc(Strict):
     kp_joint: float = Field(ge=0, description="eq. (17) joint-space position gain, 1/s^2")
     kd_joint: float = Field(ge=0, description="eq. (17) joint-space velocity gain, 1/s")
     w_qdd: float = Field(gt=0, description="W_qdd, eq. (11)")
+    w_qdd_base: float | None = Field(
+        default=None,
+        gt=0,
+        description="W_qdd of eq. (11) on the 6 floating-base rows (None: w_qdd, the paper's "
+        "uniform weight)",
+    )
     stance: ContactWeights
     swing: ContactWeights
     mu: float = Field(gt=0, description="friction pyramid coefficient, eq. (12)")
@@ -78,6 +84,15 @@ class Wbc(Strict):
         le=1,
         description="swing foot task: desired velocity less this fraction of what the body's "
         "roll and pitch rates move the foot by (services.wbc.tasks.SwingFootTask); 0: the paper",
+    )
+
+    swing_lead_s: float = Field(
+        default=0.0,
+        ge=0,
+        le=0.1,
+        description="swing foot task: its x-y target is the swing trajectory this far ahead "
+        "in time (held at the landing point), a phase lead for a heavy leg that trails its "
+        "trajectory (services.wbc.walking); 0: the paper",
     )
 
     @model_validator(mode="after")

@@ -206,6 +206,11 @@ class Expect(Strict):
         default=None, ge=1, description="per disturbance: back to the undisturbed gait within"
     )
     progress_m: float | None = Field(default=None, description="CoM x travel after release")
+    heading_error_rad: float | None = Field(
+        default=None,
+        gt=0,
+        description="per reference segment, p50 |base yaw - planned heading| over its tail",
+    )
 
 
 class Scenario(Strict):

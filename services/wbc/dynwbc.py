@@ -247,6 +247,8 @@ class DynWBC:
         self._h, self._jd = self._hj[:nv], self._hj[nv:]
         # cost (11) as 1/2 x' diag(p) x: p = 2 [W_qdd, W_r, W_c] in x's order (set per foot)
         self._p = np.full(self.n, 2.0 * self.w_qdd)
+        if w.w_qdd_base is not None:  # the floating base's rows of W_qdd (cfg.wbc.w_qdd_base)
+            self._p[:6] = 2.0 * w.w_qdd_base
         self._feet: list[tuple[float, ...]] = []  # (W_r, W_c, Fz_max) per foot, last seen
         # reduced form: [delta_qdd; F_r; tau; xdd_c] = E [z; 1]. The joint rows of delta_qdd
         # and the F_r rows select z (constant); per tick: the base rows (15), the torque rows
