@@ -114,9 +114,8 @@ class WalkingStateMachine:
         footstep on. A new planned heading is published at once (the next `update` re-issues
         the current plan with it): the wblc turns the body to it every tick."""
         self.target = target
-        self._heading_due = self.plan is not None and self.plan.heading != HeadingProfile.of(
-            target
-        )
+        new = HeadingProfile.of(target)
+        self._heading_due = self.plan is not None and self.plan.heading != new
 
     # ---- phase entry -------------------------------------------------------------------
     def _new(self, phase: Phase, t0: float, end: float | None, **kw) -> Plan:

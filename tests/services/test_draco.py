@@ -10,7 +10,7 @@ import pytest
 
 from wblc_hil.services.analysis import closed_loop
 from wblc_hil.services.config import load_robot
-from wblc_hil.services.config.scenario import load_scenario
+from wblc_hil.services.config.scenario import Scenario, load_scenario
 from wblc_hil.services.planner.tvr import closed_loop_eigenvalues
 
 SIM_S = 8.0
@@ -73,3 +73,51 @@ def test_draco_swings_end_on_the_contact_switch(balance):
     res = balance
     early = [td for td in res.touchdowns if td.early]
     assert early, "no swing ever ended on its contact switch"
+
+
+TURN_S = 8.0
+TURN_RATE = 0.3  # rad/s from 3 s to 6 s: 0.9 rad
+
+
+@pytest.fixture(scope="module")
+def turn():
+    """DRACO turns in place (issue 14): released at ~2.7 s, a yaw-rate target from 3 s to 6 s,
+    then the heading held; the hip yaw joints turn the body and the feet (wbc.heading_joints)."""
+    sc = Scenario.model_validate(
+        {
+            "name": "draco-turn-short",
+            "robot_name": "draco",
+            "duration_s": TURN_S,
+            "targets": [
+                {"t": 0.0, "mode": "velocity", "velocity": [0.0, 0.0]},
+                {"t": 3.0, "mode": "velocity", "velocity": [0.0, 0.0], "yaw_rate": TURN_RATE},
+                {"t": 6.0, "mode": "velocity", "velocity": [0.0, 0.0]},
+            ],
+            "fall": {"min_base_height_m": 0.6, "max_tilt_rad": 0.6},
+        }
+    )
+    cfg = load_robot("draco", sc.robot_overrides())
+    return closed_loop.run(cfg, TURN_S, sc, trace=True)
+
+
+def test_draco_walking_config():
+    cfg = load_robot("draco")
+    assert dict(cfg.wbc.heading_joints) == {"right": "right_hip_yaw", "left": "left_hip_yaw"}
+    assert cfg.wbc.w_qdd_base == 10.0 and cfg.wbc.w_qdd == 100.0
+    assert load_robot("mercury").wbc.w_qdd_base is None  # Mercury keeps the uniform W_qdd
+
+
+def test_draco_turns_in_place_to_the_planned_heading(turn):
+    res = turn
+    assert not res.fell, res.fall_reason
+    yaw = np.array(res.trace["rpy"])[:, 2]
+    t = np.array(res.trace["t"])
+    # 8 s, seed 0: final heading 0.9 rad within 0.01 rad, at most 0.04 rad behind the plan
+    assert yaw[-1] == pytest.approx(3.0 * TURN_RATE, abs=0.05)
+    assert abs(res.heading_error_final_rad) < 0.05
+    assert res.heading_error_max_rad < 0.1
+    # it turned while stepping: half-way through the turn the heading is half-way
+    assert yaw[np.searchsorted(t, 4.5)] == pytest.approx(1.5 * TURN_RATE, abs=0.1)
+    assert res.steps >= 14
+    assert res.landing_error_m["p50"] < 0.02
+    assert res.base_drift_max_m < 0.15

@@ -204,3 +204,51 @@ def test_the_plant_alone_refuses_a_bad_body_at_setup(tmp_path):
     assert "plant: setup failed: scenario hit: disturbances[0].body: robot mercury has no body" in (
         p.stderr
     )
+
+
+def _targets_file(tmp_path, targets: str):
+    p = tmp_path / "turn.yaml"
+    p.write_text(
+        "name: turn\nduration_s: 30\nfall: {min_base_height_m: 0.5, max_tilt_rad: 0.6}\n"
+        f"targets: {targets}\n"
+    )
+    return p
+
+
+def test_yaw_rate_targets_turn_the_heading_frame(tmp_path):
+    """A yaw rate turns the heading; the next target continues from where it got to, and its
+    velocity is in that turned frame (issue 14: forward after a 90-degree turn is world +y)."""
+    from wblc_hil.services.planner.service import planned_heading, walking_target
+
+    sc = load_scenario(
+        _targets_file(
+            tmp_path,
+            "[{t: 0, mode: velocity, velocity: [0, 0], yaw_rate: 0.15707963267948966},"
+            " {t: 10, mode: velocity, velocity: [0.1, 0.0]}]",
+        )
+    )
+    assert sc.targets[0].yaw_rate == pytest.approx(np.pi / 20) and sc.targets[1].yaw_rate is None
+    turn = walking_target(sc.targets[0], 0.0, np.zeros(2))
+    assert turn.heading_at(10.0) == pytest.approx(np.pi / 2)
+    walk = walking_target(sc.targets[1], 10.0, np.array([0.2, 0.3]), planned_heading(turn, 10.0))
+    assert walk.yaw_rate == 0.0 and walk.heading == pytest.approx(np.pi / 2)
+    np.testing.assert_allclose(walk.at(20.0), [0.2, 1.3], atol=1e-12)
+    # no yaw rate anywhere: the heading frame is the world frame
+    straight = walking_target(sc.targets[1], 10.0, np.zeros(2), planned_heading(None, 10.0))
+    assert not straight.turns
+
+
+@pytest.mark.parametrize(
+    "target, needle",
+    [
+        ("{t: 0, mode: position, position: [1, 0], yaw_rate: 0.1}", "for mode velocity only"),
+        ("{t: 0, mode: stop, yaw_rate: 0.1}", "for mode velocity only"),
+        ("{t: 0, mode: velocity, velocity: [0, 0], yaw_rate: 90}", "radians per second"),
+        ("{t: 0, mode: velocity, velocity: [0, 0], yaw_rate: .nan}", "finite number"),
+        ("{t: 0, mode: velocity, velocity: [0, 0], yaw_rate: fast}", "valid number"),
+        ("{t: 0, mode: velocity, velocity: [.inf, 0]}", "finite"),
+    ],
+)
+def test_bad_yaw_rate_targets_are_refused_with_a_clear_error(tmp_path, target, needle):
+    with pytest.raises(ConfigError, match=needle):
+        load_scenario(_targets_file(tmp_path, f"[{target}]"))

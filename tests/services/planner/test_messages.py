@@ -124,3 +124,27 @@ def test_plan_from_an_older_log_keeps_its_single_replan(mercury) -> None:
     m = plan_to_msg(plan)
     m.swing.ClearField("replans")
     assert plan_from_msg(m).swing.params.replans == plan.swing.params.replans
+
+
+def test_heading_round_trips_and_is_absent_without_one(mercury) -> None:
+    """The planned heading (the wblc turns DRACO to it) and a turning reference travel
+    exactly; a plan without them serializes as before (no bytes for the new fields)."""
+    from dataclasses import replace
+
+    from wblc_hil.services.planner.plan import HeadingProfile
+    from wblc_hil.services.planner.tvr import WalkingTarget
+
+    ref = WalkingTarget((0.1, -0.2), (0.1, 0.0), t0=29.0, heading=np.pi / 3, yaw_rate=0.157)
+    heading = HeadingProfile(np.pi / 3, 0.157, 29.0)
+    for p in _plans(mercury, 1.0):
+        assert p.heading is None  # walking in place, no turn: the world frame
+        m = msgs.Plan.FromString(plan_to_msg(p).SerializeToString())
+        assert not m.has_heading and plan_from_msg(m).heading is None
+        turned = replace(p, heading=heading, reference=ref)
+        back = plan_from_msg(msgs.Plan.FromString(plan_to_msg(turned).SerializeToString()))
+        assert back.heading == heading and back.reference == ref
+        assert back.to_dict() == turned.to_dict()
+    bad = plan_to_msg(replace(_plans(mercury, 0.1)[0], heading=heading))
+    bad.heading_yaw_rate = float("nan")
+    with pytest.raises(PlanDecodeError, match="heading"):
+        plan_from_msg(bad)
