@@ -11,7 +11,14 @@
 # (planner.swing default_target, height, end_velocity_z; wbc.swing_tilt_velocity) it
 # balanced but landed p50 6 cm (8 s) / 17 cm (20 s) from its TVR points with 1.5 m of
 # wander, and 34 cm / 1.1 m on the stack: the heavy swing leg trailed its late mid-swing
-# re-plan and pitched the light torso back (see planner.swing).
+# re-plan and pitched the light torso back (see planner.swing). draco-balance is recorded with
+# the paper's uniform W_qdd (its scenario sets w_qdd_base null); the numbers above are that.
+# Walking and turning (issue 14, scenario draco-walk: 10 s forward at 0.1 m/s, 10 s sideways
+# at 0.05 m/s, a 90-degree turn in place, 10 s forward, 60 s), with wbc.heading_joints and
+# wbc.w_qdd_base below: truth state no fall, 164 steps, landing p50 0.85 cm / max 4.1 cm,
+# heading 0.3 deg off the plan at the end; single-process stack no fall, 166 steps, landing
+# p50 1.10 cm / max 5.2 cm, heading within 0.45 deg of the plan at the end of every segment
+# (the turn's: 0.45 deg). Before w_qdd_base, forward walking landed p50 2.7 cm (12 s truth).
 name: draco
 seed: 0
 

@@ -33,7 +33,10 @@ LOCAL = pin.ReferenceFrame.LOCAL
 
 @pytest.fixture(scope="module")
 def surface_cfg() -> RobotConfig:
-    return load_robot("draco", {"body": {"leg": {"foot": {"surface": SOLE}}}})
+    # the paper's uniform W_qdd (draco.yaml's w_qdd_base lets the base take the relaxation,
+    # and these states then leave every cone row inactive: nothing for the KKT check to see)
+    surface = {"body": {"leg": {"foot": {"surface": SOLE}}}, "wbc": {"w_qdd_base": None}}
+    return load_robot("draco", surface)
 
 
 @pytest.fixture(scope="module")
