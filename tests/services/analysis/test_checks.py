@@ -87,3 +87,42 @@ def test_stride_velocity_cancels_the_sway():
     naive = (xy[b] - xy[a]) / (t[b] - t[a])
     assert np.hypot(*(naive - v)) > 0.05  # what the stride mean is for
     assert stride_velocity(t, xy, tds, 2.0, 2.5) is None  # no foot lands twice in 0.5 s
+
+
+def _turn_log(lag_rad: float, turn: bool = True):
+    """Ground truth of a base turning at 0.3 rad/s from 2 s to 7 s, `lag_rad` behind the plan,
+    and the two reference segments (the turn, then the held heading) that planned it."""
+    from wblc_hil.services.analysis.runlog import PlanEvent, RunData
+    from wblc_hil.services.planner.tvr import WalkingTarget
+
+    d = RunData()
+    for t in np.arange(0.0, 10.0, 0.01):
+        psi = 0.3 * min(max(t - 2.0, 0.0), 5.0) - (lag_rad if t > 2.5 else 0.0)
+        psi = psi if turn else 0.0
+        d.truth.add(float(t), quat=[0.0, 0.0, np.sin(psi / 2), np.cos(psi / 2)])
+    segs = [
+        WalkingTarget((0.0, 0.0), t0=2.0, yaw_rate=0.3),
+        WalkingTarget((0.0, 0.0), t0=7.0, heading=1.5),
+    ]
+    d.plans = [PlanEvent(s.t0 + 0.1, k, 0, s.t0, 0, s) for k, s in enumerate(segs)]
+    return d
+
+
+def test_heading_bar_scores_each_segments_tail_against_the_planned_heading():
+    from wblc_hil.services.analysis.checks import _heading_check
+    from wblc_hil.services.analysis.metrics import base_yaw
+    from wblc_hil.services.config.scenario import Expect
+
+    ex = Expect(heading_error_rad=0.1, tail_s=1.0)
+    d = _turn_log(0.05)
+    t = d.truth.times()
+    np.testing.assert_allclose(base_yaw(d.truth.col("quat"))[-1], 1.5 - 0.05, atol=1e-12)
+    c = _heading_check(ex, d, t, release_time=1.0, t_fall=None)
+    assert c.ok and c.value == pytest.approx(0.05, abs=1e-9)
+    assert [r["heading_rad"] for r in c.detail] == pytest.approx([1.5, 1.5])
+    # a robot that never turned is 1.5 rad off after the turn
+    bad = _heading_check(ex, _turn_log(0.0, turn=False), t, release_time=1.0, t_fall=None)
+    assert not bad.ok and bad.value == pytest.approx(1.5, abs=1e-9)
+    # one that fell before the end of the turn has nothing to show
+    fell = _heading_check(ex, d, t, release_time=1.0, t_fall=5.0)
+    assert not fell.ok and "fell at 5.000 s" in fell.reason

@@ -77,3 +77,19 @@ def test_scenario_pushes_and_releases():
         loop.step()
     assert not loop.plant.support_enabled
     assert loop.plant.ground_truth().base_lin_vel[1] > 0.05
+
+
+def test_heading_joints_are_checked_and_held_joints_win():
+    """wbc.heading_joints (DRACO's hip yaw, services.wbc.walking): a side or joint the robot
+    lacks is refused by name; a joint also held is held, not steered (draco-balance)."""
+    from wblc_hil.services.wbc.walking import WalkingController
+
+    with pytest.raises(ValueError, match="unknown sides"):
+        WalkingController(load_robot("draco", {"wbc": {"heading_joints": {"middle": "x"}}}))
+    with pytest.raises(ValueError, match="no joints"):
+        WalkingController(load_robot("draco", {"wbc": {"heading_joints": {"right": "hip"}}}))
+    held = {"right_hip_yaw": 0.0, "left_hip_yaw": 0.0}
+    ctrl = WalkingController(load_robot("draco", {"wbc": {"held_joints": held}}))
+    assert ctrl._steer == {} and ctrl.wblc.joint_task.dim == 2
+    steer = WalkingController(load_robot("draco"))
+    assert set(steer._steer) == {"right", "left"} and steer.wblc.joint_task.dim == 2
