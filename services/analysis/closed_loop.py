@@ -19,7 +19,8 @@ feet in contact instead of the paper's soft contacts; `spring_compensation=False
 link-side q_des itself as the motor position command instead of eq. (20)'s q_des + tau/k_s.
 
 Measured: per touchdown the commanded TVR landing point vs the actual touchdown point
-(horizontal), base drift, falls (base height or tilt out of bounds), controller time.
+(horizontal), base drift, falls (base height or tilt out of bounds), controller time, and the
+base yaw against the walking target's planned heading (a turn's yaw rate).
 
     python -m wblc_hil.services.analysis.closed_loop --robot mercury --duration 20 \
         [--scenario FILE.yaml]

@@ -86,15 +86,6 @@ class Wbc(Strict):
         "roll and pitch rates move the foot by (services.wbc.tasks.SwingFootTask); 0: the paper",
     )
 
-    swing_lead_s: float = Field(
-        default=0.0,
-        ge=0,
-        le=0.1,
-        description="swing foot task: its x-y target is the swing trajectory this far ahead "
-        "in time (held at the landing point), a phase lead for a heavy leg that trails its "
-        "trajectory (services.wbc.walking); 0: the paper",
-    )
-
     @model_validator(mode="after")
     def _weights_order(self) -> Wbc:
         if self.swing.w_c >= self.stance.w_c:

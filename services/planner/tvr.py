@@ -28,6 +28,12 @@ target:
 The offset does not change A + B K, so the stability and uncertainty analysis of section 5
 hold as they are; the sway converges to that orbit at the eigenvalue rate. w = 0 is eq. (26).
 
+Heading frame (issue 14; DRACO turns with its hip yaw): a walking target has a planned heading
+psi(t) = heading + yaw_rate (t - t0) and its velocity is in that frame (`WalkingTarget`).
+Eq. (26) acts per axis of the planned heading at landing, sagittal x and lateral y (t' and kappa
+differ per axis): p = R(psi) K [R(psi)' x, R(psi)' xd; R(psi)' x_des]. With psi = 0 no rotation
+is computed at all, so a plan without a heading is bit-identical to the world-axes one.
+
 Step limits (Fig. 10 caption) are applied relative to the stance foot, in its heading frame:
 forward offset in step_limits.x, and the lateral distance toward the swing side in
 step_limits.y = (min, max): a right swing lands min..max to the right (-y) of the left

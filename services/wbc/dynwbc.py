@@ -24,6 +24,10 @@ Contacts (services.wbc.contacts, one model per foot, `contacts_from_config`):
   frame_motion_local`). W_r per row: `SurfaceContact.reaction_weights`; W_c on all 6 rows.
 Feet are laid out in F_r, xdd_c and J_c by their `dim`, in order (`f_rows`).
 
+W_qdd is diagonal: cfg.wbc.w_qdd on the joints' rows, cfg.wbc.w_qdd_base on the floating
+base's (default w_qdd, the paper's uniform weight; DRACO lowers it so that the relaxation
+eq. (15) needs is taken from the torso rather than the heavy swing leg, configs/robots/draco.yaml).
+
 qdd_cmd comes from eq. (17) (`acceleration_command`). A carries the rotor inertia on its
 diagonal (model.armature, added by crba). Both feet are always in J_c; contact changes move
 only W_r, W_c and Fz_max (`FootWeights`, Table 4). U's normal row fz >= 0 and S F <= Fz_max

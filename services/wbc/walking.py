@@ -111,7 +111,6 @@ class WalkingController:
         self.last: WblcOutput | None = None
         self._zero_rate = [0.0] * (self.wblc.body_task.dim - 1)  # the plan moves the height only
         self._pitch = self.cfg.wbc.body_pitch
-        self._lead = float(cfg.wbc.swing_lead_s)
 
     @staticmethod
     def _joint_task_names(cfg: RobotConfig) -> list[str]:
@@ -181,9 +180,6 @@ class WalkingController:
         swing = None
         if plan.phase in SWING_PHASES and plan.swing is not None:
             p, pd, pdd = plan.swing.sample(t)
-            if self._lead:  # x-y ahead in time by the leg's tracking lag (cfg.wbc)
-                pa, pda, pdda = plan.swing.sample(min(t + self._lead, plan.swing.end_time))
-                p, pd, pdd = (np.r_[a[:2], b[2]] for a, b in ((pa, p), (pda, pd), (pdda, pdd)))
             swing = SwingTarget(plan.swing_side, p, pd, pdd)
         # the planner's weights as they are: DynWBC reads w_r, w_c, fz_max of any object
         feet = plan.schedule.at(t)
