@@ -53,6 +53,20 @@ SHORT: dict[str, tuple[str, dict]] = {
     ),
     # DRACO (paper Fig. 13), 8 s: ~14 steps after release, the shipped bars
     "draco-balance": ("draco", {"duration_s": 8.0}),
+    # DRACO turns (issue 14): 0.9 rad in place, then forward along the turned heading; the
+    # planned heading travels in the Plan message to the wblc, which turns the hip yaws
+    "draco-walk": (
+        "draco",
+        {
+            "duration_s": 8.5,
+            "targets": [
+                {"t": 0.0, "mode": "velocity", "velocity": [0.0, 0.0]},
+                {"t": 3.0, "mode": "velocity", "velocity": [0.0, 0.0], "yaw_rate": 0.3},
+                {"t": 6.0, "mode": "velocity", "velocity": [0.1, 0.0]},
+            ],
+            "expect": {"min_steps": 14},
+        },
+    ),
 }
 
 
