@@ -14,11 +14,11 @@
 # re-plan and pitched the light torso back (see planner.swing). draco-balance is recorded with
 # the paper's uniform W_qdd (its scenario sets w_qdd_base null); the numbers above are that.
 # Walking and turning (issue 14, scenario draco-walk: 10 s forward at 0.1 m/s, 10 s sideways
-# at 0.05 m/s, a 90-degree turn in place, 10 s forward, 60 s), with wbc.heading_joints and
-# wbc.w_qdd_base below: truth state no fall, 164 steps, landing p50 0.85 cm / max 4.1 cm,
-# heading 0.3 deg off the plan at the end; single-process stack no fall, 166 steps, landing
-# p50 1.10 cm / max 5.2 cm, heading within 0.45 deg of the plan at the end of every segment
-# (the turn's: 0.45 deg). Before w_qdd_base, forward walking landed p50 2.7 cm (12 s truth).
+# at 0.1 m/s, a 90-degree turn in place, 10 s forward, 60 s), with wbc.heading_joints,
+# wbc.w_qdd_base and swing_tilt_velocity 0 below: truth state no fall, 164 steps, landing p50
+# 1.05 cm / max 4.3 cm, heading 0.44 deg off the plan at the end; single-process stack no
+# fall, 167 steps, landing p50 1.28 cm / max 3.9 cm, heading within 0.43 deg of the plan at
+# the end of every segment. Before w_qdd_base, forward walking landed p50 2.7 cm (12 s truth).
 name: draco
 seed: 0
 
@@ -202,8 +202,15 @@ wbc:
   # truth state p50 1.1 cm, drift 0.22 m) made the 8 s stack run (estimated state, a tick or
   # two of latency) fall, 0.5 (truth 1.6 cm) the 20 s stack run at ~15 s. 20 s, landing p50
   # truth / stack: 0 (the paper) 1.8 / 2.9 cm, 0.25 1.8 / 2.5 cm (stack drift 0.12 -> 0.17 m);
-  # 8 s: 0 1.8 / 2.8 cm, 0.25 1.7 / 2.3 cm.
-  swing_tilt_velocity: 0.25
+  # 8 s: 0 1.8 / 2.8 cm, 0.25 1.7 / 2.3 cm. That was with the uniform W_qdd (draco-balance keeps
+  # 0.25 with it). With w_qdd_base 10 (above) it is 0, the paper: the term reads the base's
+  # angular velocity, which on the stack comes from the estimator (the gyro), and at 0.25 the
+  # lateral gait diverged there (the leading foot stepping ever wider, the trailing one
+  # staying): sideways at 0.1 m/s fell 6.6 s into it (20 s, single-process stack), draco-arc
+  # 2.4 s into its arc, while truth state walked both. At 0: sideways 20 s no fall, landing
+  # p50 1.3 cm / max 3.0 cm; draco-walk (sideways at 0.1 m/s) truth p50 1.05 cm (0.25: 0.77
+  # cm), stack 1.28 cm / max 3.9 cm; draco-arc stack 1.29 cm / max 3.2 cm, no fall.
+  swing_tilt_velocity: 0.0
 
 planner:
   # LIP height: the CoM (base point) above the controller's contact point, the ankle pin

@@ -19,11 +19,13 @@ seed: 0
 targets:
   - {t: 0.0, mode: velocity, velocity: [0.0, 0.0]}
 disturbances: []
-# w_qdd_base null: the paper's uniform W_qdd, as these results were recorded (draco.yaml's
-# w_qdd_base 10 lands this scenario p50 0.62 / max 1.6 cm in 20 s on truth, but drifts
+# w_qdd_base null and swing_tilt_velocity 0.25: the paper's uniform W_qdd and the swing
+# velocity these results were recorded with (draco.yaml's walking values are w_qdd_base 10 and
+# 0: w_qdd_base 10 alone lands this scenario p50 0.62 / max 1.6 cm in 20 s on truth, but drifts
 # 0.19 m instead of 0.15 m). The held hip yaws win over draco.yaml's heading_joints.
 robot:
-  wbc: {body_yaw: false, held_joints: {right_hip_yaw: 0.0, left_hip_yaw: 0.0}, w_qdd_base: null}
+  wbc: {body_yaw: false, held_joints: {right_hip_yaw: 0.0, left_hip_yaw: 0.0}, w_qdd_base: null,
+        swing_tilt_velocity: 0.25}
 fall: {min_base_height_m: 0.6, max_tilt_rad: 0.6}
 # Bars from what this plant does now (tests/services/test_draco.py, README): the stack lands
 # p50 2.3 cm (8 s) / 2.5 cm (20 s) from its TVR points and drifts 0.12 / 0.17 m.

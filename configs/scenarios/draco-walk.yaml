@@ -6,7 +6,7 @@
 # joints turn the body and the swing foot to the planned heading (wbc.heading_joints,
 # services.wbc.walking). Run with `--robot draco`.
 name: draco-walk
-description: DRACO walks forward at 0.1 m/s and sideways at 0.05 m/s, turns 90 degrees in place, walks forward
+description: DRACO walks forward and sideways at 0.1 m/s, turns 90 degrees in place, walks forward
 robot_name: draco
 duration_s: 60.0
 seed: 0
@@ -14,13 +14,9 @@ targets:
   - {t: 0.0, mode: velocity, velocity: [0.0, 0.0]}
   - {t: 5.0, mode: velocity, velocity: [0.1, 0.0]}
   - {t: 15.0, mode: velocity, velocity: [0.0, 0.0]}
-  # sideways at 0.05 m/s: at 0.1 m/s the truth-state loop walks it (landing p50 0.7 cm over
-  # 16 s), but on the single-process stack the lateral gait diverged (the leading foot
-  # stepped ever wider, the trailing one stayed: feet 0.65 m apart, knee straight) and DRACO
-  # fell 6.6 s (side only, 20 s) or 9.6 s (this scenario) into it; with the uniform W_qdd
-  # (w_qdd_base 100) 1.5 s into it, with kappa_y 0.2 / 0.3 no fall / a fall at 14 s. At
-  # 0.05 m/s this scenario passes on the stack (see below).
-  - {t: 17.0, mode: velocity, velocity: [0.0, 0.05]}
+  # sideways at 0.1 m/s: with draco.yaml's earlier swing_tilt_velocity 0.25 the lateral gait
+  # diverged here on the stack (fell 9.6 s into it); see draco.yaml wbc.swing_tilt_velocity
+  - {t: 17.0, mode: velocity, velocity: [0.0, 0.1]}
   - {t: 27.0, mode: velocity, velocity: [0.0, 0.0]}
   # pi / 2 in 10 s
   - {t: 29.0, mode: velocity, velocity: [0.0, 0.0], yaw_rate: 0.15707963267948966}
