@@ -18,7 +18,8 @@
 # wbc.w_qdd_base and swing_tilt_velocity 0 below: truth state no fall, 164 steps, landing p50
 # 1.05 cm / max 4.3 cm, heading 0.44 deg off the plan at the end; single-process stack no
 # fall, 167 steps, landing p50 1.28 cm / max 3.9 cm, heading within 0.43 deg of the plan at
-# the end of every segment. Before w_qdd_base, forward walking landed p50 2.7 cm (12 s truth).
+# the end of every segment; the multi-process stack (lockstep) the same, to the bit. Before
+# w_qdd_base, forward walking landed p50 2.7 cm (12 s truth).
 name: draco
 seed: 0
 

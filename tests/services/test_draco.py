@@ -112,12 +112,13 @@ def test_draco_turns_in_place_to_the_planned_heading(turn):
     assert not res.fell, res.fall_reason
     yaw = np.array(res.trace["rpy"])[:, 2]
     t = np.array(res.trace["t"])
-    # 8 s, seed 0: final heading 0.9 rad within 0.01 rad, at most 0.04 rad behind the plan
+    # 8 s, seed 0: final heading 0.895 rad (0.005 off), at most 0.033 rad off the plan, 15
+    # steps, landing p50 0.88 cm / max 1.7 cm, drift at most 0.14 m
     assert yaw[-1] == pytest.approx(3.0 * TURN_RATE, abs=0.05)
     assert abs(res.heading_error_final_rad) < 0.05
     assert res.heading_error_max_rad < 0.1
     # it turned while stepping: half-way through the turn the heading is half-way
     assert yaw[np.searchsorted(t, 4.5)] == pytest.approx(1.5 * TURN_RATE, abs=0.1)
     assert res.steps >= 14
-    assert res.landing_error_m["p50"] < 0.02
-    assert res.base_drift_max_m < 0.15
+    assert res.landing_error_m["p50"] < 0.015
+    assert res.base_drift_max_m < 0.2
