@@ -2,7 +2,10 @@
 # (yaw rate 0.1 rad/s for 12 s: 1.2 rad over a 1 m radius); velocities in the heading frame
 # (services.config.scenario). Run with `--robot draco`. Single-process stack (`wblc-hil up
 # --single-process --robot draco --scenario draco-arc`): no fall, 80 steps, landing p50
-# 1.29 cm / max 3.2 cm, heading within 0.44 deg of the plan at the end of every segment. With
+# 1.29 cm / max 3.2 cm, heading within 0.44 deg of the plan at the end of every segment.
+# Truth state (python -m wblc_hil.services.analysis.closed_loop --robot draco --scenario
+# draco-arc --duration 30): no fall, 79 steps, p50 1.38 cm but max 10.3 cm, and the heading
+# up to 0.135 rad behind the plan during the arc (0.001 rad at the end). With
 # draco.yaml's earlier wbc.swing_tilt_velocity 0.25 truth state walked it (p50 0.86 cm) but the
 # stack fell 2.4 s into the arc: the lateral gait diverged (the leading foot stepping ever
 # wider, the trailing one staying; step_limits y max 0.4 and kappa_y 0.2 did not cure it).
