@@ -19,7 +19,8 @@ feet in contact instead of the paper's soft contacts; `spring_compensation=False
 link-side q_des itself as the motor position command instead of eq. (20)'s q_des + tau/k_s.
 
 Measured: per touchdown the commanded TVR landing point vs the actual touchdown point
-(horizontal), base drift, falls (base height or tilt out of bounds), controller time.
+(horizontal), base drift, falls (base height or tilt out of bounds), controller time, and the
+base yaw against the walking target's planned heading (a turn's yaw rate).
 
     python -m wblc_hil.services.analysis.closed_loop --robot mercury --duration 20 \
         [--scenario FILE.yaml]
@@ -53,7 +54,7 @@ from wblc_hil.services.config.scenario import (
 )
 from wblc_hil.services.estimator.contact import LegLoadContact
 from wblc_hil.services.planner.plan import Phase
-from wblc_hil.services.planner.service import walking_target
+from wblc_hil.services.planner.service import planned_heading, walking_target
 from wblc_hil.services.planner.state_machine import PlannerInput, WalkingStateMachine
 from wblc_hil.services.robot.model import RobotModel
 from wblc_hil.services.util.cli import positive_seconds
@@ -89,6 +90,9 @@ class Result:
     base_drift_m: float  # final horizontal distance of the base point from its start
     base_drift_max_m: float  # largest such distance during the walk
     heading_drift_max_rad: float  # largest |base yaw - yaw at release| during the walk
+    # base yaw - planned heading (the walking target's psi(t)): at the end, largest in the walk
+    heading_error_final_rad: float
+    heading_error_max_rad: float
     clipped_steps: int
     qp_failures: int
     controller_us: dict[str, float]
@@ -193,6 +197,8 @@ class ClosedLoop:
         self.drift_max = 0.0
         self.heading_origin: float | None = None
         self.heading_drift_max = 0.0
+        self.heading_error = 0.0
+        self.heading_error_max = 0.0
         self._plan = None
         self.trace: dict[str, list] | None = None
 
@@ -220,7 +226,8 @@ class ClosedLoop:
     def _apply_scenario(self, t: float, com: np.ndarray) -> None:
         """Walking targets and disturbances whose time has come (services.config.scenario)."""
         while self._targets and self._targets[0].t <= t + 1e-12:
-            target = walking_target(self._targets.pop(0), t, com[:2])
+            psi = planned_heading(self.planner.target, t)
+            target = walking_target(self._targets.pop(0), t, com[:2], psi)
             self.planner.walking = target is not None
             if target is not None:
                 self.planner.set_target(target)
@@ -286,6 +293,9 @@ class ClosedLoop:
             self.drift_max = max(self.drift_max, float(np.linalg.norm(com[:2] - self.walk_origin)))
             turn = abs(np.angle(np.exp(1j * (heading - self.heading_origin))))
             self.heading_drift_max = max(self.heading_drift_max, float(turn))
+            psi = planned_heading(self.planner.target, t)
+            self.heading_error = float(np.angle(np.exp(1j * (heading - psi))))
+            self.heading_error_max = max(self.heading_error_max, abs(self.heading_error))
         self._plan = plan
         if self.trace is not None:
             self._record_trace(g, plan, contact, com, com_vel, cmd, q_m)
@@ -351,6 +361,8 @@ class ClosedLoop:
             base_drift_m=self.drift(),
             base_drift_max_m=self.drift_max,
             heading_drift_max_rad=self.heading_drift_max,
+            heading_error_final_rad=self.heading_error,
+            heading_error_max_rad=self.heading_error_max,
             clipped_steps=sum(any(td.clipped) for td in free),
             qp_failures=self.qp_failures,
             controller_us=_percentiles(self.controller_us),

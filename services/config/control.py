@@ -68,6 +68,12 @@ class Wbc(Strict):
     kp_joint: float = Field(ge=0, description="eq. (17) joint-space position gain, 1/s^2")
     kd_joint: float = Field(ge=0, description="eq. (17) joint-space velocity gain, 1/s")
     w_qdd: float = Field(gt=0, description="W_qdd, eq. (11)")
+    w_qdd_base: float | None = Field(
+        default=None,
+        gt=0,
+        description="W_qdd of eq. (11) on the 6 floating-base rows (None: w_qdd, the paper's "
+        "uniform weight)",
+    )
     stance: ContactWeights
     swing: ContactWeights
     mu: float = Field(gt=0, description="friction pyramid coefficient, eq. (12)")
@@ -91,6 +97,13 @@ class Wbc(Strict):
         default_factory=dict,
         description="joint -> position (rad) held by a lowest-priority joint task (paper 7.3: "
         "DRACO's hip yaw)",
+    )
+    heading_joints: dict[str, str] = Field(
+        default_factory=dict,
+        description="side -> the joint that turns that foot about the vertical (DRACO's hip "
+        "yaw): a lowest-priority joint task turns the body to the planned heading through the "
+        "stance feet and the swing foot to the heading planned for its landing "
+        "(services.wbc.walking); a joint also in held_joints is held instead",
     )
     contact_null_space: bool = Field(
         default=True, description="KinWBC starts in the stance contact's null space (N_0)"
