@@ -40,11 +40,14 @@ scheduling:
   estimator: {policy: fifo, priority: 70, cpus: [1]}
   wblc:      {policy: fifo, priority: 70, cpus: [1]}
   planner:   {policy: fifo, priority: 75, cpus: [1]}
-  # The recorder at the lowest SCHED_FIFO priority, not time-shared: a SCHED_OTHER task the
-  # FIFO threads starve gets 50 ms of each second above all of them (Linux >= 6.12's fair
-  # server; services/runtime/scheduling.py). Two pairs, 10 s: watchdog trips 6, 6 at nice 10
-  # -> 0, 0; the longest command gap 56-59 -> 37-44 ms; misses 55-56 % -> 61-63 %.
-  recorder:  {policy: fifo, priority: 1}
+  # The recorder time-shared at nice 10. The stack saturates both CPUs, so it runs mostly in
+  # the 50 ms of each second that Linux >= 6.12's fair server gives a starved SCHED_OTHER task
+  # above every FIFO thread (services/runtime/scheduling.py): each such stall trips the boards'
+  # watchdog. At SCHED_FIFO 1 there are no such stalls (quiet machine, two 10 s runs: trips 6,
+  # 6 -> 0, 0; the longest command gap 59 -> 14-16 ms) but the recorder gets no CPU at all and
+  # its log ends at 1.3-1.7 s of 10 (at nice 10: complete, and 7.5 s). The log comes first
+  # here; the summary says what it misses (recorder_gaps, log_complete).
+  recorder:  {nice: 10}
 validation:
   # A periodic stream (sensors, joint state/command, estimate) older than this, relative to the
   # newest robot time the receiver has seen, is stale: 15 ticks at 1.5 kHz.
