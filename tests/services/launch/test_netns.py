@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -78,3 +79,32 @@ def test_a_partitioned_host_is_cut_off_and_rejoins(tmp_path):
         assert connect() == "timeout"
         lab.rejoin("b")
         assert connect().startswith("answered")
+
+
+def test_a_100ms_partition_of_the_controllers_in_lockstep_is_ridden_through(tmp_path):
+    """The controllers' host cut off for 100 ms of wall time in the middle of a lockstep run
+    (its link down: packets dropped, TCP re-sends them): the run completes, the robot does not
+    fall, the boards' watchdog (robot time) does not trip, the log is whole; at most a few
+    lockstep misses (a command re-sent after more than the bounded wait; 1 measured)."""
+    with NetLab.create(["robot", "ctl", "aux"]) as lab:
+        dep = lab.deployment(load_deployment(), PLACEMENT)
+        path = tmp_path / "hosts.yaml"
+        path.write_text(yaml.safe_dump(dep.model_dump(mode="json")))
+        log, summary = tmp_path / "cut.mcap", tmp_path / "cut.json"
+        cmd = [sys.executable, "-m", "wblc_hil.services.cli", "up", "--scenario",
+               "step-in-place", "--duration", "1.0", "--quiet", "--log", str(log),
+               "--summary", str(summary), "--deployment", str(path)]  # fmt: skip
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # robot time is moving once the recorder has written a few hundred kB
+        deadline = time.monotonic() + 300
+        while not (log.exists() and log.stat().st_size > 300_000):
+            assert p.poll() is None and time.monotonic() < deadline, "the run never got going"
+            time.sleep(0.01)
+        lab.partition("ctl")
+        time.sleep(0.1)
+        lab.rejoin("ctl")
+        _, err = p.communicate(timeout=600)
+    s = json.loads(summary.read_text())
+    assert s["complete"] and not s["deaths"] and s["fell"] is False, err[-3000:]
+    assert s["log_complete"] is True and s["loop"]["misses"] <= 3, s["loop"]
+    assert "watchdog tripped" not in (log.parent / "cut.mcap.d" / "robot.log").read_text()
