@@ -1,7 +1,8 @@
 """`wblc-hil attack`: the attacks of the security review, run against a lockstep stack.
 
-Runs `wblc-hil up` (the default one-host deployment: mTLS and the ACL on) twice for the same
-scenario: undisturbed, then with three rogue Zenoh sessions from this process during the run:
+Runs `wblc-hil up` (the default one-host deployment: mTLS and the ACL on; a longer lockstep
+wait, LOCKSTEP_WAIT_S) twice for the same scenario: undisturbed, then with three rogue Zenoh
+sessions from this process during the run:
 - `nobody`: no certificate at all;
 - `recorder`: the recorder's own credential (a process that may listen to everything);
 - `wblc`: a leaked wblc credential, the strongest case.
@@ -52,6 +53,10 @@ REFUSALS = ("foreign", "future_tick", "size", "stale", "sequence")
 # the joints, and the trajectory is checked bit for bit against the undisturbed run's.
 LATE_ALLOWANCE = 5
 LATE_FRACTION = 0.03
+# Both runs wait this long for a tick's command (one-host: 0.5 s): the attack's own load (a
+# flood, three rogue sessions) on a busy 2-core machine must not turn a slow tick into a
+# lockstep miss, which changes the trajectory the first check compares bit for bit (seen in CI).
+LOCKSTEP_WAIT_S = 5.0
 
 
 @dataclass
@@ -179,9 +184,25 @@ class Rogue:
             self.session.close()
 
 
+def _deployment(workdir: Path) -> Path:
+    """one-host (mTLS, the ACL) with the lockstep wait LOCKSTEP_WAIT_S, as a file."""
+    import yaml
+
+    from wblc_hil.services.config.deployment import load_deployment
+
+    dep = load_deployment()
+    dep = dep.model_copy(
+        update={"runtime": dep.runtime.model_copy(update={"lockstep_wait_s": LOCKSTEP_WAIT_S})}
+    )
+    path = workdir / "deployment.yaml"
+    path.write_text(yaml.safe_dump(dep.model_dump(mode="json")))
+    return path
+
+
 def _up(workdir: Path, name: str, args: argparse.Namespace) -> subprocess.Popen:
     shutil.rmtree(workdir / f"{name}.mcap.d", ignore_errors=True)  # a kept workdir's last run
     cmd = [sys.executable, "-m", "wblc_hil.services.cli", "up", "--robot", args.robot]
+    cmd += ["--deployment", str(_deployment(workdir))]
     cmd += ["--scenario", args.scenario, "--duration", repr(args.duration), "--quiet"]
     cmd += ["--log", str(workdir / f"{name}.mcap"), "--summary", str(workdir / f"{name}.json")]
     return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)

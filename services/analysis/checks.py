@@ -60,6 +60,7 @@ from numpy.typing import NDArray
 
 from wblc_hil.services.analysis.metrics import (
     base_yaw,
+    frame_task_errors,
     heading_errors,
     quat_matrices,
     reference_segments,
@@ -461,34 +462,18 @@ def as_json(checks: dict[str, Check]) -> dict[str, Any]:
 
 def _task_tracking(tt, cfg, d, t: NDArray, free: NDArray, t_fall: float | None) -> Check:
     """`task_tracking` (see the module doc), every 10 ms of ground truth after the release."""
-    import pinocchio as pin
-
-    from wblc_hil.services.robot.model import RobotModel
-    from wblc_hil.services.wbc.tasks import FrameTask
-    from wblc_hil.services.wbc.wblc import frame_target
-
     bar = {"p50_m": tt.p50_m, "max_m": tt.max_m}
     specs = {c.name: c for c in cfg.wbc.tasks} if cfg is not None else {}
     c = specs.get(tt.task)
     if c is None or c.kind == "orientation":
         why = f"no position task '{tt.task}' in the robot's wbc.tasks ({sorted(specs)})"
         return Check(None, bar, False, None, why)
-    robot = RobotModel(cfg, model_error=False)  # the plant's own model
-    task = FrameTask(robot, c.frame, c.kind, c.name)
-    q_j, base, quat = d.truth.col("q"), d.truth.col("base"), d.truth.col("quat")
+    q_j = d.truth.col("q")
     span = free & ((t < t_fall) if t_fall is not None else True)
     idx = np.flatnonzero(span)[::10]
-    if not len(idx) or q_j.shape[1] != robot.n_joints:
+    if not len(idx) or q_j.shape[1] != len(cfg.joint_names):
         return Check(None, bar, False, None, "no ground truth with joints after the release")
-    errs = []
-    v0 = np.zeros(robot.nv)
-    for i in idx:
-        q = np.concatenate([base[i], quat[i], q_j[i]])
-        robot.update(q, v0)
-        yaw = float(pin.rpy.matrixToRpy(robot.data.oMf[robot.base_frame].rotation)[2])
-        frame_target(task, c, float(t[i]), yaw)
-        task.compute(robot, q)
-        errs.append(float(np.linalg.norm(task.error)))
+    errs = frame_task_errors(cfg, d, c, idx).tolist()
     p = pct(errs)
     ok = p["p50"] < tt.p50_m and p["max"] < tt.max_m and t_fall is None
     fell = f" (the robot fell at {t_fall:.3f} s)" if t_fall is not None else ""

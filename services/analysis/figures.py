@@ -16,6 +16,7 @@ from wblc_hil.services.analysis.metrics import (
     _rms,
     align_previous,
     estimation_errors,
+    frame_task_errors,
     joint_tracking,
     reference_path,
     reference_segments,
@@ -262,9 +263,41 @@ def figures(cfg, d: RunData, out: Path, tail_s: float = TAIL_S) -> dict[str, Any
     figs.append(_uncertainty_figure(plt, cfg, out, est, lands, unc))
     stats["uncertainty"] = unc
 
+    tasks = _tasks_figure(plt, cfg, out, d, swings)
+    if tasks is not None:
+        figs.append(tasks[0])
+        stats["tasks"] = tasks[1]
     figs.append(_timing_figure(plt, out, d, stats))
     stats["figures"] = figs
     return stats
+
+
+def _tasks_figure(plt, cfg, out: Path, d: RunData, swings) -> tuple[str, dict] | None:
+    """tasks.png: the error of each configured position frame task (wbc.tasks: the Valkyrie
+    set's hand) over the run, every 10th ground-truth sample, by forward kinematics of the
+    true state (metrics.frame_task_errors, as the `task_tracking` check); swings shaded,
+    events marked. None when the robot has no such task or the log no joints."""
+    specs = [c for c in cfg.wbc.tasks if c.kind != "orientation"]
+    q_j = d.truth.col("q")
+    if not specs or not len(d.truth) or q_j.shape[1] != len(cfg.joint_names):
+        return None
+    t = d.truth.times()
+    idx = np.arange(0, len(t), 10)
+    fig, ax = plt.subplots(figsize=(12, 3.6))
+    numbers: dict[str, Any] = {}
+    for c in specs:
+        e = frame_task_errors(cfg, d, c, idx)
+        ax.plot(t[idx], 100 * e, lw=0.8, label=f"{c.name} ({c.frame})")
+        numbers[c.name] = pct(e.tolist())
+    _shade_swings(ax, swings)
+    _event_lines(ax, d.events)
+    ax.set(xlabel="t [s]", ylabel="|frame - target| [cm]",
+           title="frame tasks: error against the controller's target (true state)")  # fmt: skip
+    _legend(ax, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "tasks.png", dpi=100)
+    plt.close(fig)
+    return "tasks.png", numbers
 
 
 def _last_pairs(segs: list[StepSegment], n: int = 4) -> list[int]:

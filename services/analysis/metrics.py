@@ -196,3 +196,30 @@ def joint_tracking(d: RunData) -> dict[str, Any]:
 
 def _names(d: RunData, n: int) -> list[str]:
     return d.joint_names if len(d.joint_names) == n else [f"joint{k}" for k in range(n)]
+
+
+def frame_task_errors(cfg, d: RunData, spec, idx: NDArray) -> NDArray:
+    """|frame - target| (m) of a configured position frame task (`spec`, one of
+    cfg.wbc.tasks) at the ground-truth samples `idx`: the frame by forward kinematics of the
+    logged true state (base pose, joints) on the plant's own model, the target as the
+    controller sets it (services.wbc.wblc.frame_target) in the pelvis's true heading."""
+    import pinocchio as pin
+
+    from wblc_hil.services.robot.model import RobotModel
+    from wblc_hil.services.wbc.tasks import FrameTask
+    from wblc_hil.services.wbc.wblc import frame_target
+
+    robot = RobotModel(cfg, model_error=False)
+    task = FrameTask(robot, spec.frame, spec.kind, spec.name)
+    t, q_j = d.truth.times(), d.truth.col("q")
+    base, quat = d.truth.col("base"), d.truth.col("quat")
+    errs = np.empty(len(idx))
+    v0 = np.zeros(robot.nv)
+    for n, i in enumerate(idx):
+        q = np.concatenate([base[i], quat[i], q_j[i]])
+        robot.update(q, v0)
+        yaw = float(pin.rpy.matrixToRpy(robot.data.oMf[robot.base_frame].rotation)[2])
+        frame_target(task, spec, float(t[i]), yaw)
+        task.compute(robot, q)
+        errs[n] = float(np.linalg.norm(task.error))
+    return errs

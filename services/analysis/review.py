@@ -18,6 +18,8 @@ estimated base point and the estimator's contacts stand in for it). Writes into 
 - `uncertainty.png`: the estimation error of the base point and the landing errors actually
   observed, against the section 5.2 ball (eq. 40) they imply and the feasible strip (eq. 41);
 - `timing.png`: wblc compute per tick, its distribution, loop latency and sensor period;
+- `tasks.png` (a robot with position frame tasks, wbc.tasks, e.g. Talos's hand with
+  `--scenario humanoid-locomanipulation`): each task's error over the run;
 - `review.json`: every number (printed too; `--json` prints only it, on stdout), and every
   event the services logged (`events`: robot time, level, service, text; the warnings and
   errors are the dashed lines on torque.png and joints.png).
@@ -63,7 +65,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fps", type=float, default=30.0, help="video frames per s of robot time")
     p.add_argument("--size", default="640x480", help="video WIDTHxHEIGHT (even)")
     p.add_argument(
-        "--scenario", default=None, help="the run's scenario: its terrain is drawn in the video"
+        "--scenario",
+        default=None,
+        help="the run's scenario: its robot overrides apply (the frame tasks it adds are "
+        "plotted in tasks.png; its terrain is drawn in the video)",
     )
 
 
@@ -92,12 +97,25 @@ def _peek_robot(log: Path) -> str | None:
     return None
 
 
-def review(log: Path, out: Path, robot: str | None, quiet: bool = True, tail_s: float = TAIL_S):
-    """Read, plot and score one log; returns (stats, status)."""
+def review(
+    log: Path,
+    out: Path,
+    robot: str | None,
+    quiet: bool = True,
+    tail_s: float = TAIL_S,
+    scenario: str | None = None,
+):
+    """Read, plot and score one log (the robot with `scenario`'s overrides, if given);
+    returns (stats, status)."""
     from wblc_hil.services.config import load_robot
 
     name = robot or _peek_robot(log) or "mercury"
-    cfg = load_robot(name)
+    overrides = None
+    if scenario is not None:
+        from wblc_hil.services.config.scenario import load_scenario
+
+        overrides = load_scenario(scenario).robot_overrides()
+    cfg = load_robot(name, overrides)
     size = log.stat().st_size
     d = load(
         log,
@@ -133,6 +151,14 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         print(f"wblc-hil review: --out {out} is a file, not a directory", file=sys.stderr)
         return 2
+    if args.scenario is not None:  # checked before any work, one line if it is bad
+        from wblc_hil.services.config.scenario import load_scenario
+
+        try:
+            load_scenario(args.scenario)
+        except (ValueError, OSError) as e:  # ConfigError is a ValueError
+            print(f"wblc-hil review: --scenario: {e}", file=sys.stderr)
+            return 2
     track = None
     if args.video is not None:  # every video input checked before the review's work
         from wblc_hil.services.analysis import video
@@ -147,7 +173,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"wblc-hil review: {e}", file=sys.stderr)
             return 2
     try:
-        stats, st = review(log, out, args.robot, quiet=args.quiet, tail_s=args.tail)
+        stats, st = review(
+            log, out, args.robot, quiet=args.quiet, tail_s=args.tail, scenario=args.scenario
+        )
     except NotMcapError as e:
         print(f"wblc-hil review: {e}", file=sys.stderr)
         return 2

@@ -69,3 +69,17 @@ def test_task_tracking_matches_the_plant_hand_site(tmp_path) -> None:
     assert 1e-4 < c.value["max_m"] < 0.02  # a real, small error (the hand moves at 12 cm/s)
     # without the robot config the check cannot be measured, and says so
     assert not evaluate(sc, run, release)["task_tracking"].ok
+
+    # review's tasks.png: the same forward kinematics over the whole run, a figure and numbers
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from wblc_hil.services.analysis.figures import _tasks_figure
+
+    name, numbers = _tasks_figure(plt, cfg, tmp_path, run, [])
+    png = (tmp_path / name).read_bytes()
+    assert name == "tasks.png" and png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    assert set(numbers) == {"left_hand"} and 0 < numbers["left_hand"]["p50"] < 0.05
+    assert _tasks_figure(plt, load_robot("mercury"), tmp_path, run, []) is None  # no such task
