@@ -64,6 +64,7 @@ from wblc_hil.services.analysis.metrics import (
     heading_errors,
     quat_matrices,
     reference_segments,
+    sample_stride,
     tracking_errors,
 )
 from wblc_hil.services.util.stats import pct
@@ -470,7 +471,7 @@ def _task_tracking(tt, cfg, d, t: NDArray, free: NDArray, t_fall: float | None) 
         return Check(None, bar, False, None, why)
     q_j = d.truth.col("q")
     span = free & ((t < t_fall) if t_fall is not None else True)
-    idx = np.flatnonzero(span)[::10]
+    idx = np.flatnonzero(span)[:: sample_stride(t)]
     if not len(idx) or q_j.shape[1] != len(cfg.joint_names):
         return Check(None, bar, False, None, "no ground truth with joints after the release")
     errs = frame_task_errors(cfg, d, c, idx).tolist()

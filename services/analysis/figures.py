@@ -20,6 +20,7 @@ from wblc_hil.services.analysis.metrics import (
     joint_tracking,
     reference_path,
     reference_segments,
+    sample_stride,
     swing_intervals,
     tracking_errors,
 )
@@ -274,7 +275,7 @@ def figures(cfg, d: RunData, out: Path, tail_s: float = TAIL_S) -> dict[str, Any
 
 def _tasks_figure(plt, cfg, out: Path, d: RunData, swings) -> tuple[str, dict] | None:
     """tasks.png: the error of each configured position frame task (wbc.tasks: the Valkyrie
-    set's hand) over the run, every 10th ground-truth sample, by forward kinematics of the
+    set's hand) over the run, every 10 ms of ground truth, by forward kinematics of the
     true state (metrics.frame_task_errors, as the `task_tracking` check); swings shaded,
     events marked. None when the robot has no such task or the log no joints."""
     specs = [c for c in cfg.wbc.tasks if c.kind != "orientation"]
@@ -282,7 +283,7 @@ def _tasks_figure(plt, cfg, out: Path, d: RunData, swings) -> tuple[str, dict] |
     if not specs or not len(d.truth) or q_j.shape[1] != len(cfg.joint_names):
         return None
     t = d.truth.times()
-    idx = np.arange(0, len(t), 10)
+    idx = np.arange(0, len(t), sample_stride(t))
     fig, ax = plt.subplots(figsize=(12, 3.6))
     numbers: dict[str, Any] = {}
     for c in specs:

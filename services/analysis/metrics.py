@@ -198,6 +198,17 @@ def _names(d: RunData, n: int) -> list[str]:
     return d.joint_names if len(d.joint_names) == n else [f"joint{k}" for k in range(n)]
 
 
+TASK_SAMPLE_S = 0.01  # frame-task errors are taken about this often (forward kinematics each)
+
+
+def sample_stride(t: NDArray, every_s: float = TASK_SAMPLE_S) -> int:
+    """Samples of the series `t` (s) per `every_s`: 10 at Talos's 1 kHz ground truth, fewer
+    where the truth comes decimated (real time)."""
+    if len(t) < 2:
+        return 1
+    return max(1, round(every_s / float(np.median(np.diff(t)))))
+
+
 def frame_task_errors(cfg, d: RunData, spec, idx: NDArray) -> NDArray:
     """|frame - target| (m) of a configured position frame task (`spec`, one of
     cfg.wbc.tasks) at the ground-truth samples `idx`: the frame by forward kinematics of the
