@@ -45,8 +45,11 @@ FLOOD_BYTES = 5_200_000
 FLOOD_SECONDS = 1.3
 HIJACK_AHEAD = 1_000_000
 # how the bridge refuses a leaked-credential session's commands: not its controller; ahead of
-# the joint state (the hijack); over the size limit (the flood); older than the clock
-REFUSALS = ("foreign", "future_tick", "size", "stale", "sequence")
+# the joint state (the hijack); over the size limit (the flood); older than the clock;
+# or dropped unread: a burst fills the bridge's command FIFO, and since the bound controller's
+# commands have a FIFO of their own (Subscription.reserve) the ones evicted are the rogue's
+# ("overflow": 214 of 1383 in a loaded run, which failed the check when they were not counted)
+REFUSALS = ("foreign", "future_tick", "size", "stale", "sequence", "overflow")
 # Commands that arrive after the bridge's last Health (it races the stack's last joint states,
 # and a starved rogue process lags by tens of them: 5 fixed made the check fail on a loaded
 # machine with every command refused). Not a loophole: a command the bridge took would move
