@@ -64,10 +64,10 @@ from functools import partial
 from typing import Literal, Protocol
 
 import numpy as np
-from scipy.linalg.lapack import dposv
 
 from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.config.control import ContactWeights
+from wblc_hil.services.wbc import kernels
 from wblc_hil.services.wbc.contacts import Contact, contacts_from_config
 from wblc_hil.services.wbc.qp import (
     DenseQP,
@@ -135,8 +135,11 @@ def acceleration_command(
     kp: np.ndarray,
     kd: np.ndarray,
 ) -> np.ndarray:
-    """Eq. (17): qdd_cmd = qdd_d + k_d (qd_d - qd) + k_p (q_d - q), q_d - q = delta_q (tangent)."""
-    return qdd_des + kd * (qd_des - v) + kp * delta_q
+    """Eq. (17): qdd_cmd = qdd_d + k_d (qd_d - qd) + k_p (q_d - q), q_d - q = delta_q (tangent).
+    All nv-vectors (the gains per DoF)."""
+    out = np.empty(v.shape[0])
+    kernels.acceleration_command(qdd_des, qd_des, v, delta_q, kp, kd, out)
+    return out
 
 
 @dataclass
@@ -262,21 +265,10 @@ class DynWBC:
         E[nv : nv + nf, nj:nz] = np.eye(nf)
         r_tau = slice(nv + nf, nv + nf + nj)
         r_xc = slice(nv + nf + nj, None)
-        self._E_base, self._E_dq, self._E_tail = E[:6], E[:nv], E[nv + nf :]
         self._E_xc, self._xc_off = E[r_xc], E[r_xc, nz]
-        self._E_tau, self._tau_F, self._tau_off = E[r_tau, :nz], E[r_tau, nj:nz], E[r_tau, nz]
-        self._tail_off = E[nv + nf :, nz]
         # sqrt of the cost weights per row of E (the torque rows carry none)
-        self._sqrt_w = np.zeros((E.shape[0], 1))
-        self._S = np.zeros_like(E)
-        self._Sz, self._S1 = self._S[:, :nz], self._S[:, nz]
+        self._sqrt_w = np.zeros(E.shape[0])
         self._set_sqrt_w()
-        # right-hand sides of (15)'s base rows for E_base: [-A_bj, Jc_b', -(A qdd_cmd + h)_b]
-        self._rhs = np.zeros((6, nz + 1), order="F")  # LAPACK's layout: no copy in dposv
-        self._rhs_j, self._rhs_F = self._rhs[:, :nj], self._rhs[:, nj:nz]
-        self._rhs_0 = self._rhs[:, nz]
-        self._z1 = np.ones(nz + 1)  # [z; 1]
-        self._z = self._z1[:nz]
         self._y_views = (slice(0, nv), slice(nv, nv + nf), r_tau, r_xc)
         self._inputs: tuple | None = None
         self._full_ready = False
@@ -284,7 +276,7 @@ class DynWBC:
         self._hard_rows = np.zeros(0, dtype=int)
 
     def _set_sqrt_w(self) -> None:
-        nv, nf, w = self.nv, self.nf, self._sqrt_w[:, 0]
+        nv, nf, w = self.nv, self.nf, self._sqrt_w
         np.sqrt(self._p[: nv + nf], out=w[: nv + nf])  # delta_qdd, F_r rows
         np.sqrt(self._p[nv + nf :], out=w[nv + nf + self.nj :])  # xdd_c rows
 
@@ -380,10 +372,10 @@ class DynWBC:
         pr = self._problem(tuple(bool(c) for c in contact) if hard else ())
         full, reduced, solver = pr.full, pr.reduced, pr.solver
         self._inputs = (qdd_cmd, feet)
-        # [A qdd_cmd + h; Jc qdd_cmd + Jc-dot q-dot]: eq. (15)'s and (14)'s terms at delta = 0
-        AJq = self._AJ @ qdd_cmd
-        AJq += self._hj
         if reduced is None:
+            # [A qdd_cmd + h; Jc qdd_cmd + Jc-dot q-dot]: eq. (15)'s and (14)'s terms at delta = 0
+            AJq = self._AJ @ qdd_cmd
+            AJq += self._hj
             self._fill_full(pr, qdd_cmd, AJq)
             self._full_ready = True
             t1 = clock()
@@ -398,15 +390,15 @@ class DynWBC:
             dq, F, xc = x[self.i_dq], x[self.i_F], x[self.i_xc]
         else:
             self._full_ready = False
-            self._fill_reduced(pr, AJq)
+            self._fill_reduced(pr, qdd_cmd)
             t1 = clock()
             res = solver.solve(reduced)
             t2 = clock()
-            np.copyto(self._z, res.x)
-            y = self._E @ self._z1  # [delta_qdd; F_r; tau; xdd_c]
+            y = np.empty(self._E.shape[0])  # [delta_qdd; F_r; tau; xdd_c] = E [z; 1]
+            qdd = np.empty(self.nv)
+            kernels.reduced_solution(self._E, res.x, qdd_cmd, y, qdd)
             i_dq, i_F, i_tau, i_xc = self._y_views
             dq, F, tau, xc = y[i_dq], y[i_F], y[i_tau], y[i_xc]
-            qdd = qdd_cmd + dq
             x = None
             if kkt:
                 residuals = self.kkt(np.concatenate((dq, F, xc)), res)
@@ -489,34 +481,24 @@ class DynWBC:
                 self.contacts[k].row_bounds(f.fz_max, qp.l[r], qp.u[r], qp.inf)
                 last[k] = f.fz_max
 
-    def _fill_reduced(self, pr: _Problem, AJq: np.ndarray) -> None:
+    def _fill_reduced(self, pr: _Problem, qdd_cmd: np.ndarray) -> None:
         """The same QP in z = [delta_qdd_joints, F_r] after eliminating (14) and (15).
 
         E: [delta_qdd; F_r; tau; xdd_c] = E [z; 1] on the equalities' solution set; its
         base rows of delta_qdd solve (15), its torque rows are (18), its xdd_c rows (14).
         """
-        nz, red, A, Jc = self.nz, pr.reduced, self._A, self._Jc
-        # (15) base rows: A_bb dqdd_b = -A_bj dqdd_j + Jc_b' F - (A qdd_cmd + h)_b
-        np.negative(A[:6, 6:], out=self._rhs_j)
-        self._rhs_F[:] = Jc[:, :6].T
-        np.negative(AJq[:6], out=self._rhs_0)
-        # A[:6, :6] (base inertia block) is symmetric positive definite: Cholesky solve
-        _, X, info = dposv(A[:6, :6], self._rhs)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"base inertia block not positive definite (info {info})")
-        self._E_base[:] = X
-        # (18) and (14) at delta_qdd = E_dq [z; 1]: [A[6:]; J_c] (qdd_cmd + delta_qdd) + ...
-        np.matmul(self._AJ[6:], self._E_dq, out=self._E_tail)
-        self._tail_off += AJq[6:]  # + [A qdd_cmd + h]_joints, + [J_c qdd_cmd + Jc-dot q-dot]
-        self._tau_F -= Jc[:, 6:].T  # (18): - J_c,joints' F_r
-        # (11): 1/2 x' diag(p) x = 1/2 [z; 1]' S'S [z; 1] with S = diag(sqrt p) E
-        np.multiply(self._E, self._sqrt_w, out=self._S)
-        np.matmul(self._Sz.T, self._Sz, out=red.P)  # P_z = S_z'S_z
-        np.matmul(self._Sz.T, self._S1, out=red.c)  # c_z = S_z' s_1
-        # (18) torque rows: tau_min <= T [z; 1] <= tau_max
-        pr.G_tau[:] = self._E_tau
-        np.subtract(self.tau_min, self._tau_off, out=pr.l_tau)
-        np.subtract(self.tau_max, self._tau_off, out=pr.u_tau)
+        nz, red = self.nz, pr.reduced
+        # (15) base rows: A_bb dqdd_b = -A_bj dqdd_j + Jc_b' F - (A qdd_cmd + h)_b, by Cholesky
+        # (A_bb, the base inertia block, is symmetric positive definite); (18) and (14) at
+        # delta_qdd = E_dq [z; 1]; (11): 1/2 x' diag(p) x = 1/2 [z; 1]' S'S [z; 1] with
+        # S = diag(sqrt p) E, so P_z = S_z'S_z, c_z = S_z' s_1; (18) torque rows
+        # tau_min <= T [z; 1] <= tau_max. One compiled call (services.wbc.kernels).
+        ok = kernels.reduced_qp(
+            self._AJ, self._hj, qdd_cmd, self._E, self._sqrt_w, self.nj, red.P, red.c,
+            pr.G_tau, pr.l_tau, pr.u_tau, self.tau_min, self.tau_max,
+        )  # fmt: skip
+        if not ok:
+            raise np.linalg.LinAlgError("base inertia block not positive definite")
         self._cone_bounds(pr, red, self._inputs[1])  # (12)-(13)
         if red.n_eq:  # hard contact: xdd_c = 0 rows of the feet in contact
             rows = self._hard_rows

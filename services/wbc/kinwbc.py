@@ -13,8 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg.lapack import dgesdd, dgesvd, dposv
+from scipy.linalg.lapack import dgesdd, dgesvd
 
+from wblc_hil.services.wbc import kernels
 from wblc_hil.services.wbc.tasks import Task
 
 
@@ -29,22 +30,15 @@ def pinv_svd(J: np.ndarray, threshold: float) -> np.ndarray:
 
 class _Stack:
     """The stacked system of one task layout (contact rows, then the tasks' rows), allocated
-    once: J (m x nv), G = J J', and [r | I] (m x 3 + m, LAPACK's column-major layout), which
-    dposv overwrites in place with G^-1 [r | I]; views of that solution (W[:, :3]' and the
-    diagonal of G^-1) are cut here, once."""
+    once: J (m x nv), r (m x 3; the contact rows 0: the N_0 start) and G (m x m, J J' and its
+    Cholesky factor, overwritten by each solve)."""
 
     def __init__(self, nv: int, n_contact: int, dims: tuple[int, ...]):
         m = n_contact + sum(dims)
         self.J = np.zeros((m, nv))
         self.G = np.zeros((m, m))
-        self.template = np.zeros((m, 3 + m), order="F")  # contact rows of r: 0 (the N_0 start)
-        self.template[:, 3:] = np.eye(m)
-        self.rhs = self.template.copy(order="F")
-        self.r_tasks = self.rhs[n_contact:, :3]
-        self.W3T = self.rhs[:, :3].T
-        self.diag = self.rhs.T.reshape(-1)[3 * m :: m + 1]  # (G^-1)_ii after the solve
-        if not (np.shares_memory(self.diag, self.rhs) and self.rhs.flags.f_contiguous):
-            raise RuntimeError("stack views must share the solution's memory")
+        self.r = np.zeros((m, 3))
+        self.r_tasks = self.r[n_contact:]
 
 
 @dataclass
@@ -77,7 +71,8 @@ class KinWBC:
     its diagonal blocks L_ii have the singular values of J_i N_{i-1}; every one of them is at
     least sigma_min(J) >= 1 / sqrt(trace(G^-1)), so trace(G^-1) < 1 / threshold^2 proves that
     no singular value is thresholded. G^-1 comes from the same solve (identity right-hand
-    sides). Otherwise (a task near a singularity, or more rows than DoF) `solve` runs
+    sides; one compiled call, services.wbc.kernels). Otherwise (a task near a singularity, or
+    more rows than DoF) `solve` runs
     `solve_svd`, whose thresholding then matters.
     """
 
@@ -133,18 +128,14 @@ class KinWBC:
         dims = tuple([t.dim for t in tasks])
         if n_c + sum(dims) <= self.nv:
             st = self._stack(n_c, dims)
-            np.copyto(st.rhs, st.template)  # [0 | I]: the solve overwrote it
             np.concatenate([t.rhs for t in tasks], out=st.r_tasks)
             Js = [t.jacobian for t in tasks]
-            J = st.J
-            np.concatenate([contact_jacobian, *Js] if n_c else Js, out=J)
-            np.matmul(J, J.T, out=st.G)
-            # in place (G is symmetric, so its transpose is LAPACK's layout): rhs = G^-1 [r | I]
-            _, _, info = dposv(st.G.T, st.rhs, overwrite_a=1, overwrite_b=1)
-            if info == 0 and sum(st.diag.tolist()) < self._trace_bound:
+            np.concatenate([contact_jacobian, *Js] if n_c else Js, out=st.J)
+            X = np.empty((3, self.nv))  # rows: delta_q, qd, qdd of eq. (3), (9), (10)
+            trace = kernels.stacked_min_norm(st.J, st.r, st.G, X)  # trace(G^-1), inf: not PD
+            if trace < self._trace_bound:
                 self.last_path = "cholesky"
-                # X' = W[:, :3]' J: rows delta_q, qd, qdd of eq. (3), (9), (10)
-                dq, qd, qdd = st.W3T @ J
+                dq, qd, qdd = X[0], X[1], X[2]  # indexing: a third of unpacking's cost
                 return KinWBCResult(
                     q_des=pin.integrate(self.model, q, dq), delta_q=dq, qd_des=qd, qdd_des=qdd
                 )

@@ -23,6 +23,7 @@ import numpy as np
 import pinocchio as pin
 
 from wblc_hil.services.robot.model import WORLD_ALIGNED, RobotModel
+from wblc_hil.services.wbc import kernels
 
 
 class Task:
@@ -51,6 +52,7 @@ class Task:
         self._velocity = self._zeros
         self._acceleration = self._zeros
         self._jdot = self._zeros
+        self._rot = np.zeros((3, 3))  # scratch: an orientation task's R_des R'
 
     @property
     def target(self) -> np.ndarray:
@@ -137,7 +139,8 @@ class BodyPostureTask(Task):
         R = oMf.rotation
         t, n = self._target, self.dim
         yaw = t[3] if self.yaw else pin.rpy.matrixToRpy(R)[2]
-        rot_err = pin.log3(pin.rpy.rpyToMatrix(t[1], t[2], yaw) @ R.T).tolist()  # world frame
+        kernels.rpy_times_transpose(t[1], t[2], yaw, R, self._rot)
+        rot_err = pin.log3(self._rot).tolist()  # world frame
         J, acc = robot.frame_motion(self.frame)
         self.jacobian[:] = J[2 : 2 + n]  # z, then angular rows x, y (, z)
         jdot = acc.tolist()[2 : 2 + n]
@@ -220,8 +223,8 @@ class SwingFootTask(Task):
         err = [tx - px, ty - py, tz - pz]
         if self.orientation:
             roll, pitch, yaw = self._target[3:]
-            R_des = pin.rpy.rpyToMatrix(roll, pitch, yaw)
-            err += pin.log3(R_des @ oMf.rotation.T).tolist()  # world frame
+            kernels.rpy_times_transpose(roll, pitch, yaw, oMf.rotation, self._rot)
+            err += pin.log3(self._rot).tolist()  # world frame
             jdot += acc.tolist()[3:]
         self._fill(err, jdot, vel)
 
@@ -292,7 +295,8 @@ class FrameTask(Task):
         t = self._target
         if self.kind == "orientation":
             self.jacobian[:] = J[3:]
-            err = pin.log3(pin.rpy.rpyToMatrix(*t) @ oMf.rotation.T).tolist()
+            kernels.rpy_times_transpose(t[0], t[1], t[2], oMf.rotation, self._rot)
+            err = pin.log3(self._rot).tolist()  # world frame
             self._fill(err, acc.tolist()[3:], self._velocity)
             return
         p = oMf.translation.tolist()

@@ -16,6 +16,7 @@ import numpy as np
 from wblc_hil.services.config import RobotConfig
 from wblc_hil.services.config.control import FrameTaskConfig
 from wblc_hil.services.robot.model import RobotModel
+from wblc_hil.services.wbc import kernels
 from wblc_hil.services.wbc._blas import limit_blas_threads
 from wblc_hil.services.wbc.contacts import SurfaceContact
 from wblc_hil.services.wbc.dynwbc import (
@@ -127,16 +128,6 @@ class WBLC:
         self._A, self._h, self._Jc, self._Jc_dot_qdot = self.dyn.model_buffers()
         # views of pinocchio's M and b + g (eigenpy maps Data's storage; it never moves)
         self._M, self._nle = r.data.M, r.data.nle
-        nv = r.nv
-        # A[i, j] = M[min(i, j), max(i, j)]: flat indices into M's memory (its own order)
-        i, j = np.indices((nv, nv))
-        lo, hi = np.minimum(i, j), np.maximum(i, j)
-        st = np.array(self._M.strides) // self._M.itemsize
-        self._sym = (lo * st[0] + hi * st[1]).reshape(-1)
-        self._M_flat = self._M.ravel(order="K")  # memory order: a view of a contiguous M
-        if not np.shares_memory(self._M_flat, self._M):
-            raise RuntimeError("pinocchio's mass matrix is not contiguous")
-        self._A_flat = self._A.reshape(-1)
         # per foot: its frame, its rows of J_c and Jc-dot q-dot, and whether they are the
         # sole frame's 6-D body rows (surface contact) or the contact point's world-aligned
         # linear rows (point contact); see services.wbc.dynwbc
@@ -183,9 +174,7 @@ class WBLC:
         self._check_state(q, v)
         r = self.robot
         r.update(q, v)
-        # crba fills the upper triangle of M: A = its symmetric completion, one gather
-        np.take(self._M_flat, self._sym, out=self._A_flat)
-        np.copyto(self._h, self._nle)
+        kernels.mass_matrix_and_bias(self._M, self._nle, self._A, self._h)  # crba: M's upper
         for f, J_rows, a_rows, surface in self._contact_rows:
             if surface:  # all 6 rows, in the sole's axes
                 J, a = r.frame_motion_local(f)
