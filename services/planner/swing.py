@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import make_interp_spline
+from scipy.interpolate import BSpline, PPoly, make_interp_spline
 
 from wblc_hil.services.planner.tvr import lateral_sign
 
@@ -116,6 +116,25 @@ class SwingTrajectory:
             bc_type=([(1, zero), (2, zero)], [(1, v1), (2, a1)]),
         )
         self._end = target + np.array([*p.replan_offset, 0.0])
+        # the same spline as piecewise polynomials in Python floats, for `sample`: scipy's
+        # evaluation costs ~10 us a call, 30 us a tick for (x, x', x''), for 3 x 6 numbers
+        sp = self._spline
+        pps = [PPoly.from_spline(BSpline(sp.t, sp.c[:, d], sp.k)) for d in range(3)]  # per axis
+        x = pps[0].x.tolist()
+        derivs = [[pp.derivative(nu).c for nu in (0, 1, 2)] for pp in pps]
+        # the pieces of nonzero length (the knots repeat at the ends): (start, per derivative
+        # order 0-2 the coefficient rows (x, y, z), highest power first)
+        self._pieces = [
+            (
+                x[i],
+                [
+                    list(zip(*[d[nu][:, i].tolist() for d in derivs], strict=True))
+                    for nu in range(3)
+                ],
+            )
+            for i in range(len(x) - 1)
+            if x[i + 1] > x[i]
+        ]
 
     @classmethod
     def default(
@@ -192,7 +211,7 @@ class SwingTrajectory:
                 np.zeros(3),
             )
         tau = t - p.t0
-        pos, vel, acc = (self._spline(tau, nu) for nu in (0, 1, 2))
+        pos, vel, acc = (np.array(x) for x in self._eval(tau))
         for t_r, dx, dy in p.replans:
             if t <= t_r:
                 break
@@ -201,6 +220,22 @@ class SwingTrajectory:
             off = np.array([dx, dy, 0.0])
             pos, vel, acc = pos + s0 * off, vel + s1 / span * off, acc + s2 / span**2 * off
         return pos, vel, acc
+
+    def _eval(self, tau: float) -> list[list[float]]:
+        """(x, x', x'') of the spline at tau (0 <= tau <= duration), Horner on its piece."""
+        pieces = self._pieces
+        k = 0
+        while k < len(pieces) - 1 and tau >= pieces[k + 1][0]:
+            k += 1
+        start, orders = pieces[k]
+        dt = tau - start
+        out = []
+        for coeffs in orders:
+            x, y, z = coeffs[0]
+            for cx, cy, cz in coeffs[1:]:
+                x, y, z = x * dt + cx, y * dt + cy, z * dt + cz
+            out.append([x, y, z])
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         p = self.params

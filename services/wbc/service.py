@@ -23,7 +23,6 @@ import time
 from collections import Counter
 
 import numpy as np
-import pinocchio as pin
 
 from wblc_hil.bridge.gateway import MODE_LOST
 from wblc_hil.bridge.protocol import Fault
@@ -41,12 +40,21 @@ def floating_base_state(
     """(q, v) in the control model's convention: free-flyer origin, quaternion (x, y, z, w),
     joints; base twist in the base frame (pinocchio's free-flyer velocity)."""
     o, w = est.orientation, est.angular_velocity
-    quat = np.array([o.x, o.y, o.z, o.w])
-    R = pin.Quaternion(quat).toRotationMatrix()
-    p = est.origin_position
-    vw = est.origin_velocity
-    q = np.concatenate([[p.x, p.y, p.z], quat, js.q])
-    v = np.concatenate([R.T @ [vw.x, vw.y, vw.z], R.T @ [w.x, w.y, w.z], js.qd])
+    x, y, z, qw = o.x, o.y, o.z, o.w
+    # R = Eigen's Quaternion::toRotationMatrix, on Python floats (numpy on 3-vectors costs
+    # more than the arithmetic): its columns dotted with a world vector give R' times it
+    tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
+    twx, twy, twz = tx * qw, ty * qw, tz * qw
+    txx, txy, txz = tx * x, ty * x, tz * x
+    tyy, tyz, tzz = ty * y, tz * y, tz * z
+    c0 = (1.0 - (tyy + tzz), txy + twz, txz - twy)
+    c1 = (txy - twz, 1.0 - (txx + tzz), tyz + twx)
+    c2 = (txz + twy, tyz - twx, 1.0 - (txx + tyy))
+    p, vw = est.origin_position, est.origin_velocity
+    lin, ang = (vw.x, vw.y, vw.z), (w.x, w.y, w.z)
+    base_v = [c[0] * a[0] + c[1] * a[1] + c[2] * a[2] for a in (lin, ang) for c in (c0, c1, c2)]
+    q = np.array([p.x, p.y, p.z, x, y, z, qw, *js.q])
+    v = np.array([*base_v, *js.qd])
     return q, v
 
 
