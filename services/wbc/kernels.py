@@ -147,21 +147,23 @@ def reduced_qp(
     for i in range(nj):  # (18): - J_c,joints' F_r
         for j in range(nf):
             E[t0 + i, nj + j] -= AJ[nv + j, 6 + i]
-    # (11): P_z = S_z'S_z, c_z = S_z's_1
+    # (11): P_z = S_z'S_z, c_z = S_z's_1, S = diag(sqrt w) E
     rows = E.shape[0]
+    S = np.empty((rows, nz + 1))
+    for k in range(rows):
+        w = sqrt_w[k]
+        for j in range(nz + 1):
+            S[k, j] = w * E[k, j]
     for a in range(nz):
-        for b in range(a, nz):
+        for b in range(a, nz + 1):
             s = 0.0
             for k in range(rows):
-                w = sqrt_w[k]
-                s += (w * E[k, a]) * (w * E[k, b])
-            P[a, b] = s
-            P[b, a] = s
-        s = 0.0
-        for k in range(rows):
-            w = sqrt_w[k]
-            s += (w * E[k, a]) * (w * E[k, nz])
-        c[a] = s
+                s += S[k, a] * S[k, b]
+            if b < nz:
+                P[a, b] = s
+                P[b, a] = s
+            else:
+                c[a] = s
     # (18) torque rows: tau_min <= T [z; 1] <= tau_max
     for i in range(nj):
         for j in range(nz):
