@@ -50,6 +50,8 @@ class GroundTruth:
     qd_joint: np.ndarray
     q_motor: np.ndarray  # motor-side positions (joint-referred), rad
     q_passive: np.ndarray  # passive joint positions (ankles), rad
+    # (2, 3) per foot its centre of pressure in its sole frame (surface feet only, else None)
+    sole_cop: np.ndarray | None = None
 
     def q_pin(self) -> np.ndarray:
         """Configuration in the control model's convention."""
@@ -212,6 +214,10 @@ class Plant:
             mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, Names.foot(s)) for s in cfg.sides
         ]
         self._geom_body: list[int] = m.geom_bodyid.tolist()
+        # the sole frames of surface feet (an actuated ankle), for the centre of pressure
+        self.sole_sites = (
+            [site(Names.sole(s)) for s in cfg.sides] if cfg.body.leg.foot.surface else None
+        )
         self.torque_limits = np.array([m.actuator_forcerange[a] for a in self._act])
         # the bodies a disturbance may act on: the robot's (services.robot.description), by id
         self.bodies = {
@@ -454,6 +460,7 @@ class Plant:
             qd_joint=qvel.take(self._vj),
             q_motor=qpos.take(self._qm),
             q_passive=qpos.take(self._qp),
+            sole_cop=None if self.sole_sites is None else self.sole_centres_of_pressure(),
         )
 
     def foot_contact_forces(self) -> np.ndarray:
@@ -482,6 +489,31 @@ class Plant:
                 else:  # x - y is x + (-y), bit for bit
                     acc[0], acc[1], acc[2] = acc[0] - fw[0], acc[1] - fw[1], acc[2] - fw[2]
         return np.array(out)
+
+    def sole_centres_of_pressure(self, min_force: float = 1.0) -> np.ndarray:
+        """Per foot (2, 3), the centre of pressure of its contacts in its sole frame (x along
+        the sole, y across, z along its normal; the rectangle is SoleSurface's): the contact
+        points weighted by their normal forces. (0, 0, 0), the sole's centre, for a foot
+        under `min_force` N of normal force (contact_forces says which). Surface feet only."""
+        if self.sole_sites is None:
+            raise ValueError("the centre of pressure is of surface feet (body.leg.foot.surface)")
+        m, d = self.model, self.data
+        out = np.zeros((2, 3))
+        f6 = np.zeros(6)
+        body = self._geom_body
+        for k, (fb, site) in enumerate(zip(self.foot_bodies, self.sole_sites, strict=True)):
+            fn, moment = 0.0, np.zeros(3)
+            for i in range(d.ncon):
+                c = d.contact[i]
+                if fb not in (body[c.geom1], body[c.geom2]):
+                    continue
+                mujoco.mj_contactForce(m, d, i, f6)  # f6[0]: the normal force, >= 0
+                fn += f6[0]
+                moment += f6[0] * c.pos
+            if fn >= min_force:
+                R = d.site_xmat[site].reshape(3, 3)
+                out[k] = R.T @ (moment / fn - d.site_xpos[site])
+        return out
 
     def floor_geom(self) -> int:
         return mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, FLOOR)

@@ -74,6 +74,8 @@ def ground_truth_msg(g, m: msgs.GroundTruth | None = None) -> msgs.GroundTruth:
     o.x, o.y, o.z, o.w = g.base_quat.tolist()
     _fill_vec3s(m.foot_positions, g.contact_points.tolist())
     _fill_vec3s(m.contact_forces, g.contact_forces.tolist())
+    if g.sole_cop is not None:
+        _fill_vec3s(m.sole_cop, g.sole_cop.tolist())
     m.q[:] = g.q_joint.tolist()
     m.qd[:] = g.qd_joint.tolist()
     return m
@@ -102,6 +104,8 @@ def fill_ground_truth(m: msgs.GroundTruth, p: Plant) -> msgs.GroundTruth:
     o.x, o.y, o.z, o.w = quat
     _fill_vec3s(m.foot_positions, d.site_xpos[p._contact_sites].tolist())
     _fill_vec3s(m.contact_forces, p.foot_contact_forces().tolist())
+    if p.sole_sites is not None:
+        _fill_vec3s(m.sole_cop, p.sole_centres_of_pressure().tolist())
     m.q[:] = qpos.take(p._qj).tolist()
     m.qd[:] = qvel.take(p._vj).tolist()
     return m

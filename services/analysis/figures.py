@@ -268,6 +268,10 @@ def figures(cfg, d: RunData, out: Path, tail_s: float = TAIL_S) -> dict[str, Any
     if tasks is not None:
         figs.append(tasks[0])
         stats["tasks"] = tasks[1]
+    cop = _cop_figure(plt, cfg, out, d, swings)
+    if cop is not None:
+        figs.append(cop[0])
+        stats["cop"] = cop[1]
     figs.append(_timing_figure(plt, out, d, stats))
     stats["figures"] = figs
     return stats
@@ -299,6 +303,56 @@ def _tasks_figure(plt, cfg, out: Path, d: RunData, swings) -> tuple[str, dict] |
     fig.savefig(out / "tasks.png", dpi=100)
     plt.close(fig)
     return "tasks.png", numbers
+
+
+def _cop_figure(plt, cfg, out: Path, d: RunData, swings) -> tuple[str, dict] | None:
+    """cop.png: each loaded sole's centre of pressure (GroundTruth.sole_cop: surface feet,
+    an actuated ankle) in its sole frame, against the rectangle that bounds it (SoleSurface,
+    the contact wrench cone's CoP rows, eq. 12): top views of the soles, then x and y over
+    time with the bounds. Samples of a foot under `min_force_n` are left out (unloaded, its
+    CoP undefined). None when the robot has point feet or the log no CoP."""
+    sole = cfg.body.leg.foot.surface
+    if sole is None or not len(d.cop):
+        return None
+    min_force_n = cfg.body.leg.foot.switch_threshold_n
+    t, cop, fz = d.cop.times(), d.cop.col("cop"), d.cop.col("fz")
+    hl, hw = sole.half_length, sole.half_width
+    fig = plt.figure(figsize=(12, 6.5))
+    grid = fig.add_gridspec(2, 3, width_ratios=[1, 1, 3])
+    numbers: dict[str, Any] = {"half_length_m": hl, "half_width_m": hw}
+    over_time = [fig.add_subplot(grid[row, 2]) for row in range(2)]  # x, then y
+    for k, side in enumerate(cfg.sides):
+        loaded = fz[:, k] >= min_force_n
+        x, y = cop[loaded, 2 * k], cop[loaded, 2 * k + 1]
+        inside = (np.abs(x) <= hl) & (np.abs(y) <= hw)
+        # how close to the edge: the larger of |x| / half length, |y| / half width
+        margin = np.maximum(np.abs(x) / hl, np.abs(y) / hw)
+        numbers[side] = {
+            "loaded_samples": int(loaded.sum()),
+            "inside_fraction": float(inside.mean()) if loaded.any() else None,
+            "edge_ratio": pct(margin.tolist()),
+        }
+        ax = fig.add_subplot(grid[:, k])
+        ax.add_patch(
+            plt.Rectangle((-hw, -hl), 2 * hw, 2 * hl, fill=False, color="k", lw=1.0, ls="--")
+        )
+        ax.scatter(y, x, s=2, c=t[loaded], cmap="viridis")
+        ax.set(xlim=(-1.4 * hw, 1.4 * hw), ylim=(-1.2 * hl, 1.2 * hl), aspect="equal",
+               xlabel="y [m]", ylabel="x (forward) [m]", title=f"{side} sole")  # fmt: skip
+        for ax2, val in zip(over_time, (x, y), strict=True):
+            ax2.plot(t[loaded], val, ".", ms=1.5, label=side)
+    for row, (ax2, bound, name) in enumerate(zip(over_time, (hl, hw), "xy", strict=True)):
+        for b in (-bound, bound):
+            ax2.axhline(b, color="k", ls="--", lw=0.8)
+        _shade_swings(ax2, swings)
+        _event_lines(ax2, d.events)
+        ax2.set(xlabel="t [s]" if row else "", ylabel=f"CoP {name} in the sole [m]")
+        _legend(ax2, fontsize=8, markerscale=6)
+    fig.suptitle("centre of pressure in each loaded sole (true contact forces), bounds dashed")
+    fig.tight_layout()
+    fig.savefig(out / "cop.png", dpi=100)
+    plt.close(fig)
+    return "cop.png", numbers
 
 
 def _last_pairs(segs: list[StepSegment], n: int = 4) -> list[int]:

@@ -20,6 +20,8 @@ estimated base point and the estimator's contacts stand in for it). Writes into 
 - `timing.png`: wblc compute per tick, its distribution, loop latency and sensor period;
 - `tasks.png` (a robot with position frame tasks, wbc.tasks, e.g. Talos's hand with
   `--scenario humanoid-locomanipulation`): each task's error over the run;
+- `cop.png` (a robot with surface feet, e.g. Talos): each loaded sole's centre of pressure
+  in its sole frame against the rectangle of its contact wrench cone (eq. 12);
 - `review.json`: every number (printed too; `--json` prints only it, on stdout), and every
   event the services logged (`events`: robot time, level, service, text; the warnings and
   errors are the dashed lines on torque.png and joints.png).

@@ -128,6 +128,7 @@ class RunData:
     command: Table = field(default_factory=Table)
     joint: Table = field(default_factory=Table)
     timing: Table = field(default_factory=Table)
+    cop: Table = field(default_factory=Table)  # surface feet: per side its sole-frame CoP, fz
     plans: list[PlanEvent] = field(default_factory=list)
     modes: Counter = field(default_factory=Counter)
     loop: dict | None = None  # the bridge's Health.loop, the latest
@@ -236,6 +237,8 @@ def _load_segment(d: RunData, path: Path, threshold_n: float, progress) -> ScanS
                 q=m.q,  # link-side joints: task frames by forward kinematics (checks)
             )
             d.by_truth.contacts(t, [f > threshold_n for f in fz], [p[:2] for p in feet])
+            if len(m.sole_cop):
+                d.cop.add(t, cop=[c for p in m.sole_cop for c in (p.x, p.y)], fz=fz)
         elif s == "wblc_hil.BaseEstimate" and not rec.topic.endswith(PLANNER_COPY):
             feet = [msgs.xyz(p) for p in m.foot_positions]
             d.estimate.add(

@@ -144,13 +144,20 @@ def test_blocks_terrain_is_seeded_and_bounded(mercury: RobotConfig) -> None:
     assert other.xml != a.xml
 
 
-def test_ground_truth_message_is_filled_straight_from_the_plant() -> None:
+@pytest.mark.parametrize("robot", ["mercury", "talos"])
+def test_ground_truth_message_is_filled_straight_from_the_plant(robot: str) -> None:
     """The plant service's reused GroundTruth message (fill_ground_truth) holds exactly what
-    ground_truth_msg makes of Plant.ground_truth(), on the floor with contacts and the support."""
+    ground_truth_msg makes of Plant.ground_truth(), on the floor with contacts and the support;
+    Talos's (surface feet) with its soles' centres of pressure, Mercury's without."""
     from wblc_hil.firmware_sim.service import fill_ground_truth, ground_truth_msg
     from wblc_hil.services import msgs
 
-    plant = Plant(load_robot("mercury"))
+    if robot == "talos":
+        from wblc_hil.services.robot.urdf import urdf_available
+
+        if not urdf_available():
+            pytest.skip("Talos needs the humanoid extra (example-robot-data)")
+    plant = Plant(load_robot(robot))
     plant.set_support(True)
     m = msgs.GroundTruth()
     rng = np.random.default_rng(3)
@@ -161,3 +168,4 @@ def test_ground_truth_message_is_filled_straight_from_the_plant() -> None:
             ref = ground_truth_msg(plant.ground_truth()).SerializeToString()
             assert fill_ground_truth(m, plant).SerializeToString() == ref
     assert plant.data.ncon > 0
+    assert len(m.sole_cop) == (2 if robot == "talos" else 0)

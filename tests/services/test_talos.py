@@ -72,8 +72,11 @@ def test_talos_stands_unsupported_with_the_cop_inside_the_soles() -> None:
     for _ in range(round(2.5 / loop.period)):
         loop.step()
         if not loop.plant.support_enabled:
-            for cop in _sole_cops(loop):
+            logged = loop.plant.sole_centres_of_pressure()  # what GroundTruth carries
+            for k, cop in enumerate(_sole_cops(loop)):
                 assert cop is not None  # both feet carry weight standing
+                # the plant's own (normal-force weights) is this one (world-vertical weights)
+                np.testing.assert_allclose(logged[k], cop, atol=1e-9)
                 # inside the controller's rectangle (the cone's CoP bounds, eq. 12)
                 assert abs(cop[0]) <= sole.half_length and abs(cop[1]) <= sole.half_width, cop
                 worst = max(worst, abs(cop[0]) / sole.half_length, abs(cop[1]) / sole.half_width)

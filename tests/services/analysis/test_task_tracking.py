@@ -83,3 +83,16 @@ def test_task_tracking_matches_the_plant_hand_site(tmp_path) -> None:
     assert name == "tasks.png" and png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert set(numbers) == {"left_hand"} and 0 < numbers["left_hand"]["p50"] < 0.05
     assert _tasks_figure(plt, load_robot("mercury"), tmp_path, run, []) is None  # no such task
+
+    # review's cop.png: the logged soles' CoP (GroundTruth.sole_cop), standing after the
+    # release: both feet loaded, inside the controller's rectangle
+    from wblc_hil.services.analysis.figures import _cop_figure
+
+    name, numbers = _cop_figure(plt, cfg, tmp_path, run, [])
+    png = (tmp_path / name).read_bytes()
+    assert name == "cop.png" and png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    for side in cfg.sides:
+        assert numbers[side]["loaded_samples"] > 1000
+        assert 0.5 < numbers[side]["inside_fraction"] <= 1.0
+        assert numbers[side]["edge_ratio"]["p50"] < 1.0
+    assert _cop_figure(plt, load_robot("mercury"), tmp_path, run, []) is None  # point feet
