@@ -76,7 +76,7 @@ def bench_board(robot, can, n: int) -> dict:
 
 
 def bench_bridge(robot, can, n: int) -> dict:
-    can = service_can_config(robot, can, single_process=True, tag=f"bench{next(_runs)}")
+    can = service_can_config(robot, can, in_process=True, tag=f"bench{next(_runs)}")
     board_buses, host_buses = open_buses(can), open_buses(can)
     bench = LockedLinkBench(robot)
     rack = BoardRack(robot, can, bench, board_buses)
