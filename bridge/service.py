@@ -42,6 +42,7 @@ motor_qd, tau = spring torque (SEA frame; plain MIT: the applied torque), fresh,
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -53,13 +54,33 @@ from wblc_hil.bridge.buses import BusWatcher, close_buses, open_buses, settle
 from wblc_hil.bridge.config import can_tag, service_can_config
 from wblc_hil.bridge.gateway import Bridge, JointCommand, JointState
 from wblc_hil.services import msgs
+from wblc_hil.services.msgs import wblc_pb2
 from wblc_hil.services.runtime import keys as K
+from wblc_hil.services.runtime.keys import Topic
 from wblc_hil.services.runtime.service import Service, ServiceContext
 from wblc_hil.services.runtime.stages import CAN, timed
 
 log = logging.getLogger("wblc.bridge")
 _FIELDS = ("q_des", "qd_des", "kp", "kd", "tau_ff")
 SETTLE_S = 5e-4  # multi-process: the rest of a tick's answers are this close behind
+
+
+@dataclasses.dataclass(frozen=True)
+class HeaderOf(Topic):
+    """A topic's stream read as its Header only (`Stamped`: field 1 of every message of ours):
+    the type tag is still the topic's, so the Validator checks tag, header, sequence and robot
+    time as ever; the rest of each sample is neither parsed nor checked (its reader does)."""
+
+    tag: str = ""
+
+    @property
+    def type_name(self) -> str:
+        return self.tag
+
+
+# The bridge's clock is the SensorFrame's tick, which its stamp carries (k * period_ns): the
+# IMU, MoCap and switches (~10 us a tick to parse and check) are the estimator's business.
+SENSOR_TICKS = HeaderOf(K.SENSORS.path, wblc_pb2.Stamped, K.SENSORS.periodic, K.SENSORS.type_name)
 
 
 def _finite(xs: list[float], fallback: list[float] | None = None) -> list[float]:
@@ -206,7 +227,7 @@ class BridgeService(Service):
         # hold it, so a dead controller trips them at most one watchdog period later
         self.resend_ticks = int(self.can.firmware.watchdog_s * self.robot.wbc.rate_hz)
         self.commands = self.queue(K.JOINT_COMMAND)
-        self.ticks_in = self.queue(K.SENSORS)
+        self.ticks_in = self.queue(SENSOR_TICKS)
         self.state_pub = self.publisher(K.JOINT_STATE)
         self.peer_watch = PeerWatch(self, self.peers) if self.peers else None
         self.bus.watch_liveliness(self._on_live)
@@ -231,8 +252,8 @@ class BridgeService(Service):
         self.watcher.rearm()
         if self.pending is not None and not gw.waiting:
             worked |= self._publish(gw.finish_tick())
-        for t in self.ticks_in.drain():
-            self.plant_tick = max(self.plant_tick, int(t.tick))
+        for t in self.ticks_in.drain():  # stamp = tick * period_ns (the plant's ticks)
+            self.plant_tick = max(self.plant_tick, t.header.stamp_ns // self.period_ns)
         for m in self.commands.drain():
             worked |= self._on_command(m) if self.lockstep else self._hold_command(m)
         if self.lockstep and self.pending is None and self.plant_tick > self.state_tick:
