@@ -137,15 +137,20 @@ class Mocap:
         self._frames = 0
         self.last: MocapSample | None = None
 
-    def sample(self, t: float, led_world: np.ndarray) -> MocapSample:
+    def due(self, t: float) -> bool:
+        """Does `sample(t, ...)` take a new frame (else it returns the last one and does not
+        read `led_world`)?"""
+        t0 = t if self._t0 is None else self._t0
+        return self.last is None or t >= t0 + self._frames * self.period - 1e-9
+
+    def sample(self, t: float, led_world: np.ndarray | None) -> MocapSample:
         """Return the latest frame; a new frame is taken when its period has elapsed.
 
         Frame times are t0 + k / rate (counted, not accumulated, so they do not drift).
         """
         if self._t0 is None:
             self._t0 = t
-        due = self._t0 + self._frames * self.period
-        if self.last is not None and t < due - 1e-9:
+        if not self.due(t):
             return MocapSample(self.last.t, self.last.positions, self.last.occluded, False)
         u = self.rng.random(len(self.occluded))
         self.occluded = np.where(self.occluded, u >= self.p_leave, u < self.p_enter)
@@ -167,14 +172,19 @@ class ContactSwitches:
         self.state = np.zeros(n, dtype=bool)
 
     def sample(self, t: float, force: np.ndarray) -> np.ndarray:
-        # plain floats for two switches (the same comparisons and subtraction as on arrays)
-        th, hold, inf = self.threshold, self.debounce_s - 1e-12, math.inf
-        pressed = [f > th for f in np.asarray(force, dtype=float).tolist()]
-        since = [min(s, t) if p else inf for p, s in zip(pressed, self._since, strict=True)]
-        self._since = since
-        self.state = np.array(
-            [p and t - s >= hold for p, s in zip(pressed, since, strict=True)], dtype=bool
-        )
+        # plain floats, one loop (the same comparisons and subtraction as on arrays; a
+        # comprehension per step cost more than the arithmetic for two switches)
+        th, hold = self.threshold, self.debounce_s - 1e-12
+        since, state = self._since, []
+        for k, x in enumerate(np.asarray(force, dtype=float).tolist()):
+            if x > th:
+                if t < since[k]:  # min(since, t): pressed from released (inf) sets it to t
+                    since[k] = t
+                state.append(t - since[k] >= hold)
+            else:
+                since[k] = math.inf
+                state.append(False)
+        self.state = np.array(state, dtype=bool)
         return self.state.copy()
 
 
@@ -229,7 +239,7 @@ class SensorSuite:
         d = p.data
         t = p.time
         imu = self.imu.sample(t, d.sensordata[self._imu : self._imu + 6])
-        leds = d.site_xpos[p.led_sites]
+        leds = d.site_xpos[p.led_sites] if self.mocap.due(t) else None  # read when used
         mocap = self.mocap.sample(t, leds)
         contacts = self.switches.sample(t, d.sensordata[self._touch])
         return SensorFrame(self.encoders() if encoders else None, imu, mocap, contacts)

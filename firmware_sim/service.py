@@ -128,20 +128,23 @@ def fill_sensor_frame(
     g.x, g.y, g.z = f.imu.gyro.tolist()
     a.x, a.y, a.z = f.imu.accel.tolist()
     mo = m.mocap
-    mo.frame, mo.capture_stamp_ns = frame, capture_ns
     leds = mo.leds
-    pos, occ = f.mocap.positions.tolist(), f.mocap.occluded.tolist()
-    if len(leds) != len(pos):
-        del leds[:]
-        for _ in pos:
-            leds.add()
-    for led, p, o in zip(leds, pos, occ, strict=True):
-        lp = led.position
-        if o:
-            lp.x = lp.y = lp.z = 0.0
-        else:
-            lp.x, lp.y, lp.z = p
-        led.occluded = bool(o)
+    # MoCap runs slower than the ticks: a message that holds this frame already keeps its LEDs
+    if f.mocap.new or mo.frame != frame or len(leds) != len(f.mocap.occluded):
+        mo.frame = frame
+        pos, occ = f.mocap.positions.tolist(), f.mocap.occluded.tolist()
+        if len(leds) != len(pos):
+            del leds[:]
+            for _ in pos:
+                leds.add()
+        for led, p, o in zip(leds, pos, occ, strict=True):
+            lp = led.position
+            if o:
+                lp.x = lp.y = lp.z = 0.0
+            else:
+                lp.x, lp.y, lp.z = p
+            led.occluded = bool(o)
+    mo.capture_stamp_ns = capture_ns
     m.contacts.closed[:] = np.asarray(f.contacts, dtype=bool).tolist()
     return m
 
