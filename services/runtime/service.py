@@ -510,7 +510,12 @@ def _loop(svcs, steppers, stop, loop: threading.Event, health_period_s: float, d
 
 EVENT_PERIOD_S = 1.0  # at most one event of a kind per second (a flood of refusals, ...)
 LOG_LEVELS = {"DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "FATAL": 5}
-SPIN_S = 1.5e-4  # real time: a sleep overshoots by tens of us; spin the rest to the deadline
+# Real time: a sleep overshoots by tens of us; spin the rest to the deadline. The spin is CPU
+# of the loop thread every tick: here an Event.wait under SCHED_FIFO wakes 25-35 us late (p99
+# 55), so 75 us of spin left the step starts as punctual as 150 did (p99.9 0.3 us late) and
+# saves ~75 us of the robot process's CPU per 1.5 kHz tick (SCHED_OTHER's 50 us timer slack:
+# ~85 us late, the step ~10 us late).
+SPIN_S = 7.5e-5
 
 
 def _spin_until(t: float) -> None:
