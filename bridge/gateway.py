@@ -287,13 +287,13 @@ class Bridge:
 
     def poll(self, max_frames: int = 10_000) -> int:
         """Handle every frame waiting on the buses, without blocking."""
-        c = self.counters
-        return drain_buses(
-            self.buses,
-            lambda name, _, msg: self.handle(name, msg),
-            lambda: c._bump(c.rejected_frame, "bus"),
-            max_frames,
-        )
+        return drain_buses(self.buses, self._handle, self._bus_error, max_frames)
+
+    def _handle(self, bus: str, _: can.BusABC, msg: can.Message) -> None:
+        self.handle(bus, msg)
+
+    def _bus_error(self) -> None:
+        self.counters._bump(self.counters.rejected_frame, "bus")
 
     # --- frames ------------------------------------------------------------------------------
     def handle(self, bus: str, msg: can.Message) -> None:
@@ -305,7 +305,7 @@ class Bridge:
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
             c._bump(c.rejected_frame, "flags")
             return
-        arb, data = msg.arbitration_id, bytes(msg.data)
+        arb, data = msg.arbitration_id, msg.data  # bytes-like: decoded here, never kept
         try:
             if arb == self._master:
                 if len(data) not in (6, 8):

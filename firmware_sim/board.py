@@ -314,7 +314,7 @@ class BoardRack:
             else:
                 self.counters.reject("unknown_id")
             return []
-        data = bytes(msg.data)
+        data = msg.data  # bytes-like: decoded at once, never kept
         if len(data) == COMMAND_LEN and decode_mode(data) is None:
             self.commanded[i] = True
             self._took.add(i)
@@ -326,12 +326,13 @@ class BoardRack:
 
     def poll(self, max_frames: int = 100_000) -> int:
         """Drain every bus without blocking, answering each frame (or owing the answer)."""
-        return drain_buses(
-            self.buses,
-            lambda name, bus, msg: self._send(bus, self.handle(name, msg)),
-            lambda: self.counters.reject("bus"),
-            max_frames,
-        )
+        return drain_buses(self.buses, self._answer, self._bus_error, max_frames)
+
+    def _answer(self, name: str, bus: can.BusABC, msg: can.Message) -> None:
+        self._send(bus, self.handle(name, msg))
+
+    def _bus_error(self) -> None:
+        self.counters.reject("bus")
 
     def flush_replies(self) -> int:
         """Send the answers owed to the commands taken since the last flush (latest readings)."""
