@@ -173,8 +173,13 @@ class Bridge:
         """The current tick's state so far (a copy, as arrays)."""
         return self._snapshot(self._live.faults)
 
-    def _snapshot(self, faults: list[int]) -> JointState:
+    def _snapshot(self, faults: list[int], lists: bool = False) -> JointState:
         s = self._live
+        if lists:  # copies of the live lists (they are written in place per frame)
+            return JointState(
+                s.tick, s.fresh[:], s.age[:], s.q_motor[:], s.qd_motor[:], s.tau_motor[:],
+                s.q_joint[:], s.tau_spring[:], faults, s.status[:],
+            )  # fmt: skip
         # one array per dtype, its rows the fields (three array builds a tick, not ten)
         x = np.array([s.q_motor, s.qd_motor, s.tau_motor, s.q_joint, s.tau_spring], dtype=float)
         k = np.array([s.age, faults, s.status], dtype=np.int64)
@@ -249,10 +254,10 @@ class Bridge:
                 self._sent(i)
         return np.array(sent)
 
-    def skip(self) -> JointState:
+    def skip(self, lists: bool = False) -> JointState:
         """A tick without a command: nothing sent, every joint stale (ages one tick)."""
         self._new_tick()
-        return self._finish_tick()
+        return self._finish_tick(lists)
 
     def collect(self, timeout_s: float | None = None) -> JointState:
         """Drain replies until every awaited board answered or `timeout_s` (wall clock,
@@ -277,9 +282,10 @@ class Bridge:
         """Some board has answered this tick."""
         return any(self._live.fresh)
 
-    def finish_tick(self) -> JointState:
-        """End the tick now (non-blocking collect): whoever has not answered is stale."""
-        return self._finish_tick()
+    def finish_tick(self, lists: bool = False) -> JointState:
+        """End the tick now (non-blocking collect): whoever has not answered is stale.
+        `lists`: the JointState's fields as lists, not arrays (what a message takes)."""
+        return self._finish_tick(lists)
 
     def tick(self, cmd: JointCommand, timeout_s: float | None = None) -> JointState:
         self.send(cmd)
@@ -410,7 +416,7 @@ class Bridge:
         self._closed = False
         self.counters.ticks += 1
 
-    def _finish_tick(self) -> JointState:
+    def _finish_tick(self, lists: bool = False) -> JointState:
         for i, seen in enumerate(self._seen):
             if seen is not None and self._awaiting[i]:  # only an out-of-step answer: resync
                 self._offset[i] = (seen - self._n_sent[i]) & 0xFF
@@ -419,5 +425,5 @@ class Bridge:
         self.counters.stale += s.fresh.count(False)
         self._closed = True
         return self._snapshot(
-            [f if ok else f | NO_ANSWER for f, ok in zip(s.faults, s.fresh, strict=True)]
+            [f if ok else f | NO_ANSWER for f, ok in zip(s.faults, s.fresh, strict=True)], lists
         )

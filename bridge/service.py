@@ -86,26 +86,33 @@ SENSOR_TICKS = HeaderOf(K.SENSORS.path, wblc_pb2.Stamped, K.SENSORS.periodic, K.
 def _finite(xs: list[float], fallback: list[float] | None = None) -> list[float]:
     """NaN/inf -> the fallback's value (if finite) or 0.0: a message carries no NaN."""
     isf = math.isfinite
+    if isf(sum(xs)):  # every term finite (NaN or inf makes the sum so): the common case
+        return xs
     if fallback is None:
         return [x if isf(x) else 0.0 for x in xs]
     return [x if isf(x) else (y if isf(y) else 0.0) for x, y in zip(xs, fallback, strict=True)]
+
+
+def _list(a) -> list:
+    return a if type(a) is list else a.tolist()
 
 
 def joint_state_msg(
     s: JointState, tick: int, age_s: np.ndarray | list[float], m: msgs.JointState | None = None
 ) -> msgs.JointState:
     """The message of one tick's state (NaN of never-answered joints sent as 0), written into
-    `m` if given (one message reused tick after tick: no allocation)."""
+    `m` if given (one message reused tick after tick: no allocation). The state's fields may
+    be arrays or lists (Bridge.finish_tick(lists=True))."""
     m = msgs.JointState() if m is None else m
-    q_m, qd_m = s.q_motor.tolist(), s.qd_motor.tolist()
+    q_m, qd_m = _list(s.q_motor), _list(s.qd_motor)
     m.tick = tick
-    m.q[:] = _finite(s.q_joint.tolist(), q_m)
+    m.q[:] = _finite(_list(s.q_joint), q_m)
     m.qd[:] = m.motor_qd[:] = _finite(qd_m)
     m.motor_q[:] = _finite(q_m)
-    m.tau[:] = _finite(s.tau_spring.tolist(), s.tau_motor.tolist())
-    m.fresh[:] = s.fresh.tolist()
+    m.tau[:] = _finite(_list(s.tau_spring), _list(s.tau_motor))
+    m.fresh[:] = _list(s.fresh)
     m.age_s[:] = age_s if type(age_s) is list else np.asarray(age_s, dtype=float).tolist()
-    m.fault[:] = s.faults.tolist()
+    m.fault[:] = _list(s.faults)
     return m
 
 
@@ -251,7 +258,7 @@ class BridgeService(Service):
                 timed(CAN, settle, self.buses.values(), gw.poll, lambda: not gw.waiting, SETTLE_S)
         self.watcher.rearm()
         if self.pending is not None and not gw.waiting:
-            worked |= self._publish(gw.finish_tick())
+            worked |= self._publish(gw.finish_tick(lists=True))
         for t in self.ticks_in.drain():  # stamp = tick * period_ns (the plant's ticks)
             self.plant_tick = max(self.plant_tick, t.header.stamp_ns // self.period_ns)
         for m in self.commands.drain():
@@ -262,7 +269,7 @@ class BridgeService(Service):
             for tick in range(self.state_tick + 1, self.plant_tick + 1):
                 if tick > 0:
                     self.meter.misses += 1
-                worked |= self._publish(gw.skip(), tick)
+                worked |= self._publish(gw.skip(lists=True), tick)
         elif not self.lockstep and self.pending is None and self.plant_tick > self.state_tick:
             worked |= self._cycle()
         elif (
@@ -270,7 +277,7 @@ class BridgeService(Service):
             and not self._answers_follow_the_plant()
             and time.monotonic() >= self.deadline
         ):
-            worked |= self._publish(gw.finish_tick())
+            worked |= self._publish(gw.finish_tick(lists=True))
         return worked
 
     def _answers_follow_the_plant(self) -> bool:
@@ -282,7 +289,7 @@ class BridgeService(Service):
     def on_idle(self) -> None:
         """The bounded wait for answers expired (in one process: the system is quiescent)."""
         if self.pending is not None and not self._answers_follow_the_plant():
-            self._publish(self.gw.finish_tick())
+            self._publish(self.gw.finish_tick(lists=True))
 
     def _checked(self, m: msgs.JointCommand) -> JointCommand | None:
         """The command as arrays if its lengths, tick and controller are acceptable, else None
@@ -356,7 +363,7 @@ class BridgeService(Service):
         if cmd is None:
             return False
         if self.pending is not None:  # the previous tick's answers are late: it ends stale
-            self._publish(self.gw.finish_tick())
+            self._publish(self.gw.finish_tick(lists=True))
         return self._send(cmd, int(m.tick), int(m.tick) + 1)
 
     def _hold_command(self, m: msgs.JointCommand) -> bool:
@@ -410,7 +417,7 @@ class BridgeService(Service):
                 self._inflight = -1
                 self._await(tick)
                 return True
-        return self._publish(self.gw.skip(), tick)
+        return self._publish(self.gw.skip(lists=True), tick)
 
     def _reject(self, reason: str, detail: str) -> bool:
         self.bus.rejects.add(self.command_key, reason, detail)
@@ -421,7 +428,7 @@ class BridgeService(Service):
         self.deadline = time.monotonic() + self.wait_s
 
     def _publish(self, s: JointState, tick: int | None = None) -> bool:
-        fresh = s.fresh.tolist()
+        fresh = _list(s.fresh)
         if self._inflight >= 0 and all(fresh):  # every board acknowledged that command
             self.meter.held(self._inflight)
         self._inflight = -1
