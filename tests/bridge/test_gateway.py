@@ -235,3 +235,25 @@ def test_an_answer_after_its_window_is_a_tick_old_not_fresh(rig):
     rig.bridge.poll()  # the last tick's answers: taken as after-window too
     c = rig.bridge.counters
     assert c.after_window == 6 * n and c.resyncs == 0 and c.late == 0
+
+
+def test_state_as_lists_is_the_state_as_arrays(rig):
+    """finish_tick(lists=True) (what the service turns into a message) carries the same
+    values as the arrays, stale and never-answered joints included."""
+    rig.start()
+    rig.tick(q=0.1, tau=2.0)
+    rig.bridge.send(rig.cmd(q=0.2))
+    for n, bus in rig.board_buses.items():  # joint 0's board answers, the others do not
+        while (m := bus.recv(timeout=0)) is not None:
+            if rig.rack._by_id.get((n, m.arbitration_id)) == 0:
+                for arb, data in rig.rack.handle(n, m):
+                    msg = can.Message(arbitration_id=arb, data=data, is_extended_id=False)
+                    rig.bridge.handle(n, msg)
+    a = rig.bridge.state
+    s = rig.bridge.finish_tick(lists=True)
+    assert s.fresh == [True] + [False] * 5 and type(s.q_motor) is list
+    for f in ("fresh", "age", "q_motor", "qd_motor", "tau_motor", "q_joint", "tau_spring"):
+        assert np.array_equal(np.asarray(getattr(s, f)), getattr(a, f)), f
+    assert s.faults[1] & 0x100 and not s.faults[0] & 0x100  # NO_ANSWER on the silent ones
+    s.q_motor[0] = 99.0  # a copy: the bridge's own state is not written through it
+    assert rig.bridge.state.q_motor[0] != 99.0

@@ -270,3 +270,22 @@ def test_bus_watcher_is_not_woken_by_its_own_frames():
         w.close()
         a.shutdown()
         b.shutdown()
+
+
+def test_bridge_reads_the_sensor_frames_header_only():
+    """The bridge's tick source: a SensorFrame read as its Header (tick = stamp / period_ns),
+    with the type tag, header and sequence still checked; another type is refused."""
+    from wblc_hil.bridge.service import SENSOR_TICKS
+    from wblc_hil.services import msgs
+    from wblc_hil.services.runtime.validation import Rejects, Validator, encoding_of
+
+    period = round(1e9 / 1500.0)
+    v = Validator(SENSOR_TICKS, Rejects())
+    f = msgs.SensorFrame(tick=7, period_ns=period)
+    f.header.seq, f.header.stamp_ns, f.header.source, f.header.session = 3, 7 * period, "plant", 1
+    f.imu.gyro.x = 0.25
+    got = v.accept("k", encoding_of(msgs.SensorFrame), f.SerializeToString())
+    assert got is not None and got.header.stamp_ns // period == 7
+    assert v.accept("k", encoding_of(msgs.SensorFrame), f.SerializeToString()) is None  # replay
+    assert v.accept("k", encoding_of(msgs.JointState), f.SerializeToString()) is None
+    assert {r for _, r, _ in v.rejects.items()} == {"sequence", "schema"}

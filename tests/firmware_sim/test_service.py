@@ -39,3 +39,27 @@ def test_realtime_ground_truth_is_decimated_sensors_are_not():
         assert frames == list(range(31))  # 0.02 s at 1.5 kHz, the last one `done`
     finally:
         svc.teardown()
+
+
+def test_sensor_frame_reused_keeps_the_mocap_frame_it_holds():
+    """fill_sensor_frame writes the LEDs only for a new MoCap frame: the reused message is
+    the message a fresh one gets, tick after tick (MoCap at 500 Hz, ticks at 1.5 kHz)."""
+    from wblc_hil.firmware_sim.plant import Plant
+    from wblc_hil.firmware_sim.sensors import SensorSuite
+    from wblc_hil.firmware_sim.service import fill_sensor_frame
+    from wblc_hil.services import msgs
+    from wblc_hil.services.config import load_robot
+
+    robot = load_robot("mercury")
+    plant = Plant(robot)
+    suite = SensorSuite(plant, robot.sensors, robot.seed, 1.0 / robot.wbc.rate_hz)
+    reused, frame, news = msgs.SensorFrame(), 0, 0
+    for k in range(40):
+        plant.step(robot.substeps)
+        f = suite.sample(encoders=False)
+        frame += f.mocap.new
+        news += f.mocap.new
+        fill_sensor_frame(reused, f, k, frame, frame * 1000, False)
+        fresh = fill_sensor_frame(msgs.SensorFrame(), f, k, frame, frame * 1000, False)
+        assert reused.SerializeToString() == fresh.SerializeToString(), k
+    assert 10 <= news <= 20  # some ticks took a frame, most did not
