@@ -173,8 +173,13 @@ class Bridge:
         """The current tick's state so far (a copy, as arrays)."""
         return self._snapshot(self._live.faults)
 
-    def _snapshot(self, faults: list[int]) -> JointState:
+    def _snapshot(self, faults: list[int], lists: bool = False) -> JointState:
         s = self._live
+        if lists:  # copies of the live lists (they are written in place per frame)
+            return JointState(
+                s.tick, s.fresh[:], s.age[:], s.q_motor[:], s.qd_motor[:], s.tau_motor[:],
+                s.q_joint[:], s.tau_spring[:], faults, s.status[:],
+            )  # fmt: skip
         # one array per dtype, its rows the fields (three array builds a tick, not ten)
         x = np.array([s.q_motor, s.qd_motor, s.tau_motor, s.q_joint, s.tau_spring], dtype=float)
         k = np.array([s.age, faults, s.status], dtype=np.int64)
@@ -249,10 +254,10 @@ class Bridge:
                 self._sent(i)
         return np.array(sent)
 
-    def skip(self) -> JointState:
+    def skip(self, lists: bool = False) -> JointState:
         """A tick without a command: nothing sent, every joint stale (ages one tick)."""
         self._new_tick()
-        return self._finish_tick()
+        return self._finish_tick(lists)
 
     def collect(self, timeout_s: float | None = None) -> JointState:
         """Drain replies until every awaited board answered or `timeout_s` (wall clock,
@@ -277,9 +282,10 @@ class Bridge:
         """Some board has answered this tick."""
         return any(self._live.fresh)
 
-    def finish_tick(self) -> JointState:
-        """End the tick now (non-blocking collect): whoever has not answered is stale."""
-        return self._finish_tick()
+    def finish_tick(self, lists: bool = False) -> JointState:
+        """End the tick now (non-blocking collect): whoever has not answered is stale.
+        `lists`: the JointState's fields as lists, not arrays (what a message takes)."""
+        return self._finish_tick(lists)
 
     def tick(self, cmd: JointCommand, timeout_s: float | None = None) -> JointState:
         self.send(cmd)
@@ -287,13 +293,13 @@ class Bridge:
 
     def poll(self, max_frames: int = 10_000) -> int:
         """Handle every frame waiting on the buses, without blocking."""
-        c = self.counters
-        return drain_buses(
-            self.buses,
-            lambda name, _, msg: self.handle(name, msg),
-            lambda: c._bump(c.rejected_frame, "bus"),
-            max_frames,
-        )
+        return drain_buses(self.buses, self._handle, self._bus_error, max_frames)
+
+    def _handle(self, bus: str, _: can.BusABC, msg: can.Message) -> None:
+        self.handle(bus, msg)
+
+    def _bus_error(self) -> None:
+        self.counters._bump(self.counters.rejected_frame, "bus")
 
     # --- frames ------------------------------------------------------------------------------
     def handle(self, bus: str, msg: can.Message) -> None:
@@ -305,7 +311,7 @@ class Bridge:
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
             c._bump(c.rejected_frame, "flags")
             return
-        arb, data = msg.arbitration_id, bytes(msg.data)
+        arb, data = msg.arbitration_id, msg.data  # bytes-like: decoded here, never kept
         try:
             if arb == self._master:
                 if len(data) not in (6, 8):
@@ -410,7 +416,7 @@ class Bridge:
         self._closed = False
         self.counters.ticks += 1
 
-    def _finish_tick(self) -> JointState:
+    def _finish_tick(self, lists: bool = False) -> JointState:
         for i, seen in enumerate(self._seen):
             if seen is not None and self._awaiting[i]:  # only an out-of-step answer: resync
                 self._offset[i] = (seen - self._n_sent[i]) & 0xFF
@@ -419,5 +425,5 @@ class Bridge:
         self.counters.stale += s.fresh.count(False)
         self._closed = True
         return self._snapshot(
-            [f if ok else f | NO_ANSWER for f, ok in zip(s.faults, s.fresh, strict=True)]
+            [f if ok else f | NO_ANSWER for f, ok in zip(s.faults, s.fresh, strict=True)], lists
         )
