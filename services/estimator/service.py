@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from collections import Counter
 
 import numpy as np
@@ -58,6 +59,7 @@ REQUIRED = frozenset(STREAMS)
 # What a missing stream leaves out (held values stand in), by the names of the bounds
 IMU, MOCAP, CONTACTS = "imu", "mocap", "contacts"
 _SIDE = {"right": msgs.Side.SIDE_RIGHT, "left": msgs.Side.SIDE_LEFT}
+_NO_SIDE = msgs.Side.SIDE_NONE  # (an enum attribute read costs 1.3 us)
 
 
 def _part(frame: msgs.SensorFrame | None, name: str):
@@ -68,43 +70,91 @@ def _part(frame: msgs.SensorFrame | None, name: str):
 
 def _covariance_6x6(pp: float, pv: float, vp: float, vv: float) -> list[float]:
     """Row-major 6x6 of [position xyz; velocity xyz] from the per-axis 2x2 (axes independent,
-    equal): as BaseState.covariance, without the arrays."""
-    out = [0.0] * 36
-    for i in range(3):
-        out[i * 6 + i], out[i * 6 + 3 + i] = pp, pv
-        out[(3 + i) * 6 + i], out[(3 + i) * 6 + 3 + i] = vp, vv
-    return out
+    equal): as BaseState.covariance, without the arrays (a literal: a loop costs 4x)."""
+    o = 0.0
+    return [
+        pp, o, o, pv, o, o,
+        o, pp, o, o, pv, o,
+        o, o, pp, o, o, pv,
+        vp, o, o, vv, o, o,
+        o, vp, o, o, vv, o,
+        o, o, vp, o, o, vv,
+    ]  # fmt: skip
+
+
+def _varint(v: int) -> bytes:
+    out = bytearray()
+    while v > 0x7F:
+        out.append(v & 0x7F | 0x80)
+        v >>= 7
+    out.append(v)
+    return bytes(out)
+
+
+def _tag(field: int, wire_type: int) -> bytes:
+    return _varint(field << 3 | wire_type)
+
+
+class _EstimateWire:
+    """A BaseEstimate's protobuf encoding from its floats, to fill the message with one
+    ParseFromString: ~4 us where setting its ~60 fields one by one costs ~14 (each upb setter
+    and submessage access ~0.1 us). Every double goes in as (bytes before it, double), so the
+    floats drop into a template's odd slots with one slice assignment; the few integer fields
+    follow as a tail. Parsed back, the message is the one the setters would build."""
+
+    # (field, doubles) in the order of the floats `encode` takes; 5: packed covariance
+    _VEC3 = ((2, 3), (3, 3), (10, 3), (11, 3), (12, 3), (9, 4))
+
+    def __init__(self, n_feet: int):
+        before: list[bytes] = []
+        for field, n in self._VEC3 + ((20, 3),) * n_feet:  # Vec3 / Quat submessages
+            before += [_tag(field, 2) + _varint(9 * n) + _tag(1, 1)]
+            before += [_tag(i, 1) for i in range(2, n + 1)]
+        before += [_tag(5, 2) + _varint(36 * 8)] + [b""] * 35  # packed repeated double
+        self._struct = struct.Struct("<" + "".join(f"{len(b)}sd" for b in before))
+        self._args: list = [x for b in before for x in (b, 0.0)]
+        self._tails: dict[tuple, bytes] = {}  # the integer fields: few combinations
+
+    def encode(self, floats: list[float], stance: int, contacts: tuple, leds_used: int) -> bytes:
+        """position, velocity, angular velocity, origin position and velocity, orientation,
+        the feet, then the covariance (36); the Side, the contacts and the LEDs used."""
+        args = self._args[:]
+        args[1::2] = floats
+        key = (stance, contacts, leds_used)
+        tail = self._tails.get(key)
+        if tail is None:
+            tail = self._tails[key] = b"".join((
+                _tag(4, 0), _varint(6), _tag(6, 0), _varint(stance), _tag(7, 2),
+                _varint(len(contacts)), bytes(contacts), _tag(8, 0), _varint(leds_used),
+            ))  # fmt: skip
+        return self._struct.pack(*args) + tail
+
+
+_WIRE: dict[int, _EstimateWire] = {}  # by number of feet
 
 
 def base_estimate(
     b: BaseState, foot_positions: np.ndarray, m: msgs.BaseEstimate | None = None
 ) -> msgs.BaseEstimate:
     """The message of one estimate (header stamped by the publisher), written into `m` if
-    given (one message reused tick after tick); `foot_positions`: the contact points from leg
-    kinematics at the estimated base pose, world, per side."""
-    m = msgs.BaseEstimate(state_dim=6) if m is None else m
-    m.state_dim, m.mocap_leds_used = 6, b.mocap_leds_used
-    for dst, v in (
-        (m.position, b.base_point_position),
-        (m.velocity, b.base_point_velocity),
-        (m.angular_velocity, b.angular_velocity_world),
-        (m.origin_position, b.position),
-        (m.origin_velocity, b.velocity),
-    ):
-        dst.x, dst.y, dst.z = v.tolist()
-    (pp, pv), (vp, vv) = b.covariance_axis.tolist()  # the 6x6 [p; v] with equal axes
-    m.covariance[:] = _covariance_6x6(pp, pv, vp, vv)
-    m.stance_foot = _SIDE.get(b.stance_foot, msgs.Side.SIDE_NONE)
-    m.contacts[:] = b.contacts
-    o = m.orientation
-    o.x, o.y, o.z, o.w = b.quat_xyzw.tolist()
+    given (one message reused tick after tick; parsing replaces all of it); `foot_positions`:
+    the contact points from leg kinematics at the estimated base pose, world, per side."""
+    m = msgs.BaseEstimate() if m is None else m
     feet = foot_positions.tolist()
-    if len(m.foot_positions) != len(feet):
-        del m.foot_positions[:]
-        for _ in feet:
-            m.foot_positions.add()
-    for dst, f in zip(m.foot_positions, feet, strict=True):
-        dst.x, dst.y, dst.z = f
+    wire = _WIRE.get(len(feet))
+    if wire is None:
+        wire = _WIRE[len(feet)] = _EstimateWire(len(feet))
+    (pp, pv), (vp, vv) = b.covariance_axis.tolist()  # the 6x6 [p; v] with equal axes
+    floats = [
+        *b.base_point_position.tolist(), *b.base_point_velocity.tolist(),
+        *b.angular_velocity_world.tolist(), *b.position.tolist(), *b.velocity.tolist(),
+        *b.quat_xyzw.tolist(),
+    ]  # fmt: skip
+    for f in feet:
+        floats += f
+    floats += _covariance_6x6(pp, pv, vp, vv)
+    stance = _SIDE.get(b.stance_foot, _NO_SIDE)
+    m.ParseFromString(wire.encode(floats, stance, b.contacts, b.mocap_leds_used))
     return m
 
 
