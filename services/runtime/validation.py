@@ -105,9 +105,11 @@ _CHECKERS: dict[str, Callable[[Message], bool]] = {}
 def _checker(desc) -> Callable[[Message], bool]:
     """A per-type finiteness test, built once from the descriptor as one generated function:
     the scalar floats of the message and of its singular submessages are summed in one
-    expression, each repeated float field with sum(), repeated submessages in a loop (unset
-    submessages read as their all-zero defaults, which are finite). One function call per
-    message instead of one per field: a GroundTruth has 40 floats in 12 submessages."""
+    expression, each repeated float field with sum() over a list copy (`[:]`: one C call,
+    where iterating the protobuf container costs 3x), repeated submessages in a loop (unset
+    submessages read as their all-zero defaults, which are finite). Each submessage is read
+    once into a local (an attribute read of a upb message costs ~0.1 us). One function call
+    per message instead of one per field: a GroundTruth has 40 floats in 12 submessages."""
     chk = _CHECKERS.get(desc.full_name)
     if chk is None:
         lines = ["def check(m):"]
@@ -119,40 +121,39 @@ def _checker(desc) -> Callable[[Message], bool]:
     return chk
 
 
-def _scalar_terms(desc, expr: str, depth: int) -> list[str]:
-    """Expressions of every scalar float reachable through singular submessages."""
-    if depth > 8:
-        raise ValueError(f"{desc.full_name}: nesting too deep for the finiteness check")
-    floats, subs = _float_fields(desc)
-    out = [f"{expr}.{f.name}" for f in floats if not _is_repeated(f)]
-    for f in subs:
-        if not _is_repeated(f):
-            out += _scalar_terms(f.message_type, f"{expr}.{f.name}", depth + 1)
-    return out
-
-
 def _emit(desc, expr: str, lines: list[str], indent: int, counter: list[int]) -> None:
+    """The checks of one message `expr` (and of its singular submessages, bound to locals)."""
     pad = "    " * indent
-    terms = _scalar_terms(desc, expr, 0)
-    if terms:
-        lines.append(f"{pad}if not isfinite({' + '.join(terms)}):")
-        lines.append(f"{pad}    return False")
-    todo = [(desc, expr)]
-    while todo:  # repeated fields, here and in singular submessages
-        d, e = todo.pop()
+    scalars: list[str] = []
+    repeated: list[str] = []  # repeated float fields
+    loops: list[tuple] = []  # repeated submessages with floats: (type, expression)
+
+    def walk(d, e: str, depth: int) -> None:
+        if depth > 8:
+            raise ValueError(f"{desc.full_name}: nesting too deep for the finiteness check")
         floats, subs = _float_fields(d)
         for f in floats:
-            if _is_repeated(f):
-                lines.append(f"{pad}if not isfinite(sum({e}.{f.name})):")
-                lines.append(f"{pad}    return False")
+            (repeated if _is_repeated(f) else scalars).append(f"{e}.{f.name}")
         for f in subs:
-            if _is_repeated(f) and _has_floats(f.message_type):
+            if not _has_floats(f.message_type):
+                continue
+            if _is_repeated(f):
+                loops.append((f.message_type, f"{e}.{f.name}"))
+            else:
                 counter[0] += 1
-                var = f"x{counter[0]}"
-                lines.append(f"{pad}for {var} in {e}.{f.name}:")
-                _emit(f.message_type, var, lines, indent + 1, counter)
-            elif not _is_repeated(f):
-                todo.append((f.message_type, f"{e}.{f.name}"))
+                var = f"v{counter[0]}"
+                lines.append(f"{pad}{var} = {e}.{f.name}")
+                walk(f.message_type, var, depth + 1)
+
+    walk(desc, expr, 0)
+    terms = scalars + [f"sum({e}[:])" for e in repeated]
+    if terms:  # one test for all: a sum is finite if every term is
+        lines += [f"{pad}if not isfinite({' + '.join(terms)}):", f"{pad}    return False"]
+    for d, e in loops:
+        counter[0] += 1
+        var = f"x{counter[0]}"
+        lines.append(f"{pad}for {var} in {e}:")
+        _emit(d, var, lines, indent + 1, counter)
 
 
 def _has_floats(desc, depth: int = 0) -> bool:
@@ -253,9 +254,11 @@ class Validator:
         self._last: dict[tuple[str, str], dict[int, tuple[int, int]]] = {}
         self.restarts = 0  # sources seen again under a new session
         self._tag = self.topic.type_name
+        self._encoding = ENCODING_PREFIX + self._tag  # the one encoding that carries the tag
         self._msg = self.topic.msg
         self._desc = self._msg.DESCRIPTOR
         self._stamped = "header" in self._desc.fields_by_name
+        self._finite = _checker(self._desc)
         self._periodic_clock = self.clock if self.topic.periodic else None
 
     def _in_sequence(self, key: str, source: str, session: int, seq: int, stamp: int) -> bool:
@@ -290,7 +293,7 @@ class Validator:
 
     def accept(self, key: str, encoding: str, payload: bytes) -> Message | None:
         """The decoded message if it passes every check, else None (and the reject is counted)."""
-        if not encoding.endswith(self._tag) or type_of_encoding(encoding) != self._tag:
+        if encoding != self._encoding:
             tag = type_of_encoding(encoding)
             self.rejects.add(key, "schema", f"type tag {tag!r}, expected {self._tag}")
             return None
@@ -310,7 +313,7 @@ class Validator:
         if not msg.HasField("header") or h.seq == 0:
             self.rejects.add(key, "schema", "missing header or seq 0")
             return None
-        if not _all_finite(msg):
+        if not self._finite(msg):  # (_all_finite, its checker looked up once)
             bad = _first_nonfinite(msg, "")
             if bad:
                 self.rejects.add(key, "nonfinite", bad)
