@@ -249,7 +249,8 @@ class BaseEstimator:
         if c.shape != (self.n_feet,):
             raise ValueError(f"contacts: expected shape ({self.n_feet},), got {c.shape}")
         feet = _vec("foot_in_base", foot_in_base, (self.n_feet, 3)).tolist()
-        return self._step(t, gyro, accel, [bool(x) for x in c.tolist()], feet, mocap)
+        frame = None if mocap is None else self._mocap_lists(mocap)
+        return self._step(t, gyro, accel, [bool(x) for x in c.tolist()], feet, frame)
 
     def _mocap_lists(self, mocap: MocapFrame) -> tuple[float, list, list]:
         """A frame's (t, positions, visible) as lists, shapes checked."""
@@ -260,11 +261,11 @@ class BaseEstimator:
         return float(mocap.t), pos.tolist(), vis.tolist()
 
     def _step(
-        self, t, gyro, accel, contacts: list, feet: list, mocap, extra=None
+        self, t, gyro, accel, contacts: list, feet: list, frame, extra=None
     ) -> BaseState | None:
         """`update` on checked inputs: gyro/accel 3-tuples of floats or None, contacts a list
-        of bools, feet a list of [x, y, z] per side (base frame); `extra`: see `state`."""
-        frame = None if mocap is None else self._mocap_lists(mocap)
+        of bools, feet a list of [x, y, z] per side (base frame), the MoCap frame as
+        (t, positions, visible) lists (`_mocap_lists`) or None; `extra`: see `state`."""
         t = float(t)
         if not math.isfinite(t):
             self.rejected["time"] += 1

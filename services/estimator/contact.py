@@ -54,15 +54,26 @@ class ContactDetector:
 
     def update_list(self, t: float, closed, loaded=None) -> list[bool]:
         """`update`, the states as a list (the estimator's tick: no array round trip)."""
+        return self.update_reading(t, self.reading(closed), loaded)
+
+    def reading(self, closed) -> list[bool] | None:
+        """The raw switch readings as a list of bools; None if they are not switch readings
+        (counted in `rejected`). Raises ValueError on a wrong shape."""
         raw = np.asarray(closed)
         if raw.shape != (self.n,):
             raise ValueError(f"switches: expected shape ({self.n},), got {raw.shape}")
         if raw.dtype.kind != "b":  # (`dtype != bool` builds a dtype per call: 1-2 us)
             if not np.all(np.isin(raw, (0, 1))):
-                self.rejected += 1  # not a switch reading: keep the last states
-                return self._state[:]
+                self.rejected += 1
+                return None
             raw = raw.astype(bool)
-        reading = raw.tolist()
+        return raw.tolist()
+
+    def update_reading(self, t: float, reading: list[bool] | None, loaded=None) -> list[bool]:
+        """`update_list` on readings already a list of n bools (`reading`; None: no valid
+        reading, the last states kept)."""
+        if reading is None:
+            return self._state[:]
         if loaded is not None:
             reading = [r or bool(f) for r, f in zip(reading, loaded, strict=True)]
         state, since = self._state, self._since

@@ -95,27 +95,14 @@ class StateEstimator:
         services.estimator.gate)."""
         return Counter(self.base.recovered)
 
-    def _joints(self, joint_position, motor_velocity, joint_fresh) -> list[bool]:
-        """Update the held joint state; return the per-joint 'usable as new' mask (and set
-        `_all_usable`)."""
+    def _joints(self, q: list, w: list, fresh: list | None) -> list[bool]:
+        """Update the held joint state from the joint positions and motor rates (lists);
+        return the per-joint 'usable as new' mask (and set `_all_usable`)."""
         n = self.n_joints
-        qj = np.asarray(joint_position, dtype=float)
-        if qj.shape != (n,):
-            raise ValueError(f"joint_position: expected shape ({n},), got {qj.shape}")
-        w = np.asarray(motor_velocity, dtype=float)
-        if w.shape != (n,):
-            raise ValueError(f"motor_velocity: expected shape ({n},), got {w.shape}")
-        q = qj.tolist()
         if self._unit_ratios:  # already joint-referred: a / 1.0 is a
-            vj = w.tolist()
+            vj = w
         else:
-            vj = [a / r for a, r in zip(w.tolist(), self._ratios, strict=True)]  # paper 6.3
-        fresh = None
-        if joint_fresh is not None:
-            f = np.asarray(joint_fresh, dtype=bool)
-            if f.shape != (n,):
-                raise ValueError(f"joint_fresh: expected shape ({n},), got {f.shape}")
-            fresh = f.tolist()
+            vj = [a / r for a, r in zip(w, self._ratios, strict=True)]  # paper 6.3
         if (fresh is None or all(fresh)) and all_finite(q) and all_finite(vj):
             self._qj[:] = q  # the usual tick: everything read and finite
             self._vj[:] = vj
@@ -141,14 +128,10 @@ class StateEstimator:
         self._all_usable = all(usable)
         return usable
 
-    def _loaded(self, t: float, joint_torque, usable: list[bool]):
+    def _loaded(self, t: float, tau: list, usable: list[bool]):
         """Per side: the leg carries load (LegLoadContact). A leg with a stale or non-finite
         joint reading says nothing that tick (counted `joint_torque_nan`). Also returns the
         feet in the base frame from the same pinocchio pass (None if it could not give them)."""
-        tau = np.asarray(joint_torque, dtype=float)
-        if tau.shape != (self.n_joints,):
-            raise ValueError(f"joint_torque: expected shape ({self.n_joints},), got {tau.shape}")
-        tau = tau.tolist()
         if not all_finite(tau):
             self._rejected["joint_torque_nan"] += sum(not math.isfinite(a) for a in tau)
         if not self._all_usable:
@@ -174,16 +157,51 @@ class StateEstimator:
         `joint_fresh`: per joint, read this tick (None: all fresh); `joint_torque`: the SEA
         spring torques, for the force test that backs up the switches (None: switches only).
         Returns None until the base filter has started (first MoCap frame with 3 LEDs) and
-        every joint has read once."""
-        if gyro is not None and accel is not None:  # checked before anything changes
-            gyro = tuple(_vec3("gyro", gyro))
-            accel = tuple(_vec3("accel", accel))
+        every joint has read once. Every input is checked before anything changes."""
+        n = self.n_joints
+        if gyro is not None and accel is not None:
+            gyro = tuple(_vec("gyro", gyro, 3))
+            accel = tuple(_vec("accel", accel, 3))
         else:
             gyro = accel = None
-        usable = self._joints(joint_position, motor_velocity, joint_fresh)
+        q = _vec("joint_position", joint_position, n)
+        w = _vec("motor_velocity", motor_velocity, n)
+        fresh = None
+        if joint_fresh is not None:
+            f = np.asarray(joint_fresh, dtype=bool)
+            if f.shape != (n,):
+                raise ValueError(f"joint_fresh: expected shape ({n},), got {f.shape}")
+            fresh = f.tolist()
+        # (torques without the force test are not used, nor checked)
+        use_tau = joint_torque is not None and self.leg_load is not None
+        tau = _vec("joint_torque", joint_torque, n) if use_tau else None
+        frame = None if mocap is None else self.base._mocap_lists(mocap)
+        if isinstance(self.contact, ContactDetector):
+            contact_input = self.contact.reading(contact_input)
+        return self.step_lists(t, q, w, gyro, accel, contact_input, frame, fresh, tau)
+
+    def step_lists(
+        self,
+        t: float,
+        q: list[float],
+        w: list[float],
+        gyro: tuple | None,
+        accel: tuple | None,
+        contact_input,
+        frame: tuple[float, list, list] | None = None,
+        fresh: list[bool] | None = None,
+        tau: list[float] | None = None,
+    ) -> Estimate | None:
+        """`step` on plain lists, as the service decodes its messages (no numpy round trip:
+        the shapes are trusted, the service checks them and counts what does not fit): q and
+        w the joint positions and motor rates, gyro and accel 3-tuples of floats (None: no
+        sample), `contact_input` the switch readings as a list of bools (None: no valid
+        reading, the debounced states held; ContactDetector.reading) or the ankle rates,
+        `frame` a MoCap frame as (t, positions, visible) lists, fresh and tau per joint."""
+        usable = self._joints(q, w, fresh)
         feet = None  # contact points in the base frame, from the joints
-        if self.leg_load is not None and joint_torque is not None:
-            loaded, feet = self._loaded(t, joint_torque, usable)
+        if self.leg_load is not None and tau is not None:
+            loaded, feet = self._loaded(t, tau, usable)
             contacts = self._switches(t, contact_input, loaded)
         else:
             contacts = self._switches(t, contact_input, None)
@@ -201,10 +219,10 @@ class StateEstimator:
                 for f, js in zip(feet, self._side_joints, strict=True)
             ]
         if not joints_known:
-            self.base._step(t, gyro, accel, contacts, meas, mocap)
+            self.base._step(t, gyro, accel, contacts, meas, frame)
             return None
         self._kin_feet = kin_feet
-        base = self.base._step(t, gyro, accel, contacts, meas, mocap, self._estimate_floats)
+        base = self.base._step(t, gyro, accel, contacts, meas, frame, self._estimate_floats)
         if base is None:
             return None
         self._rotation = self.base._R
@@ -240,15 +258,15 @@ class StateEstimator:
     def _switches(self, t: float, contact_input, loaded) -> list[bool]:
         c = self.contact
         if isinstance(c, ContactDetector):
-            return c.update_list(t, contact_input, loaded=loaded)
+            return c.update_reading(t, contact_input, loaded=loaded)
         states = c.update(t, contact_input)
         if len(states) != self.base.n_feet:
             raise ValueError(f"contacts: expected shape ({self.base.n_feet},)")
         return [bool(x) for x in states.tolist()]
 
 
-def _vec3(name: str, x) -> list[float]:
+def _vec(name: str, x, n: int) -> list[float]:
     a = np.asarray(x, dtype=float)
-    if a.shape != (3,):
-        raise ValueError(f"{name}: expected shape (3,), got {a.shape}")
+    if a.shape != (n,):
+        raise ValueError(f"{name}: expected shape ({n},), got {a.shape}")
     return a.tolist()

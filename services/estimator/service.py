@@ -46,7 +46,7 @@ import numpy as np
 from google.protobuf.message import Message
 
 from wblc_hil.services import msgs
-from wblc_hil.services.estimator.base import BaseState, MocapFrame
+from wblc_hil.services.estimator.base import BaseState
 from wblc_hil.services.estimator.pipeline import StateEstimator
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.service import Service, ServiceContext
@@ -180,21 +180,21 @@ class EstimatorService(Service):
         self.n_joints, self.n_leds = n, len(cfg.body.base.mocap_leds)
         self._pending: dict[int, dict[str, Message]] = {}
         self._done_ns: int | None = None
-        # Held inputs (used when a stream is missing) and last-fresh times (robot s).
-        self._gyro: np.ndarray | None = None
-        self._accel: np.ndarray | None = None
-        self._closed = np.zeros(n_sides, dtype=bool)  # no switch reading yet: no contact
-        self._q = np.full(n, np.nan)
-        self._motor_qd = np.zeros(n)
-        self._tau = np.full(n, np.nan)  # SEA spring torques: the force test behind the switches
-        self._seen = {IMU: -np.inf, CONTACTS: -np.inf}
-        self._joint_seen = np.full(n, -np.inf)
+        # Held inputs (used when a stream is missing) and last-fresh times (robot s), as plain
+        # lists and tuples of floats: the math takes them so (StateEstimator.step_lists)
+        self._gyro: tuple[float, float, float] | None = None
+        self._accel: tuple[float, float, float] | None = None
+        self._closed = [False] * n_sides  # no switch reading yet: no contact
+        self._q = [math.nan] * n
+        self._motor_qd = [0.0] * n
+        self._tau = [math.nan] * n  # SEA spring torques: the force test behind the switches
+        self._seen = {IMU: -math.inf, CONTACTS: -math.inf}
+        self._joint_seen = [-math.inf] * n
         self._last_frame = 0  # number of the last MoCap frame used
         self.counts: Counter[str] = Counter()  # published, withheld, late, incomplete_<stream>
         self.withholding: dict[str, str] = {}  # why the latest estimate was withheld
         self.last: msgs.BaseEstimate | None = None
         self._out = msgs.BaseEstimate(state_dim=6)  # the published message, reused
-        self._fresh = np.ones(n, dtype=bool)
 
     def setup(self) -> None:
         # real time: the joint state (sent after the CAN cycle that follows each sensor frame,
@@ -269,62 +269,65 @@ class EstimatorService(Service):
             self.ticks += self._process(upto=max(self._pending))
 
     # -- one tick -------------------------------------------------------------------------
+    # Repeated fields are read with [:]: one list in one call, where iterating the protobuf
+    # container costs 3x.
     def _imu(self, m: msgs.Imu | None, t: float) -> None:
         if m is not None:
             g, a = m.gyro, m.accel
-            self._gyro = np.array((g.x, g.y, g.z))
-            self._accel = np.array((a.x, a.y, a.z))
+            self._gyro = (g.x, g.y, g.z)
+            self._accel = (a.x, a.y, a.z)
             self._seen[IMU] = t
 
     def _contacts(self, m: msgs.ContactSwitches | None, t: float) -> None:
         if m is None:
             return
-        if len(m.closed) != len(self._closed):
-            self._reject(CONTACTS, "schema", f"{len(m.closed)} switches")
+        closed = m.closed[:]
+        if len(closed) != len(self._closed):
+            self._reject(CONTACTS, "schema", f"{len(closed)} switches")
             return
-        self._closed = np.array(list(m.closed), dtype=bool)
+        self._closed = closed
         self._seen[CONTACTS] = t
 
-    def _joints(self, m: msgs.JointState | None, t: float) -> np.ndarray:
+    def _joints(self, m: msgs.JointState | None, t: float) -> list[bool]:
         """Update the held joint state; the per-joint fresh mask of this tick."""
         n = self.n_joints
         if m is None:
-            return np.zeros(n, dtype=bool)
-        if (
-            len(m.q) != n
-            or len(m.motor_qd) != n
-            or len(m.fresh) not in (0, n)
-            or len(m.tau) not in (0, n)
-        ):
-            self._reject(
-                JOINTS, "schema", f"{len(m.q)} positions, {len(m.tau)} torques for {n} joints"
-            )
-            return np.zeros(n, dtype=bool)
-        fresh = self._fresh
-        flags = list(m.fresh)
-        fresh[:] = flags if flags else True
-        if not all(flags):
-            self._reject(JOINTS, "stale", f"{flags.count(False)} joints not fresh")
-        # plain lists first: numpy reads a list much faster than a protobuf container
-        self._q[:], self._motor_qd[:] = list(m.q), list(m.motor_qd)
+            return [False] * n
+        q, motor_qd, flags, tau = m.q[:], m.motor_qd[:], m.fresh[:], m.tau[:]
+        if len(q) != n or len(motor_qd) != n or len(flags) not in (0, n) or len(tau) not in (0, n):
+            self._reject(JOINTS, "schema", f"{len(q)} positions, {len(tau)} torques for {n} joints")
+            return [False] * n
+        self._q, self._motor_qd = q, motor_qd
         # A JointState without torques (a bridge without SEA frames) leaves the switches alone.
-        self._tau[:] = list(m.tau) if len(m.tau) else math.nan
-        self._joint_seen[fresh] = t
-        return fresh.copy()
+        self._tau = tau if tau else [math.nan] * n
+        if not flags or all(flags):
+            self._joint_seen = [t] * n
+            return [True] * n
+        self._reject(JOINTS, "stale", f"{flags.count(False)} joints not fresh")
+        seen = self._joint_seen
+        for i, f in enumerate(flags):
+            if f:
+                seen[i] = t
+        return flags
 
-    def _mocap(self, m: msgs.Mocap | None) -> MocapFrame | None:
-        """A new frame, or None if absent or the previous frame held (module docstring)."""
+    def _mocap(self, m: msgs.Mocap | None) -> tuple[float, list, list] | None:
+        """A new frame as (capture time, LED positions, visible) lists, or None if absent or
+        the previous frame held (module docstring)."""
         if m is None:
             return None
-        if len(m.leds) != self.n_leds:
-            self._reject(MOCAP, "schema", f"{len(m.leds)} LEDs")
+        leds = m.leds
+        if len(leds) != self.n_leds:
+            self._reject(MOCAP, "schema", f"{len(leds)} LEDs")
             return None
         if m.frame <= self._last_frame:
             return None
         self._last_frame = m.frame
-        a = np.array([(p.position.x, p.position.y, p.position.z, p.occluded) for p in m.leds])
-        t = msgs.seconds(m.capture_stamp_ns)
-        return MocapFrame(t=t, positions=a[:, :3], visible=a[:, 3] == 0)
+        positions, visible = [], []
+        for led in leds:
+            p = led.position
+            positions.append([p.x, p.y, p.z])
+            visible.append(not led.occluded)
+        return msgs.seconds(m.capture_stamp_ns), positions, visible
 
     def _tick(self, stamp: int, got: dict[str, Message]) -> None:
         t = msgs.seconds(stamp)
@@ -337,9 +340,9 @@ class EstimatorService(Service):
         self._contacts(parts[CONTACTS], t)
         fresh = self._joints(got.get(JOINTS), t)
         frame = self._mocap(parts[MOCAP])
-        est = self.math.step(
+        est = self.math.step_lists(
             t, self._q, self._motor_qd, self._gyro, self._accel, self._closed, frame, fresh,
-            joint_torque=self._tau,
+            self._tau,
         )  # fmt: skip
         why = self._unsafe(t, est.base if est is not None else None)
         if list(why) != list(self.withholding):  # log changes of cause, not every tick
@@ -374,7 +377,7 @@ class EstimatorService(Service):
         gaps = (
             (IMU, t - self._seen[IMU], c.max_imu_gap_s),
             (CONTACTS, t - self._seen[CONTACTS], c.max_contacts_gap_s),
-            (JOINTS, t - min(self._joint_seen.tolist()), c.max_joint_gap_s),
+            (JOINTS, t - min(self._joint_seen), c.max_joint_gap_s),
             (MOCAP, t - b.mocap_t, c.max_mocap_gap_s),
         )
         for s, gap, bound in gaps:
