@@ -60,7 +60,7 @@ from wblc_hil.services.estimator.scalar import (
     quat_xyzw,
     rot9,
 )
-from wblc_hil.services.estimator.state import BaseState, MocapFrame
+from wblc_hil.services.estimator.state import BaseState, MocapFrame, StateValues
 
 _FUTURE_TOLERANCE_S = 1e-6  # a capture stamp this far after the tick is refused
 _RESET = object()  # _mocap_rows: this frame reset the base (the gate's recovery)
@@ -266,22 +266,27 @@ class BaseEstimator:
         """`update` on checked inputs: gyro/accel 3-tuples of floats or None, contacts a list
         of bools, feet a list of [x, y, z] per side (base frame), the MoCap frame as
         (t, positions, visible) lists (`_mocap_lists`) or None; `extra`: see `state`."""
+        return self.state(extra) if self._advance(t, gyro, accel, contacts, feet, frame) else None
+
+    def _advance(self, t, gyro, accel, contacts: list, feet: list, frame) -> bool:
+        """`_step` without making the output; False: no estimate (not started, or a
+        non-finite time)."""
         t = float(t)
         if not math.isfinite(t):
             self.rejected["time"] += 1
-            return None
+            return False
         if not self.initialized:
             if frame is None or not self._try_start_from_mocap(
                 t, MocapFrame(frame[0], np.array(frame[1]), np.array(frame[2], dtype=bool))
             ):
                 self.rejected["not_started"] += 1
-                return None
+                return False
             frame = None  # this frame started the filter
 
         dt = t - self.t
         if dt < 0 or (dt == 0 and self._ticked):
             self.rejected["time"] += 1  # out of order: never integrate backwards
-            return self.state(extra)
+            return True
         if dt > self.params.max_gap_s:
             self.rejected["time_gap"] += 1  # still propagated; the covariance grows
 
@@ -303,7 +308,7 @@ class BaseEstimator:
         self._ticked = True
         self._contacts(t, contacts, feet)
         self._correct(t, contacts, feet, frame)
-        return self.state(extra)
+        return True
 
     def _propagate(self, dt: float) -> None:
         omega = self._omega
@@ -540,25 +545,16 @@ class BaseEstimator:
             self.rejected["mocap_triad"] += 1
 
     # ---- output -------------------------------------------------------------------------
-    def state(self, extra=None) -> BaseState:
-        """The estimate as arrays. One array holds every field (each a view of its own slice):
-        one numpy call instead of nine. `extra(p, v, quat, R, omega)` (floats): a list of
-        floats to hold in the same array right after the quaternion (the pipeline's joints, so
-        that [p, quat, joints] is pinocchio's q as one view); the array is left in
-        `self.buffer`, the extra floats from index 7."""
+    def _values(self, extra) -> tuple[list[float], int]:
+        """Every float of the estimate in one list, and where the velocity starts (`state`):
+        [p, quat, extra..., v, R, omega, P_pp, P_pv, P_vp, P_vv, base point position and
+        velocity, the feet's states]; its array is left in `self.buffer`."""
         x, Pm, R = self._x, self._P, self._R
         p, v = x[P], x[V]
         w = self._omega
         wx, wy, wz = mat_vec(R, w)
         rx, ry, rz = mat_vec(R, self._bp_t)
         q = quat_xyzw(R)
-        td = self._touchdown_t
-        if self.n_feet == 2:  # min()'s first minimum, without its key calls
-            first = 1 if td[1] < td[0] else 0
-        else:
-            first = min(range(self.n_feet), key=td.__getitem__)
-        stance = self.sides[first] if math.isfinite(td[first]) else None
-        fresh_frame = self.t - self._frame_t <= self.max_frame_age
         P0, P1 = Pm[P], Pm[V]
         vals = [*p, *q]
         if extra is not None:
@@ -571,7 +567,30 @@ class BaseEstimator:
         ]  # fmt: skip
         for f in x[2:]:
             vals += f
-        a = self.buffer = np.array(vals)
+        self.buffer = np.array(vals)
+        return vals, i
+
+    def _stance(self) -> str | None:
+        """The side in contact longest; None if none is."""
+        td = self._touchdown_t
+        if self.n_feet == 2:  # min()'s first minimum, without its key calls
+            first = 1 if td[1] < td[0] else 0
+        else:
+            first = min(range(self.n_feet), key=td.__getitem__)
+        return self.sides[first] if math.isfinite(td[first]) else None
+
+    def _leds_used_now(self) -> int:
+        """LEDs of the latest frame used, 0 if that frame is older than max_age_s."""
+        return self._leds_used if self.t - self._frame_t <= self.max_frame_age else 0
+
+    def state(self, extra=None) -> BaseState:
+        """The estimate as arrays. One array holds every field (each a view of its own slice):
+        one numpy call instead of nine. `extra(p, v, quat, R, omega)` (floats): a list of
+        floats to hold in the same array right after the quaternion (the pipeline's joints, so
+        that [p, quat, joints] is pinocchio's q as one view); the array is left in
+        `self.buffer`, the extra floats from index 7."""
+        _, i = self._values(extra)
+        a = self.buffer
         return BaseState(
             t=self.t,
             position=a[0:3],
@@ -581,10 +600,30 @@ class BaseEstimator:
             angular_velocity=a[i + 12 : i + 15],
             covariance_axis=a[i + 15 : i + 19].reshape(2, 2),
             contacts=tuple(self._in_contact),
-            stance_foot=stance,
+            stance_foot=self._stance(),
             foot_positions=a[i + 25 :].reshape(self.n_feet, 3),
             base_point_position=a[i + 19 : i + 22],
             base_point_velocity=a[i + 22 : i + 25],
-            mocap_leds_used=self._leds_used if fresh_frame else 0,
+            mocap_leds_used=self._leds_used_now(),
+            mocap_t=self._mocap_t,
+        )
+
+    def state_values(self, extra=None) -> StateValues:
+        """`state`'s numbers as lists of floats, without the arrays (the array is still made,
+        in `self.buffer`: the world angular velocity is numpy's product, as
+        BaseState.angular_velocity_world, to the bit)."""
+        vals, i = self._values(extra)
+        a = self.buffer
+        return StateValues(
+            position=vals[0:3],
+            velocity=vals[i : i + 3],
+            quat_xyzw=vals[3:7],
+            angular_velocity_world=(a[i + 3 : i + 12].reshape(3, 3) @ a[i + 12 : i + 15]).tolist(),
+            covariance_axis=vals[i + 15 : i + 19],
+            base_point_position=vals[i + 19 : i + 22],
+            base_point_velocity=vals[i + 22 : i + 25],
+            contacts=tuple(self._in_contact),
+            stance_foot=self._stance(),
+            mocap_leds_used=self._leds_used_now(),
             mocap_t=self._mocap_t,
         )

@@ -25,6 +25,7 @@ from wblc_hil.services.estimator.contact import (
 )
 from wblc_hil.services.estimator.joints import LegKinematics, transmission_ratios
 from wblc_hil.services.estimator.scalar import all_finite, mat_t_vec, mat_vec
+from wblc_hil.services.estimator.state import StateValues
 from wblc_hil.services.robot.model import RobotModel
 
 
@@ -198,6 +199,37 @@ class StateEstimator:
         sample), `contact_input` the switch readings as a list of bools (None: no valid
         reading, the debounced states held; ContactDetector.reading) or the ankle rates,
         `frame` a MoCap frame as (t, positions, visible) lists, fresh and tau per joint."""
+        if not self._advance(t, q, w, gyro, accel, contact_input, frame, fresh, tau):
+            return None
+        return self._estimate(self.base.state(self._estimate_floats), len(self._kin_feet))
+
+    def step_values(
+        self,
+        t: float,
+        q: list[float],
+        w: list[float],
+        gyro: tuple | None,
+        accel: tuple | None,
+        contact_input,
+        frame: tuple[float, list, list] | None = None,
+        fresh: list[bool] | None = None,
+        tau: list[float] | None = None,
+    ) -> tuple[StateValues, list[tuple[float, float, float]]] | None:
+        """`step_lists` with the estimate as floats: the base's (BaseEstimator.state_values)
+        and the feet in the world from the leg kinematics, per side; no array views (the
+        service's message). (q, v) as arrays: `configuration()`."""
+        if not self._advance(t, q, w, gyro, accel, contact_input, frame, fresh, tau):
+            return None
+        return self.base.state_values(self._estimate_floats), self._feet_world
+
+    def configuration(self) -> tuple[np.ndarray, np.ndarray]:
+        """The latest estimate's pinocchio (q, v): views of its array (`Estimate.q`, `.v`)."""
+        a = self.base.buffer
+        nq = 7 + len(self._qj)
+        return a[:nq], a[nq : nq + 6 + len(self._vj)]
+
+    def _advance(self, t, q, w, gyro, accel, contact_input, frame, fresh, tau) -> bool:
+        """One tick on `step_lists`'s inputs, without making the output; False: no estimate."""
         usable = self._joints(q, w, fresh)
         feet = None  # contact points in the base frame, from the joints
         if self.leg_load is not None and tau is not None:
@@ -219,14 +251,13 @@ class StateEstimator:
                 for f, js in zip(feet, self._side_joints, strict=True)
             ]
         if not joints_known:
-            self.base._step(t, gyro, accel, contacts, meas, frame)
-            return None
+            self.base._advance(t, gyro, accel, contacts, meas, frame)
+            return False
         self._kin_feet = kin_feet
-        base = self.base._step(t, gyro, accel, contacts, meas, frame, self._estimate_floats)
-        if base is None:
-            return None
+        if not self.base._advance(t, gyro, accel, contacts, meas, frame):
+            return False
         self._rotation = self.base._R
-        return self._estimate(base, len(kin_feet))
+        return True
 
     def _estimate_floats(self, p, vel, quat, R9, w) -> list[float]:
         """The Estimate's floats after [p, quat] (so that q is one view): joints, v (base-frame
@@ -234,9 +265,12 @@ class StateEstimator:
         qj, vj = self._qj, self._vj
         vals = [*qj, *mat_t_vec(R9, vel), *w, *vj]
         px, py, pz = p
+        feet = self._feet_world = []
         for f in self._kin_feet:
             rx, ry, rz = mat_vec(R9, f)
-            vals += (px + rx, py + ry, pz + rz)
+            foot = (px + rx, py + ry, pz + rz)
+            feet.append(foot)
+            vals += foot
         return vals
 
     def _estimate(self, base: BaseState, n_feet: int) -> Estimate:

@@ -42,12 +42,11 @@ import math
 import struct
 from collections import Counter
 
-import numpy as np
 from google.protobuf.message import Message
 
 from wblc_hil.services import msgs
-from wblc_hil.services.estimator.base import BaseState
 from wblc_hil.services.estimator.pipeline import StateEstimator
+from wblc_hil.services.estimator.state import StateValues
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.service import Service, ServiceContext
 
@@ -134,25 +133,22 @@ _WIRE: dict[int, _EstimateWire] = {}  # by number of feet
 
 
 def base_estimate(
-    b: BaseState, foot_positions: np.ndarray, m: msgs.BaseEstimate | None = None
+    b: StateValues, feet: list, m: msgs.BaseEstimate | None = None
 ) -> msgs.BaseEstimate:
     """The message of one estimate (header stamped by the publisher), written into `m` if
-    given (one message reused tick after tick; parsing replaces all of it); `foot_positions`:
-    the contact points from leg kinematics at the estimated base pose, world, per side."""
+    given (one message reused tick after tick; parsing replaces all of it); `feet`: the
+    contact points from leg kinematics at the estimated base pose, world, per side."""
     m = msgs.BaseEstimate() if m is None else m
-    feet = foot_positions.tolist()
     wire = _WIRE.get(len(feet))
     if wire is None:
         wire = _WIRE[len(feet)] = _EstimateWire(len(feet))
-    (pp, pv), (vp, vv) = b.covariance_axis.tolist()  # the 6x6 [p; v] with equal axes
     floats = [
-        *b.base_point_position.tolist(), *b.base_point_velocity.tolist(),
-        *b.angular_velocity_world.tolist(), *b.position.tolist(), *b.velocity.tolist(),
-        *b.quat_xyzw.tolist(),
+        *b.base_point_position, *b.base_point_velocity, *b.angular_velocity_world,
+        *b.position, *b.velocity, *b.quat_xyzw,
     ]  # fmt: skip
     for f in feet:
         floats += f
-    floats += _covariance_6x6(pp, pv, vp, vv)
+    floats += _covariance_6x6(*b.covariance_axis)  # the 6x6 [p; v] with equal axes
     stance = _SIDE.get(b.stance_foot, _NO_SIDE)
     m.ParseFromString(wire.encode(floats, stance, b.contacts, b.mocap_leds_used))
     return m
@@ -340,11 +336,11 @@ class EstimatorService(Service):
         self._contacts(parts[CONTACTS], t)
         fresh = self._joints(got.get(JOINTS), t)
         frame = self._mocap(parts[MOCAP])
-        est = self.math.step_lists(
+        est = self.math.step_values(
             t, self._q, self._motor_qd, self._gyro, self._accel, self._closed, frame, fresh,
             self._tau,
         )  # fmt: skip
-        why = self._unsafe(t, est.base if est is not None else None)
+        why = self._unsafe(t, est[0] if est is not None else None)
         if list(why) != list(self.withholding):  # log changes of cause, not every tick
             if why:
                 text = "; ".join(why.values())
@@ -356,9 +352,9 @@ class EstimatorService(Service):
         if why:
             self.counts["withheld"] += 1
             return
-        self.last = base_estimate(est.base, est.foot_positions, self._out)
+        self.last = base_estimate(*est, self._out)
         if self._model_com:  # planner.com_estimate: the model's CoM replaces the base point
-            c, vc = self.math.robot.com_state(est.q, est.v)
+            c, vc = self.math.robot.com_state(*self.math.configuration())
             for dst, val in ((self.last.position, c), (self.last.velocity, vc)):
                 dst.x, dst.y, dst.z = val.tolist()
         self.pub.publish(self.last, stamp)
@@ -369,7 +365,7 @@ class EstimatorService(Service):
                 self.pub_planner.publish(self.last, stamp)
                 self._planner_next = k + self._planner_every
 
-    def _unsafe(self, t: float, b: BaseState | None) -> dict[str, str]:
+    def _unsafe(self, t: float, b: StateValues | None) -> dict[str, str]:
         """Why an estimate at t may not be published, cause -> text (empty: it may)."""
         if b is None:
             return {"start": "not started (no MoCap frame with 3 LEDs, or a joint never read)"}
@@ -383,7 +379,7 @@ class EstimatorService(Service):
         for s, gap, bound in gaps:
             if gap > bound:
                 why[s] = f"no fresh {s} for {gap:.3g} s"
-        (var_p, _), (_, var_v) = b.covariance_axis.tolist()
+        var_p, _, _, var_v = b.covariance_axis
         sd_p, sd_v = math.sqrt(max(var_p, 0.0)), math.sqrt(max(var_v, 0.0))
         if sd_p > c.max_position_std:
             why["position"] = f"position sigma {sd_p:.3g} m"

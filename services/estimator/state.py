@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -49,3 +50,20 @@ class BaseState:
     @property
     def angular_velocity_world(self) -> np.ndarray:
         return self.rotation @ self.angular_velocity
+
+
+class StateValues(NamedTuple):
+    """A BaseState's numbers as lists of floats (BaseEstimator.state_values): for a consumer
+    that wants floats (the service's message), without the arrays and their views."""
+
+    position: list[float]
+    velocity: list[float]
+    quat_xyzw: list[float]
+    angular_velocity_world: list[float]
+    covariance_axis: list[float]  # row-major 2x2: [pp, pv, vp, vv]
+    base_point_position: list[float]
+    base_point_velocity: list[float]
+    contacts: tuple[bool, ...]
+    stance_foot: str | None
+    mocap_leds_used: int
+    mocap_t: float
