@@ -608,22 +608,26 @@ class BaseEstimator:
             mocap_t=self._mocap_t,
         )
 
-    def state_values(self, extra=None) -> StateValues:
-        """`state`'s numbers as lists of floats, without the arrays (the array is still made,
-        in `self.buffer`: the world angular velocity is numpy's product, as
-        BaseState.angular_velocity_world, to the bit)."""
-        vals, i = self._values(extra)
-        a = self.buffer
+    def state_values(self) -> StateValues:
+        """`state`'s numbers as tuples of floats, without numpy (no array, no views: the
+        service's message); the same floats but the world angular velocity, here R omega on
+        floats as the base point velocity uses it (numpy's BLAS product can differ in the last
+        bit)."""
+        x, Pm, R = self._x, self._P, self._R
+        p, v = x[P], x[V]
+        wx, wy, wz = mat_vec(R, self._omega)
+        rx, ry, rz = mat_vec(R, self._bp_t)
+        P0, P1 = Pm[P], Pm[V]
         return StateValues(
-            position=vals[0:3],
-            velocity=vals[i : i + 3],
-            quat_xyzw=vals[3:7],
-            angular_velocity_world=(a[i + 3 : i + 12].reshape(3, 3) @ a[i + 12 : i + 15]).tolist(),
-            covariance_axis=vals[i + 15 : i + 19],
-            base_point_position=vals[i + 19 : i + 22],
-            base_point_velocity=vals[i + 22 : i + 25],
-            contacts=tuple(self._in_contact),
-            stance_foot=self._stance(),
-            mocap_leds_used=self._leds_used_now(),
-            mocap_t=self._mocap_t,
+            tuple(p),
+            tuple(v),
+            quat_xyzw(R),
+            (wx, wy, wz),
+            (P0[P], P0[V], P1[P], P1[V]),
+            (p[0] + rx, p[1] + ry, p[2] + rz),
+            (v[0] + (wy * rz - wz * ry), v[1] + (wz * rx - wx * rz), v[2] + (wx * ry - wy * rx)),
+            tuple(self._in_contact),
+            self._stance(),
+            self._leds_used_now(),
+            self._mocap_t,
         )

@@ -24,7 +24,7 @@ from wblc_hil.services.estimator.contact import (
     LegLoadContact,
 )
 from wblc_hil.services.estimator.joints import LegKinematics, transmission_ratios
-from wblc_hil.services.estimator.scalar import all_finite, mat_t_vec, mat_vec
+from wblc_hil.services.estimator.scalar import all_finite, mat_t_vec, mat_vec, quat_xyzw
 from wblc_hil.services.estimator.state import StateValues
 from wblc_hil.services.robot.model import RobotModel
 
@@ -215,18 +215,26 @@ class StateEstimator:
         fresh: list[bool] | None = None,
         tau: list[float] | None = None,
     ) -> tuple[StateValues, list[tuple[float, float, float]]] | None:
-        """`step_lists` with the estimate as floats: the base's (BaseEstimator.state_values)
-        and the feet in the world from the leg kinematics, per side; no array views (the
-        service's message). (q, v) as arrays: `configuration()`."""
+        """`step_lists` with the estimate as floats, without numpy: the base's
+        (BaseEstimator.state_values) and the feet in the world from the leg kinematics, per
+        side (the service's message). (q, v) as arrays: `configuration()`."""
         if not self._advance(t, q, w, gyro, accel, contact_input, frame, fresh, tau):
             return None
-        return self.base.state_values(self._estimate_floats), self._feet_world
+        b = self.base
+        R9 = b._R
+        px, py, pz = b._x[0]
+        feet = []
+        for f in self._kin_feet:
+            rx, ry, rz = mat_vec(R9, f)
+            feet.append((px + rx, py + ry, pz + rz))
+        return b.state_values(), feet
 
     def configuration(self) -> tuple[np.ndarray, np.ndarray]:
-        """The latest estimate's pinocchio (q, v): views of its array (`Estimate.q`, `.v`)."""
-        a = self.base.buffer
-        nq = 7 + len(self._qj)
-        return a[:nq], a[nq : nq + 6 + len(self._vj)]
+        """The latest estimate's pinocchio (q, v), as `Estimate.q` and `.v`."""
+        b = self.base
+        R9, (p, v) = b._R, b._x[:2]
+        q = np.array([*p, *quat_xyzw(R9), *self._qj])
+        return q, np.array([*mat_t_vec(R9, v), *b._omega, *self._vj])
 
     def _advance(self, t, q, w, gyro, accel, contact_input, frame, fresh, tau) -> bool:
         """One tick on `step_lists`'s inputs, without making the output; False: no estimate."""
@@ -265,12 +273,9 @@ class StateEstimator:
         qj, vj = self._qj, self._vj
         vals = [*qj, *mat_t_vec(R9, vel), *w, *vj]
         px, py, pz = p
-        feet = self._feet_world = []
         for f in self._kin_feet:
             rx, ry, rz = mat_vec(R9, f)
-            foot = (px + rx, py + ry, pz + rz)
-            feet.append(foot)
-            vals += foot
+            vals += (px + rx, py + ry, pz + rz)
         return vals
 
     def _estimate(self, base: BaseState, n_feet: int) -> Estimate:

@@ -53,16 +53,16 @@ class BaseState:
 
 
 class StateValues(NamedTuple):
-    """A BaseState's numbers as lists of floats (BaseEstimator.state_values): for a consumer
-    that wants floats (the service's message), without the arrays and their views."""
+    """A BaseState's numbers as tuples of floats (BaseEstimator.state_values): for a consumer
+    that wants floats (the service's message), without numpy."""
 
-    position: list[float]
-    velocity: list[float]
-    quat_xyzw: list[float]
-    angular_velocity_world: list[float]
-    covariance_axis: list[float]  # row-major 2x2: [pp, pv, vp, vv]
-    base_point_position: list[float]
-    base_point_velocity: list[float]
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    quat_xyzw: tuple[float, float, float, float]
+    angular_velocity_world: tuple[float, float, float]
+    covariance_axis: tuple[float, float, float, float]  # row-major 2x2: pp, pv, vp, vv
+    base_point_position: tuple[float, float, float]
+    base_point_velocity: tuple[float, float, float]
     contacts: tuple[bool, ...]
     stance_foot: str | None
     mocap_leds_used: int
