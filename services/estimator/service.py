@@ -328,20 +328,24 @@ class EstimatorService(Service):
     def _tick(self, stamp: int, got: dict[str, Message]) -> None:
         t = msgs.seconds(stamp)
         sensors = got.get(SENSORS)
-        parts = {p: _part(sensors, p) for p in (IMU, MOCAP, CONTACTS)}
-        missing = [p for p, m in parts.items() if m is None]
-        for p in missing + sorted(REQUIRED - got.keys() - {SENSORS}):
-            self.counts[f"incomplete_{p}"] += 1
-        self._imu(parts[IMU], t)
-        self._contacts(parts[CONTACTS], t)
+        imu, mocap, contacts = _part(sensors, IMU), _part(sensors, MOCAP), _part(sensors, CONTACTS)
+        if imu is None or mocap is None or contacts is None or JOINTS not in got:
+            for p, m in zip((IMU, MOCAP, CONTACTS), (imu, mocap, contacts), strict=True):
+                if m is None:
+                    self.counts[f"incomplete_{p}"] += 1
+            for p in sorted(REQUIRED - got.keys() - {SENSORS}):
+                self.counts[f"incomplete_{p}"] += 1
+        self._imu(imu, t)
+        self._contacts(contacts, t)
         fresh = self._joints(got.get(JOINTS), t)
-        frame = self._mocap(parts[MOCAP])
+        frame = self._mocap(mocap)
         est = self.math.step_values(
             t, self._q, self._motor_qd, self._gyro, self._accel, self._closed, frame, fresh,
             self._tau,
         )  # fmt: skip
         why = self._unsafe(t, est[0] if est is not None else None)
-        if list(why) != list(self.withholding):  # log changes of cause, not every tick
+        # log changes of cause, not every tick
+        if (why or self.withholding) and list(why) != list(self.withholding):
             if why:
                 text = "; ".join(why.values())
                 log.warning("%s: withholding estimates at t=%.4f s: %s", self.ctx.name, t, text)
@@ -369,18 +373,25 @@ class EstimatorService(Service):
         """Why an estimate at t may not be published, cause -> text (empty: it may)."""
         if b is None:
             return {"start": "not started (no MoCap frame with 3 LEDs, or a joint never read)"}
-        c, why = self.bounds, {}
+        c, seen = self.bounds, self._seen
         gaps = (
-            (IMU, t - self._seen[IMU], c.max_imu_gap_s),
-            (CONTACTS, t - self._seen[CONTACTS], c.max_contacts_gap_s),
+            (IMU, t - seen[IMU], c.max_imu_gap_s),
+            (CONTACTS, t - seen[CONTACTS], c.max_contacts_gap_s),
             (JOINTS, t - min(self._joint_seen), c.max_joint_gap_s),
             (MOCAP, t - b.mocap_t, c.max_mocap_gap_s),
         )
+        var_p, _, _, var_v = b.covariance_axis
+        sd_p, sd_v = math.sqrt(max(var_p, 0.0)), math.sqrt(max(var_v, 0.0))
+        (_, g0, b0), (_, g1, b1), (_, g2, b2), (_, g3, b3) = gaps
+        if not (
+            g0 > b0 or g1 > b1 or g2 > b2 or g3 > b3
+            or sd_p > c.max_position_std or sd_v > c.max_velocity_std
+        ):  # fmt: skip
+            return {}  # the usual tick: nothing to say
+        why = {}
         for s, gap, bound in gaps:
             if gap > bound:
                 why[s] = f"no fresh {s} for {gap:.3g} s"
-        var_p, _, _, var_v = b.covariance_axis
-        sd_p, sd_v = math.sqrt(max(var_p, 0.0)), math.sqrt(max(var_v, 0.0))
         if sd_p > c.max_position_std:
             why["position"] = f"position sigma {sd_p:.3g} m"
         if sd_v > c.max_velocity_std:

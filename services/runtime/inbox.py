@@ -123,7 +123,17 @@ class Subscription(Generic[M]):
         """Every waiting sample that passes the checks, oldest first."""
         accept = self.validator.accept
         self._refill()
-        while (got := self._pop()) is not None:
+        raw, held = self._raw, self._held
+        while True:
+            if held:  # a reserved sender's samples: merge by arrival
+                got = self._pop()
+                if got is None:
+                    return
+            else:
+                try:
+                    got = raw.popleft()
+                except IndexError:  # (emptied: nothing more)
+                    return
             _, key, encoding, payload = got
             t0 = clock()
             m = accept(key, encoding, payload)
