@@ -310,7 +310,8 @@ class Validator:
                 return None
             return msg  # foxglove types: schema + finiteness only
         h = msg.header
-        if not msg.HasField("header") or h.seq == 0:
+        seq = h.seq  # (each header field read once: a upb read costs ~0.1 us)
+        if seq == 0 or not msg.HasField("header"):
             self.rejects.add(key, "schema", "missing header or seq 0")
             return None
         if not self._finite(msg):  # (_all_finite, its checker looked up once)
@@ -318,9 +319,9 @@ class Validator:
             if bad:
                 self.rejects.add(key, "nonfinite", bad)
                 return None
-        stamp = h.stamp_ns
+        stamp, source = h.stamp_ns, h.source
         clock = self._periodic_clock
-        if clock is not None and not clock.admit(stamp, h.source):
+        if clock is not None and not clock.admit(stamp, source):
             self.rejects.add(key, "future", f"stamp {stamp} ns, clock {clock.now_ns()} ns")
             return None
         if self.max_age_ns is not None and self.clock is not None:
@@ -328,7 +329,7 @@ class Validator:
             if now is not None and now - stamp > self.max_age_ns:
                 self.rejects.add(key, "stale", f"stamp {stamp} ns, clock {now} ns")
                 return None
-        if self.check_sequence and not self._in_sequence(key, h.source, h.session, h.seq, stamp):
+        if self.check_sequence and not self._in_sequence(key, source, h.session, seq, stamp):
             return None
         if clock is not None:
             clock.observe(stamp)

@@ -81,3 +81,46 @@ def test_covariance_is_not_overconfident_on_plant():
     dof = 6
     assert 0.2 * dof < nees.mean() < 1.5 * dof, nees.mean()
     assert np.percentile(nees, 95) < 3 * dof
+
+
+def test_the_services_list_path_gives_the_same_estimate():
+    """`step_values` (the service's: plain lists in, floats out) against `step` (arrays) on
+    the plant with torques, stale and NaN joints: the same filter, the same numbers (the
+    world angular velocity to rounding: floats here, numpy's product in BaseState)."""
+    cfg = load_robot("mercury")
+    robot = HeldPlant(cfg, seed=2, duration=0.5, sway=150.0)
+    ref = StateEstimator(cfg, motor_velocity_is_joint_referred=True)
+    lean = StateEstimator(cfg, motor_velocity_is_joint_referred=True)
+    n, got = len(cfg.joint_names), 0
+    for k in range(round(0.5 / robot.period)):
+        s, _ = robot.tick()
+        m, e = s.mocap, s.encoders
+        q, fresh = e.q_joint.copy(), np.ones(n, dtype=bool)
+        if k % 50 == 7:
+            q[k % n] = np.nan
+        if k % 50 == 21:
+            fresh[k % n] = False
+        tau = robot.plant.spring_torque()
+        frame = MocapFrame(m.t, m.positions, ~m.occluded) if m.new else None
+        a = ref.step(s.imu.t, q, e.qd_motor, s.imu.gyro, s.imu.accel, s.contacts, frame, fresh,
+                     joint_torque=tau)  # fmt: skip
+        lists = None if frame is None else (m.t, m.positions.tolist(), (~m.occluded).tolist())
+        b = lean.step_values(s.imu.t, q.tolist(), e.qd_motor.tolist(), tuple(s.imu.gyro.tolist()),
+                             tuple(s.imu.accel.tolist()), s.contacts.tolist(), lists,
+                             fresh.tolist(), tau.tolist())  # fmt: skip
+        assert (a is None) == (b is None), k
+        if a is None:
+            continue
+        got += 1
+        v, feet = b
+        x = a.base
+        for name in ("position", "velocity", "quat_xyzw", "base_point_position",
+                     "base_point_velocity"):  # fmt: skip
+            assert getattr(x, name).tolist() == list(getattr(v, name)), (k, name)
+        assert x.covariance_axis.ravel().tolist() == list(v.covariance_axis)
+        assert (x.contacts, x.stance_foot, x.mocap_leds_used, x.mocap_t) == v[7:]
+        np.testing.assert_allclose(v.angular_velocity_world, x.angular_velocity_world, atol=1e-15)
+        assert a.foot_positions.tolist() == [list(f) for f in feet]
+        q_l, v_l = lean.configuration()
+        assert q_l.tolist() == a.q.tolist() and v_l.tolist() == a.v.tolist()
+    assert got > 500 and ref.rejected == lean.rejected, (got, ref.rejected, lean.rejected)

@@ -360,3 +360,55 @@ def test_realtime_the_planner_gets_every_nth_estimate():
         m.ClearField("header")
         sent[k].ClearField("header")
         assert m == sent[k]
+
+
+def _estimate_by_setters(b, feet) -> msgs.BaseEstimate:
+    """A BaseEstimate written field by field: what `base_estimate`'s one parse must equal."""
+    m = msgs.BaseEstimate(state_dim=6, mocap_leds_used=b.mocap_leds_used)
+    for dst, v in ((m.position, b.base_point_position), (m.velocity, b.base_point_velocity),
+                   (m.angular_velocity, b.angular_velocity_world), (m.origin_position, b.position),
+                   (m.origin_velocity, b.velocity)):  # fmt: skip
+        dst.x, dst.y, dst.z = v
+    pp, pv, vp, vv = b.covariance_axis
+    cov = [0.0] * 36  # row-major [p; v], each 3x3 block its axis value times I
+    for i in range(3):
+        cov[i * 6 + i], cov[i * 6 + 3 + i] = pp, pv
+        cov[(3 + i) * 6 + i], cov[(3 + i) * 6 + 3 + i] = vp, vv
+    m.covariance[:] = cov
+    m.stance_foot = {"right": msgs.Side.SIDE_RIGHT, "left": msgs.Side.SIDE_LEFT}.get(
+        b.stance_foot, msgs.Side.SIDE_NONE
+    )
+    m.contacts[:] = b.contacts
+    m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = b.quat_xyzw
+    for f in feet:
+        m.foot_positions.add(x=f[0], y=f[1], z=f[2])
+    return m
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_base_estimate_is_the_message_its_fields_make(seed):
+    """The message filled by one ParseFromString of its encoding (service._EstimateWire) is
+    the one the setters build, to the byte: zeros, -0.0, any side, an LED count past one
+    varint byte, reused message (the previous fields all replaced)."""
+    from wblc_hil.services.estimator.service import base_estimate
+    from wblc_hil.services.estimator.state import StateValues
+
+    rng = np.random.default_rng(seed)
+
+    def v(n):
+        a = rng.normal(size=n) * 10.0 ** rng.integers(-6, 3)
+        a[rng.random(n) < 0.2] = 0.0
+        a[rng.random(n) < 0.1] = -0.0
+        return tuple(a.tolist())
+
+    out = msgs.BaseEstimate()
+    for _ in range(20):
+        b = StateValues(v(3), v(3), v(4), v(3), v(4), v(3), v(3),
+                        tuple(bool(c) for c in rng.random(2) < 0.5),
+                        [None, "right", "left"][rng.integers(3)],
+                        int(rng.choice([0, 1, 3, 200])), 1.0)  # fmt: skip
+        feet = [v(3), v(3)]
+        got = base_estimate(b, feet, out)
+        want = _estimate_by_setters(b, feet)
+        assert got.SerializeToString() == want.SerializeToString()
+        assert base_estimate(b, feet).SerializeToString() == want.SerializeToString()
