@@ -11,7 +11,8 @@ is outside the timing. Timed:
 - `BaseEstimator.update` (the Kalman filter and orientation; feet from the kinematics,
   precomputed), over all ticks and over MoCap ticks only;
 - `StateEstimator.step` (+ leg kinematics, the leg-force contact test, switches, joint checks
-  and the pinocchio (q, v)): the full tick, called as the service calls it;
+  and the pinocchio (q, v)): the full tick on arrays (the service runs the same tick on the
+  plain lists it decodes, `step_values`, without the array conversions and views);
 - the `EstimatorService` tick over an in-process bus (+ validation and decoding of the four
   input messages, encoding and publishing of BaseEstimate).
 `--profile` adds the cost of each part of the full tick (orientation, kinematics, filter
