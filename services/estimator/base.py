@@ -269,8 +269,7 @@ class BaseEstimator:
         return self.state(extra) if self._advance(t, gyro, accel, contacts, feet, frame) else None
 
     def _advance(self, t, gyro, accel, contacts: list, feet: list, frame) -> bool:
-        """`_step` without making the output; False: no estimate (not started, or a
-        non-finite time)."""
+        """`_step` without the output; False: no estimate (not started, a non-finite time)."""
         t = float(t)
         if not math.isfinite(t):
             self.rejected["time"] += 1
@@ -545,43 +544,30 @@ class BaseEstimator:
             self.rejected["mocap_triad"] += 1
 
     # ---- output -------------------------------------------------------------------------
-    def _values(self, extra) -> tuple[list[float], int]:
-        """Every float of the estimate in one list, and where the velocity starts (`state`):
-        [p, quat, extra..., v, R, omega, P_pp, P_pv, P_vp, P_vv, base point position and
-        velocity, the feet's states]; its array is left in `self.buffer`."""
+    def state_values(self) -> StateValues:
+        """The estimate as tuples of floats, without numpy (the service's message; `state`
+        holds the same floats in arrays, but the world angular velocity: R omega here on
+        floats, as the base point velocity uses it; numpy's BLAS product may differ in the
+        last bit)."""
         x, Pm, R = self._x, self._P, self._R
         p, v = x[P], x[V]
-        w = self._omega
-        wx, wy, wz = mat_vec(R, w)
+        wx, wy, wz = mat_vec(R, self._omega)
         rx, ry, rz = mat_vec(R, self._bp_t)
-        q = quat_xyzw(R)
-        P0, P1 = Pm[P], Pm[V]
-        vals = [*p, *q]
-        if extra is not None:
-            vals += extra(p, v, q, R, w)
-        i = len(vals)
-        vals += [
-            *v, *R, *w, P0[P], P0[V], P1[P], P1[V],
-            p[0] + rx, p[1] + ry, p[2] + rz,
-            v[0] + (wy * rz - wz * ry), v[1] + (wz * rx - wx * rz), v[2] + (wx * ry - wy * rx),
-        ]  # fmt: skip
-        for f in x[2:]:
-            vals += f
-        self.buffer = np.array(vals)
-        return vals, i
-
-    def _stance(self) -> str | None:
-        """The side in contact longest; None if none is."""
         td = self._touchdown_t
         if self.n_feet == 2:  # min()'s first minimum, without its key calls
             first = 1 if td[1] < td[0] else 0
         else:
             first = min(range(self.n_feet), key=td.__getitem__)
-        return self.sides[first] if math.isfinite(td[first]) else None
-
-    def _leds_used_now(self) -> int:
-        """LEDs of the latest frame used, 0 if that frame is older than max_age_s."""
-        return self._leds_used if self.t - self._frame_t <= self.max_frame_age else 0
+        return StateValues(
+            tuple(p), tuple(v), quat_xyzw(R), (wx, wy, wz),
+            (Pm[P][P], Pm[P][V], Pm[V][P], Pm[V][V]),
+            (p[0] + rx, p[1] + ry, p[2] + rz),
+            (v[0] + (wy * rz - wz * ry), v[1] + (wz * rx - wx * rz), v[2] + (wx * ry - wy * rx)),
+            tuple(self._in_contact),
+            self.sides[first] if math.isfinite(td[first]) else None,  # in contact longest
+            self._leds_used if self.t - self._frame_t <= self.max_frame_age else 0,
+            self._mocap_t,
+        )  # fmt: skip
 
     def state(self, extra=None) -> BaseState:
         """The estimate as arrays. One array holds every field (each a view of its own slice):
@@ -589,45 +575,22 @@ class BaseEstimator:
         floats to hold in the same array right after the quaternion (the pipeline's joints, so
         that [p, quat, joints] is pinocchio's q as one view); the array is left in
         `self.buffer`, the extra floats from index 7."""
-        _, i = self._values(extra)
-        a = self.buffer
+        s = self.state_values()
+        x, R, w = self._x, self._R, self._omega
+        vals = [*s.position, *s.quat_xyzw]
+        if extra is not None:
+            vals += extra(x[P], x[V], s.quat_xyzw, R, w)
+        i = len(vals)
+        vals += [*s.velocity, *R, *w, *s.covariance_axis, *s.base_point_position,
+                 *s.base_point_velocity]  # fmt: skip
+        for f in x[2:]:
+            vals += f
+        a = self.buffer = np.array(vals)
         return BaseState(
-            t=self.t,
-            position=a[0:3],
-            velocity=a[i : i + 3],
-            quat_xyzw=a[3:7],
-            rotation=a[i + 3 : i + 12].reshape(3, 3),
-            angular_velocity=a[i + 12 : i + 15],
-            covariance_axis=a[i + 15 : i + 19].reshape(2, 2),
-            contacts=tuple(self._in_contact),
-            stance_foot=self._stance(),
-            foot_positions=a[i + 25 :].reshape(self.n_feet, 3),
-            base_point_position=a[i + 19 : i + 22],
-            base_point_velocity=a[i + 22 : i + 25],
-            mocap_leds_used=self._leds_used_now(),
-            mocap_t=self._mocap_t,
-        )
-
-    def state_values(self) -> StateValues:
-        """`state`'s numbers as tuples of floats, without numpy (no array, no views: the
-        service's message); the same floats but the world angular velocity, here R omega on
-        floats as the base point velocity uses it (numpy's BLAS product can differ in the last
-        bit)."""
-        x, Pm, R = self._x, self._P, self._R
-        p, v = x[P], x[V]
-        wx, wy, wz = mat_vec(R, self._omega)
-        rx, ry, rz = mat_vec(R, self._bp_t)
-        P0, P1 = Pm[P], Pm[V]
-        return StateValues(
-            tuple(p),
-            tuple(v),
-            quat_xyzw(R),
-            (wx, wy, wz),
-            (P0[P], P0[V], P1[P], P1[V]),
-            (p[0] + rx, p[1] + ry, p[2] + rz),
-            (v[0] + (wy * rz - wz * ry), v[1] + (wz * rx - wx * rz), v[2] + (wx * ry - wy * rx)),
-            tuple(self._in_contact),
-            self._stance(),
-            self._leds_used_now(),
-            self._mocap_t,
-        )
+            t=self.t, position=a[0:3], velocity=a[i : i + 3], quat_xyzw=a[3:7],
+            rotation=a[i + 3 : i + 12].reshape(3, 3), angular_velocity=a[i + 12 : i + 15],
+            covariance_axis=a[i + 15 : i + 19].reshape(2, 2), contacts=s.contacts,
+            stance_foot=s.stance_foot, foot_positions=a[i + 25 :].reshape(self.n_feet, 3),
+            base_point_position=a[i + 19 : i + 22], base_point_velocity=a[i + 22 : i + 25],
+            mocap_leds_used=s.mocap_leds_used, mocap_t=s.mocap_t,
+        )  # fmt: skip
