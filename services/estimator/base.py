@@ -549,6 +549,10 @@ class BaseEstimator:
         holds the same floats in arrays, but the world angular velocity: R omega here on
         floats, as the base point velocity uses it; numpy's BLAS product may differ in the
         last bit)."""
+        return StateValues(*self._outputs())
+
+    def _outputs(self) -> tuple:
+        """StateValues' fields as a plain tuple (`state` takes them without the NamedTuple)."""
         x, Pm, R = self._x, self._P, self._R
         p, v = x[P], x[V]
         wx, wy, wz = mat_vec(R, self._omega)
@@ -558,7 +562,7 @@ class BaseEstimator:
             first = 1 if td[1] < td[0] else 0
         else:
             first = min(range(self.n_feet), key=td.__getitem__)
-        return StateValues(
+        return (
             tuple(p), tuple(v), quat_xyzw(R), (wx, wy, wz),
             (Pm[P][P], Pm[P][V], Pm[V][P], Pm[V][V]),
             (p[0] + rx, p[1] + ry, p[2] + rz),
@@ -575,22 +579,21 @@ class BaseEstimator:
         floats to hold in the same array right after the quaternion (the pipeline's joints, so
         that [p, quat, joints] is pinocchio's q as one view); the array is left in
         `self.buffer`, the extra floats from index 7."""
-        s = self.state_values()
+        p, v, quat, _, cov, bp, bpv, contacts, stance, leds, mocap_t = self._outputs()
         x, R, w = self._x, self._R, self._omega
-        vals = [*s.position, *s.quat_xyzw]
+        vals = [*p, *quat]
         if extra is not None:
-            vals += extra(x[P], x[V], s.quat_xyzw, R, w)
+            vals += extra(x[P], x[V], quat, R, w)
         i = len(vals)
-        vals += [*s.velocity, *R, *w, *s.covariance_axis, *s.base_point_position,
-                 *s.base_point_velocity]  # fmt: skip
+        vals += [*v, *R, *w, *cov, *bp, *bpv]
         for f in x[2:]:
             vals += f
         a = self.buffer = np.array(vals)
         return BaseState(
             t=self.t, position=a[0:3], velocity=a[i : i + 3], quat_xyzw=a[3:7],
             rotation=a[i + 3 : i + 12].reshape(3, 3), angular_velocity=a[i + 12 : i + 15],
-            covariance_axis=a[i + 15 : i + 19].reshape(2, 2), contacts=s.contacts,
-            stance_foot=s.stance_foot, foot_positions=a[i + 25 :].reshape(self.n_feet, 3),
+            covariance_axis=a[i + 15 : i + 19].reshape(2, 2), contacts=contacts,
+            stance_foot=stance, foot_positions=a[i + 25 :].reshape(self.n_feet, 3),
             base_point_position=a[i + 19 : i + 22], base_point_velocity=a[i + 22 : i + 25],
-            mocap_leds_used=s.mocap_leds_used, mocap_t=s.mocap_t,
+            mocap_leds_used=leds, mocap_t=mocap_t,
         )  # fmt: skip
