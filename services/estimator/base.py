@@ -60,7 +60,7 @@ from wblc_hil.services.estimator.scalar import (
     quat_xyzw,
     rot9,
 )
-from wblc_hil.services.estimator.state import BaseState, MocapFrame
+from wblc_hil.services.estimator.state import BaseState, MocapFrame, StateValues
 
 _FUTURE_TOLERANCE_S = 1e-6  # a capture stamp this far after the tick is refused
 _RESET = object()  # _mocap_rows: this frame reset the base (the gate's recovery)
@@ -249,7 +249,8 @@ class BaseEstimator:
         if c.shape != (self.n_feet,):
             raise ValueError(f"contacts: expected shape ({self.n_feet},), got {c.shape}")
         feet = _vec("foot_in_base", foot_in_base, (self.n_feet, 3)).tolist()
-        return self._step(t, gyro, accel, [bool(x) for x in c.tolist()], feet, mocap)
+        frame = None if mocap is None else self._mocap_lists(mocap)
+        return self._step(t, gyro, accel, [bool(x) for x in c.tolist()], feet, frame)
 
     def _mocap_lists(self, mocap: MocapFrame) -> tuple[float, list, list]:
         """A frame's (t, positions, visible) as lists, shapes checked."""
@@ -260,27 +261,31 @@ class BaseEstimator:
         return float(mocap.t), pos.tolist(), vis.tolist()
 
     def _step(
-        self, t, gyro, accel, contacts: list, feet: list, mocap, extra=None
+        self, t, gyro, accel, contacts: list, feet: list, frame, extra=None
     ) -> BaseState | None:
         """`update` on checked inputs: gyro/accel 3-tuples of floats or None, contacts a list
-        of bools, feet a list of [x, y, z] per side (base frame); `extra`: see `state`."""
-        frame = None if mocap is None else self._mocap_lists(mocap)
+        of bools, feet a list of [x, y, z] per side (base frame), the MoCap frame as
+        (t, positions, visible) lists (`_mocap_lists`) or None; `extra`: see `state`."""
+        return self.state(extra) if self._advance(t, gyro, accel, contacts, feet, frame) else None
+
+    def _advance(self, t, gyro, accel, contacts: list, feet: list, frame) -> bool:
+        """`_step` without the output; False: no estimate (not started, a non-finite time)."""
         t = float(t)
         if not math.isfinite(t):
             self.rejected["time"] += 1
-            return None
+            return False
         if not self.initialized:
             if frame is None or not self._try_start_from_mocap(
                 t, MocapFrame(frame[0], np.array(frame[1]), np.array(frame[2], dtype=bool))
             ):
                 self.rejected["not_started"] += 1
-                return None
+                return False
             frame = None  # this frame started the filter
 
         dt = t - self.t
         if dt < 0 or (dt == 0 and self._ticked):
             self.rejected["time"] += 1  # out of order: never integrate backwards
-            return self.state(extra)
+            return True
         if dt > self.params.max_gap_s:
             self.rejected["time_gap"] += 1  # still propagated; the covariance grows
 
@@ -302,7 +307,7 @@ class BaseEstimator:
         self._ticked = True
         self._contacts(t, contacts, feet)
         self._correct(t, contacts, feet, frame)
-        return self.state(extra)
+        return True
 
     def _propagate(self, dt: float) -> None:
         omega = self._omega
@@ -539,51 +544,56 @@ class BaseEstimator:
             self.rejected["mocap_triad"] += 1
 
     # ---- output -------------------------------------------------------------------------
+    def state_values(self) -> StateValues:
+        """The estimate as tuples of floats, without numpy (the service's message; `state`
+        holds the same floats in arrays, but the world angular velocity: R omega here on
+        floats, as the base point velocity uses it; numpy's BLAS product may differ in the
+        last bit)."""
+        return StateValues(*self._outputs())
+
+    def _outputs(self) -> tuple:
+        """StateValues' fields as a plain tuple (`state` takes them without the NamedTuple)."""
+        x, Pm, R = self._x, self._P, self._R
+        p, v = x[P], x[V]
+        wx, wy, wz = mat_vec(R, self._omega)
+        rx, ry, rz = mat_vec(R, self._bp_t)
+        td = self._touchdown_t
+        if self.n_feet == 2:  # min()'s first minimum, without its key calls
+            first = 1 if td[1] < td[0] else 0
+        else:
+            first = min(range(self.n_feet), key=td.__getitem__)
+        return (
+            tuple(p), tuple(v), quat_xyzw(R), (wx, wy, wz),
+            (Pm[P][P], Pm[P][V], Pm[V][P], Pm[V][V]),
+            (p[0] + rx, p[1] + ry, p[2] + rz),
+            (v[0] + (wy * rz - wz * ry), v[1] + (wz * rx - wx * rz), v[2] + (wx * ry - wy * rx)),
+            tuple(self._in_contact),
+            self.sides[first] if math.isfinite(td[first]) else None,  # in contact longest
+            self._leds_used if self.t - self._frame_t <= self.max_frame_age else 0,
+            self._mocap_t,
+        )  # fmt: skip
+
     def state(self, extra=None) -> BaseState:
         """The estimate as arrays. One array holds every field (each a view of its own slice):
         one numpy call instead of nine. `extra(p, v, quat, R, omega)` (floats): a list of
         floats to hold in the same array right after the quaternion (the pipeline's joints, so
         that [p, quat, joints] is pinocchio's q as one view); the array is left in
         `self.buffer`, the extra floats from index 7."""
-        x, Pm, R = self._x, self._P, self._R
-        p, v = x[P], x[V]
-        w = self._omega
-        wx, wy, wz = mat_vec(R, w)
-        rx, ry, rz = mat_vec(R, self._bp_t)
-        q = quat_xyzw(R)
-        td = self._touchdown_t
-        if self.n_feet == 2:  # min()'s first minimum, without its key calls
-            first = 1 if td[1] < td[0] else 0
-        else:
-            first = min(range(self.n_feet), key=td.__getitem__)
-        stance = self.sides[first] if math.isfinite(td[first]) else None
-        fresh_frame = self.t - self._frame_t <= self.max_frame_age
-        P0, P1 = Pm[P], Pm[V]
-        vals = [*p, *q]
+        p, v, quat, _, cov, bp, bpv, contacts, stance, leds, mocap_t = self._outputs()
+        x, R, w = self._x, self._R, self._omega
+        vals = [*p, *quat]
         if extra is not None:
-            vals += extra(p, v, q, R, w)
+            vals += extra(x[P], x[V], quat, R, w)
         i = len(vals)
-        vals += [
-            *v, *R, *w, P0[P], P0[V], P1[P], P1[V],
-            p[0] + rx, p[1] + ry, p[2] + rz,
-            v[0] + (wy * rz - wz * ry), v[1] + (wz * rx - wx * rz), v[2] + (wx * ry - wy * rx),
-        ]  # fmt: skip
+        vals += [*v, *R, *w, *cov, *bp, *bpv]
         for f in x[2:]:
             vals += f
         a = self.buffer = np.array(vals)
         return BaseState(
-            t=self.t,
-            position=a[0:3],
-            velocity=a[i : i + 3],
-            quat_xyzw=a[3:7],
-            rotation=a[i + 3 : i + 12].reshape(3, 3),
-            angular_velocity=a[i + 12 : i + 15],
-            covariance_axis=a[i + 15 : i + 19].reshape(2, 2),
-            contacts=tuple(self._in_contact),
-            stance_foot=stance,
-            foot_positions=a[i + 25 :].reshape(self.n_feet, 3),
-            base_point_position=a[i + 19 : i + 22],
-            base_point_velocity=a[i + 22 : i + 25],
-            mocap_leds_used=self._leds_used if fresh_frame else 0,
-            mocap_t=self._mocap_t,
-        )
+            t=self.t, position=a[0:3], velocity=a[i : i + 3], quat_xyzw=a[3:7],
+            rotation=a[i + 3 : i + 12].reshape(3, 3), angular_velocity=a[i + 12 : i + 15],
+            covariance_axis=a[i + 15 : i + 19].reshape(2, 2), contacts=contacts,
+            stance_foot=stance, foot_positions=a[i + 25 :].reshape(self.n_feet, 3),
+            base_point_position=a[i + 19 : i + 22], base_point_velocity=a[i + 22 : i + 25],
+            mocap_leds_used=leds, mocap_t=mocap_t,
+        )  # fmt: skip

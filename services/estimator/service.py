@@ -39,14 +39,14 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from collections import Counter
 
-import numpy as np
 from google.protobuf.message import Message
 
 from wblc_hil.services import msgs
-from wblc_hil.services.estimator.base import BaseState, MocapFrame
 from wblc_hil.services.estimator.pipeline import StateEstimator
+from wblc_hil.services.estimator.state import StateValues
 from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.service import Service, ServiceContext
 
@@ -58,6 +58,7 @@ REQUIRED = frozenset(STREAMS)
 # What a missing stream leaves out (held values stand in), by the names of the bounds
 IMU, MOCAP, CONTACTS = "imu", "mocap", "contacts"
 _SIDE = {"right": msgs.Side.SIDE_RIGHT, "left": msgs.Side.SIDE_LEFT}
+_NO_SIDE = msgs.Side.SIDE_NONE  # (an enum attribute read costs 1.3 us)
 
 
 def _part(frame: msgs.SensorFrame | None, name: str):
@@ -68,43 +69,88 @@ def _part(frame: msgs.SensorFrame | None, name: str):
 
 def _covariance_6x6(pp: float, pv: float, vp: float, vv: float) -> list[float]:
     """Row-major 6x6 of [position xyz; velocity xyz] from the per-axis 2x2 (axes independent,
-    equal): as BaseState.covariance, without the arrays."""
-    out = [0.0] * 36
-    for i in range(3):
-        out[i * 6 + i], out[i * 6 + 3 + i] = pp, pv
-        out[(3 + i) * 6 + i], out[(3 + i) * 6 + 3 + i] = vp, vv
-    return out
+    equal): as BaseState.covariance, without the arrays (a literal: a loop costs 4x)."""
+    o = 0.0
+    return [
+        pp, o, o, pv, o, o,
+        o, pp, o, o, pv, o,
+        o, o, pp, o, o, pv,
+        vp, o, o, vv, o, o,
+        o, vp, o, o, vv, o,
+        o, o, vp, o, o, vv,
+    ]  # fmt: skip
+
+
+def _varint(v: int) -> bytes:
+    out = bytearray()
+    while v > 0x7F:
+        out.append(v & 0x7F | 0x80)
+        v >>= 7
+    out.append(v)
+    return bytes(out)
+
+
+def _tag(field: int, wire_type: int) -> bytes:
+    return _varint(field << 3 | wire_type)
+
+
+class _EstimateWire:
+    """A BaseEstimate's protobuf encoding from its floats, to fill the message with one
+    ParseFromString: ~4 us where setting its ~60 fields one by one costs ~14 (each upb setter
+    and submessage access ~0.1 us). Every double goes in as (bytes before it, double), so the
+    floats drop into a template's odd slots with one slice assignment; the few integer fields
+    follow as a tail. Parsed back, the message is the one the setters would build."""
+
+    # (field, doubles) in the order of the floats `encode` takes; 5: packed covariance
+    _VEC3 = ((2, 3), (3, 3), (10, 3), (11, 3), (12, 3), (9, 4))
+
+    def __init__(self, n_feet: int):
+        before: list[bytes] = []
+        for field, n in self._VEC3 + ((20, 3),) * n_feet:  # Vec3 / Quat submessages
+            before += [_tag(field, 2) + _varint(9 * n) + _tag(1, 1)]
+            before += [_tag(i, 1) for i in range(2, n + 1)]
+        before += [_tag(5, 2) + _varint(36 * 8)] + [b""] * 35  # packed repeated double
+        self._struct = struct.Struct("<" + "".join(f"{len(b)}sd" for b in before))
+        self._args: list = [x for b in before for x in (b, 0.0)]
+        self._tails: dict[tuple, bytes] = {}  # the integer fields: few combinations
+
+    def encode(self, floats: list[float], stance: int, contacts: tuple, leds_used: int) -> bytes:
+        """position, velocity, angular velocity, origin position and velocity, orientation,
+        the feet, then the covariance (36); the Side, the contacts and the LEDs used."""
+        args = self._args[:]
+        args[1::2] = floats
+        key = (stance, contacts, leds_used)
+        tail = self._tails.get(key)
+        if tail is None:
+            tail = self._tails[key] = b"".join((
+                _tag(4, 0), _varint(6), _tag(6, 0), _varint(stance), _tag(7, 2),
+                _varint(len(contacts)), bytes(contacts), _tag(8, 0), _varint(leds_used),
+            ))  # fmt: skip
+        return self._struct.pack(*args) + tail
+
+
+_WIRE: dict[int, _EstimateWire] = {}  # by number of feet
 
 
 def base_estimate(
-    b: BaseState, foot_positions: np.ndarray, m: msgs.BaseEstimate | None = None
+    b: StateValues, feet: list, m: msgs.BaseEstimate | None = None
 ) -> msgs.BaseEstimate:
     """The message of one estimate (header stamped by the publisher), written into `m` if
-    given (one message reused tick after tick); `foot_positions`: the contact points from leg
-    kinematics at the estimated base pose, world, per side."""
-    m = msgs.BaseEstimate(state_dim=6) if m is None else m
-    m.state_dim, m.mocap_leds_used = 6, b.mocap_leds_used
-    for dst, v in (
-        (m.position, b.base_point_position),
-        (m.velocity, b.base_point_velocity),
-        (m.angular_velocity, b.angular_velocity_world),
-        (m.origin_position, b.position),
-        (m.origin_velocity, b.velocity),
-    ):
-        dst.x, dst.y, dst.z = v.tolist()
-    (pp, pv), (vp, vv) = b.covariance_axis.tolist()  # the 6x6 [p; v] with equal axes
-    m.covariance[:] = _covariance_6x6(pp, pv, vp, vv)
-    m.stance_foot = _SIDE.get(b.stance_foot, msgs.Side.SIDE_NONE)
-    m.contacts[:] = b.contacts
-    o = m.orientation
-    o.x, o.y, o.z, o.w = b.quat_xyzw.tolist()
-    feet = foot_positions.tolist()
-    if len(m.foot_positions) != len(feet):
-        del m.foot_positions[:]
-        for _ in feet:
-            m.foot_positions.add()
-    for dst, f in zip(m.foot_positions, feet, strict=True):
-        dst.x, dst.y, dst.z = f
+    given (one message reused tick after tick; parsing replaces all of it); `feet`: the
+    contact points from leg kinematics at the estimated base pose, world, per side."""
+    m = msgs.BaseEstimate() if m is None else m
+    wire = _WIRE.get(len(feet))
+    if wire is None:
+        wire = _WIRE[len(feet)] = _EstimateWire(len(feet))
+    floats = [
+        *b.base_point_position, *b.base_point_velocity, *b.angular_velocity_world,
+        *b.position, *b.velocity, *b.quat_xyzw,
+    ]  # fmt: skip
+    for f in feet:
+        floats += f
+    floats += _covariance_6x6(*b.covariance_axis)  # the 6x6 [p; v] with equal axes
+    stance = _SIDE.get(b.stance_foot, _NO_SIDE)
+    m.ParseFromString(wire.encode(floats, stance, b.contacts, b.mocap_leds_used))
     return m
 
 
@@ -130,21 +176,21 @@ class EstimatorService(Service):
         self.n_joints, self.n_leds = n, len(cfg.body.base.mocap_leds)
         self._pending: dict[int, dict[str, Message]] = {}
         self._done_ns: int | None = None
-        # Held inputs (used when a stream is missing) and last-fresh times (robot s).
-        self._gyro: np.ndarray | None = None
-        self._accel: np.ndarray | None = None
-        self._closed = np.zeros(n_sides, dtype=bool)  # no switch reading yet: no contact
-        self._q = np.full(n, np.nan)
-        self._motor_qd = np.zeros(n)
-        self._tau = np.full(n, np.nan)  # SEA spring torques: the force test behind the switches
-        self._seen = {IMU: -np.inf, CONTACTS: -np.inf}
-        self._joint_seen = np.full(n, -np.inf)
+        # Held inputs (used when a stream is missing) and last-fresh times (robot s), as plain
+        # lists and tuples of floats: the math takes them so (StateEstimator.step_lists)
+        self._gyro: tuple[float, float, float] | None = None
+        self._accel: tuple[float, float, float] | None = None
+        self._closed = [False] * n_sides  # no switch reading yet: no contact
+        self._q = [math.nan] * n
+        self._motor_qd = [0.0] * n
+        self._tau = [math.nan] * n  # SEA spring torques: the force test behind the switches
+        self._seen = {IMU: -math.inf, CONTACTS: -math.inf}
+        self._joint_seen = [-math.inf] * n
         self._last_frame = 0  # number of the last MoCap frame used
         self.counts: Counter[str] = Counter()  # published, withheld, late, incomplete_<stream>
         self.withholding: dict[str, str] = {}  # why the latest estimate was withheld
         self.last: msgs.BaseEstimate | None = None
         self._out = msgs.BaseEstimate(state_dim=6)  # the published message, reused
-        self._fresh = np.ones(n, dtype=bool)
 
     def setup(self) -> None:
         # real time: the joint state (sent after the CAN cycle that follows each sensor frame,
@@ -219,80 +265,87 @@ class EstimatorService(Service):
             self.ticks += self._process(upto=max(self._pending))
 
     # -- one tick -------------------------------------------------------------------------
+    # Repeated fields are read with [:]: one list in one call, where iterating the protobuf
+    # container costs 3x.
     def _imu(self, m: msgs.Imu | None, t: float) -> None:
         if m is not None:
             g, a = m.gyro, m.accel
-            self._gyro = np.array((g.x, g.y, g.z))
-            self._accel = np.array((a.x, a.y, a.z))
+            self._gyro = (g.x, g.y, g.z)
+            self._accel = (a.x, a.y, a.z)
             self._seen[IMU] = t
 
     def _contacts(self, m: msgs.ContactSwitches | None, t: float) -> None:
         if m is None:
             return
-        if len(m.closed) != len(self._closed):
-            self._reject(CONTACTS, "schema", f"{len(m.closed)} switches")
+        closed = m.closed[:]
+        if len(closed) != len(self._closed):
+            self._reject(CONTACTS, "schema", f"{len(closed)} switches")
             return
-        self._closed = np.array(list(m.closed), dtype=bool)
+        self._closed = closed
         self._seen[CONTACTS] = t
 
-    def _joints(self, m: msgs.JointState | None, t: float) -> np.ndarray:
+    def _joints(self, m: msgs.JointState | None, t: float) -> list[bool]:
         """Update the held joint state; the per-joint fresh mask of this tick."""
         n = self.n_joints
         if m is None:
-            return np.zeros(n, dtype=bool)
-        if (
-            len(m.q) != n
-            or len(m.motor_qd) != n
-            or len(m.fresh) not in (0, n)
-            or len(m.tau) not in (0, n)
-        ):
-            self._reject(
-                JOINTS, "schema", f"{len(m.q)} positions, {len(m.tau)} torques for {n} joints"
-            )
-            return np.zeros(n, dtype=bool)
-        fresh = self._fresh
-        flags = list(m.fresh)
-        fresh[:] = flags if flags else True
-        if not all(flags):
-            self._reject(JOINTS, "stale", f"{flags.count(False)} joints not fresh")
-        # plain lists first: numpy reads a list much faster than a protobuf container
-        self._q[:], self._motor_qd[:] = list(m.q), list(m.motor_qd)
+            return [False] * n
+        q, motor_qd, flags, tau = m.q[:], m.motor_qd[:], m.fresh[:], m.tau[:]
+        if len(q) != n or len(motor_qd) != n or len(flags) not in (0, n) or len(tau) not in (0, n):
+            self._reject(JOINTS, "schema", f"{len(q)} positions, {len(tau)} torques for {n} joints")
+            return [False] * n
+        self._q, self._motor_qd = q, motor_qd
         # A JointState without torques (a bridge without SEA frames) leaves the switches alone.
-        self._tau[:] = list(m.tau) if len(m.tau) else math.nan
-        self._joint_seen[fresh] = t
-        return fresh.copy()
+        self._tau = tau if tau else [math.nan] * n
+        if not flags or all(flags):
+            self._joint_seen = [t] * n
+            return [True] * n
+        self._reject(JOINTS, "stale", f"{flags.count(False)} joints not fresh")
+        seen = self._joint_seen
+        for i, f in enumerate(flags):
+            if f:
+                seen[i] = t
+        return flags
 
-    def _mocap(self, m: msgs.Mocap | None) -> MocapFrame | None:
-        """A new frame, or None if absent or the previous frame held (module docstring)."""
+    def _mocap(self, m: msgs.Mocap | None) -> tuple[float, list, list] | None:
+        """A new frame as (capture time, LED positions, visible) lists, or None if absent or
+        the previous frame held (module docstring)."""
         if m is None:
             return None
-        if len(m.leds) != self.n_leds:
-            self._reject(MOCAP, "schema", f"{len(m.leds)} LEDs")
+        leds = m.leds
+        if len(leds) != self.n_leds:
+            self._reject(MOCAP, "schema", f"{len(leds)} LEDs")
             return None
         if m.frame <= self._last_frame:
             return None
         self._last_frame = m.frame
-        a = np.array([(p.position.x, p.position.y, p.position.z, p.occluded) for p in m.leds])
-        t = msgs.seconds(m.capture_stamp_ns)
-        return MocapFrame(t=t, positions=a[:, :3], visible=a[:, 3] == 0)
+        positions, visible = [], []
+        for led in leds:
+            p = led.position
+            positions.append([p.x, p.y, p.z])
+            visible.append(not led.occluded)
+        return msgs.seconds(m.capture_stamp_ns), positions, visible
 
     def _tick(self, stamp: int, got: dict[str, Message]) -> None:
         t = msgs.seconds(stamp)
         sensors = got.get(SENSORS)
-        parts = {p: _part(sensors, p) for p in (IMU, MOCAP, CONTACTS)}
-        missing = [p for p, m in parts.items() if m is None]
-        for p in missing + sorted(REQUIRED - got.keys() - {SENSORS}):
-            self.counts[f"incomplete_{p}"] += 1
-        self._imu(parts[IMU], t)
-        self._contacts(parts[CONTACTS], t)
+        imu, mocap, contacts = _part(sensors, IMU), _part(sensors, MOCAP), _part(sensors, CONTACTS)
+        if imu is None or mocap is None or contacts is None or JOINTS not in got:
+            for p, m in zip((IMU, MOCAP, CONTACTS), (imu, mocap, contacts), strict=True):
+                if m is None:
+                    self.counts[f"incomplete_{p}"] += 1
+            for p in sorted(REQUIRED - got.keys() - {SENSORS}):
+                self.counts[f"incomplete_{p}"] += 1
+        self._imu(imu, t)
+        self._contacts(contacts, t)
         fresh = self._joints(got.get(JOINTS), t)
-        frame = self._mocap(parts[MOCAP])
-        est = self.math.step(
+        frame = self._mocap(mocap)
+        est = self.math.step_values(
             t, self._q, self._motor_qd, self._gyro, self._accel, self._closed, frame, fresh,
-            joint_torque=self._tau,
+            self._tau,
         )  # fmt: skip
-        why = self._unsafe(t, est.base if est is not None else None)
-        if list(why) != list(self.withholding):  # log changes of cause, not every tick
+        why = self._unsafe(t, est[0] if est is not None else None)
+        # log changes of cause, not every tick
+        if (why or self.withholding) and list(why) != list(self.withholding):
             if why:
                 text = "; ".join(why.values())
                 log.warning("%s: withholding estimates at t=%.4f s: %s", self.ctx.name, t, text)
@@ -303,9 +356,9 @@ class EstimatorService(Service):
         if why:
             self.counts["withheld"] += 1
             return
-        self.last = base_estimate(est.base, est.foot_positions, self._out)
+        self.last = base_estimate(*est, self._out)
         if self._model_com:  # planner.com_estimate: the model's CoM replaces the base point
-            c, vc = self.math.robot.com_state(est.q, est.v)
+            c, vc = self.math.robot.com_state(*self.math.configuration())
             for dst, val in ((self.last.position, c), (self.last.velocity, vc)):
                 dst.x, dst.y, dst.z = val.tolist()
         self.pub.publish(self.last, stamp)
@@ -316,22 +369,29 @@ class EstimatorService(Service):
                 self.pub_planner.publish(self.last, stamp)
                 self._planner_next = k + self._planner_every
 
-    def _unsafe(self, t: float, b: BaseState | None) -> dict[str, str]:
+    def _unsafe(self, t: float, b: StateValues | None) -> dict[str, str]:
         """Why an estimate at t may not be published, cause -> text (empty: it may)."""
         if b is None:
             return {"start": "not started (no MoCap frame with 3 LEDs, or a joint never read)"}
-        c, why = self.bounds, {}
+        c, seen = self.bounds, self._seen
         gaps = (
-            (IMU, t - self._seen[IMU], c.max_imu_gap_s),
-            (CONTACTS, t - self._seen[CONTACTS], c.max_contacts_gap_s),
-            (JOINTS, t - min(self._joint_seen.tolist()), c.max_joint_gap_s),
+            (IMU, t - seen[IMU], c.max_imu_gap_s),
+            (CONTACTS, t - seen[CONTACTS], c.max_contacts_gap_s),
+            (JOINTS, t - min(self._joint_seen), c.max_joint_gap_s),
             (MOCAP, t - b.mocap_t, c.max_mocap_gap_s),
         )
+        var_p, _, _, var_v = b.covariance_axis
+        sd_p, sd_v = math.sqrt(max(var_p, 0.0)), math.sqrt(max(var_v, 0.0))
+        (_, g0, b0), (_, g1, b1), (_, g2, b2), (_, g3, b3) = gaps
+        if not (
+            g0 > b0 or g1 > b1 or g2 > b2 or g3 > b3
+            or sd_p > c.max_position_std or sd_v > c.max_velocity_std
+        ):  # fmt: skip
+            return {}  # the usual tick: nothing to say
+        why = {}
         for s, gap, bound in gaps:
             if gap > bound:
                 why[s] = f"no fresh {s} for {gap:.3g} s"
-        (var_p, _), (_, var_v) = b.covariance_axis.tolist()
-        sd_p, sd_v = math.sqrt(max(var_p, 0.0)), math.sqrt(max(var_v, 0.0))
         if sd_p > c.max_position_std:
             why["position"] = f"position sigma {sd_p:.3g} m"
         if sd_v > c.max_velocity_std:
