@@ -510,12 +510,10 @@ def _loop(svcs, steppers, stop, loop: threading.Event, health_period_s: float, d
 
 EVENT_PERIOD_S = 1.0  # at most one event of a kind per second (a flood of refusals, ...)
 LOG_LEVELS = {"DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "FATAL": 5}
-# Real time: a sleep overshoots by tens of us; spin the rest to the deadline. The spin is CPU
-# of the loop thread every tick: here an Event.wait under SCHED_FIFO wakes 25-35 us late (p99
-# 55), so 75 us of spin start the step as punctually as 150 did (1.5 kHz, 7500 periods: late
-# p99 0.3 us either way; the p99.9 tail is preemption under load, alike for both) and spin 50
-# us a tick, not 125: ~75 us of the robot process's CPU per tick (SCHED_OTHER's 50 us timer
-# slack: ~85 us late, the step ~10 us late).
+# Real time: a sleep overshoots; spin the rest to the deadline. An Event.wait under SCHED_FIFO
+# wakes 25-35 us late (p99 55), so 75 us of spin start the step as punctually as 150 did (late
+# p99 0.3 us either way over 7500 periods) and spin 50 us a tick, not 125 (SCHED_OTHER's 50 us
+# timer slack: the step ~10 us late).
 SPIN_S = 7.5e-5
 
 
