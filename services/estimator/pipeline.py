@@ -179,26 +179,6 @@ class StateEstimator:
         frame = None if mocap is None else self.base._mocap_lists(mocap)
         if isinstance(self.contact, ContactDetector):
             contact_input = self.contact.reading(contact_input)
-        return self.step_lists(t, q, w, gyro, accel, contact_input, frame, fresh, tau)
-
-    def step_lists(
-        self,
-        t: float,
-        q: list[float],
-        w: list[float],
-        gyro: tuple | None,
-        accel: tuple | None,
-        contact_input,
-        frame: tuple[float, list, list] | None = None,
-        fresh: list[bool] | None = None,
-        tau: list[float] | None = None,
-    ) -> Estimate | None:
-        """`step` on plain lists, as the service decodes its messages (no numpy round trip:
-        the shapes are trusted, the service checks them and counts what does not fit): q and
-        w the joint positions and motor rates, gyro and accel 3-tuples of floats (None: no
-        sample), `contact_input` the switch readings as a list of bools (None: no valid
-        reading, the debounced states held; ContactDetector.reading) or the ankle rates,
-        `frame` a MoCap frame as (t, positions, visible) lists, fresh and tau per joint."""
         if not self._advance(t, q, w, gyro, accel, contact_input, frame, fresh, tau):
             return None
         return self._estimate(self.base.state(self._estimate_floats), len(self._kin_feet))
@@ -215,9 +195,16 @@ class StateEstimator:
         fresh: list[bool] | None = None,
         tau: list[float] | None = None,
     ) -> tuple[StateValues, list[tuple[float, float, float]]] | None:
-        """`step_lists` with the estimate as floats, without numpy: the base's
-        (BaseEstimator.state_values) and the feet in the world from the leg kinematics, per
-        side (the service's message). (q, v) as arrays: `configuration()`."""
+        """`step` on plain lists, as the service decodes its messages (no numpy round trip:
+        the shapes are trusted, the service checks them and counts what does not fit): q and
+        w the joint positions and motor rates, gyro and accel 3-tuples of floats (None: no
+        sample), `contact_input` the switch readings as a list of bools (None: no valid
+        reading, the debounced states held; ContactDetector.reading) or the ankle rates,
+        `frame` a MoCap frame as (t, positions, visible) lists, fresh and tau per joint.
+
+        The estimate as floats, without numpy: the base's (BaseEstimator.state_values) and
+        the feet in the world from the leg kinematics, per side (the service's message).
+        (q, v) as arrays: `configuration()`."""
         if not self._advance(t, q, w, gyro, accel, contact_input, frame, fresh, tau):
             return None
         b = self.base
@@ -237,7 +224,7 @@ class StateEstimator:
         return q, np.array([*mat_t_vec(R9, v), *b._omega, *self._vj])
 
     def _advance(self, t, q, w, gyro, accel, contact_input, frame, fresh, tau) -> bool:
-        """One tick on `step_lists`'s inputs, without making the output; False: no estimate."""
+        """One tick on `step_values`'s inputs, without making the output; False: no estimate."""
         usable = self._joints(q, w, fresh)
         feet = None  # contact points in the base frame, from the joints
         if self.leg_load is not None and tau is not None:

@@ -177,7 +177,7 @@ class EstimatorService(Service):
         self._pending: dict[int, dict[str, Message]] = {}
         self._done_ns: int | None = None
         # Held inputs (used when a stream is missing) and last-fresh times (robot s), as plain
-        # lists and tuples of floats: the math takes them so (StateEstimator.step_lists)
+        # lists and tuples of floats: the math takes them so (StateEstimator.step_values)
         self._gyro: tuple[float, float, float] | None = None
         self._accel: tuple[float, float, float] | None = None
         self._closed = [False] * n_sides  # no switch reading yet: no contact
