@@ -366,7 +366,7 @@ class DynWBC:
             if given is not mine:
                 np.copyto(mine, given)
         A, h, Jc, Jc_dot_qdot = self._A, self._h, self._Jc, self._jd
-        if not math.isfinite(sum(qdd_cmd.tolist()) + sum(h.tolist())):  # finite iff all are
+        if not kernels.all_finite(qdd_cmd, h):
             raise ValueError("DynWBC: non-finite acceleration command or dynamics")
         hard = self.contact_model == "hard"
         pr = self._problem(tuple(bool(c) for c in contact) if hard else ())

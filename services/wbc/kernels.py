@@ -220,6 +220,41 @@ def acceleration_command(
         out[i] = qdd_des[i] + kd[i] * (qd_des[i] - v[i]) + kp[i] * delta_q[i]
 
 
+@njit(float64(_V, _V), cache=True, nogil=True)
+def quaternion_norm_if_finite(q: np.ndarray, v: np.ndarray) -> float:
+    """|q[3:7]| (the free flyer's quaternion) if every entry of q and v is finite, else -1."""
+    for x in q:
+        if not np.isfinite(x):
+            return -1.0
+    for x in v:
+        if not np.isfinite(x):
+            return -1.0
+    x, y, z, w = q[3], q[4], q[5], q[6]
+    return np.sqrt(x * x + y * y + z * z + w * w)
+
+
+@njit(boolean(_V, _V), cache=True, nogil=True)
+def all_finite(a: np.ndarray, b: np.ndarray) -> bool:
+    """Every entry of a and of b is finite."""
+    for x in a:
+        if not np.isfinite(x):
+            return False
+    for x in b:
+        if not np.isfinite(x):
+            return False
+    return True
+
+
+@njit(void(_M, _V, _M, _V), cache=True, nogil=True)
+def leading_rows(J: np.ndarray, a: np.ndarray, J_rows: np.ndarray, a_rows: np.ndarray) -> None:
+    """The first len(a_rows) rows of a frame's J and J-dot q-dot into J_rows, a_rows (a
+    contact's rows of J_c: 3 for a point, 6 for a sole)."""
+    for i in range(a_rows.shape[0]):
+        for j in range(J.shape[1]):
+            J_rows[i, j] = J[i, j]
+        a_rows[i] = a[i]
+
+
 @njit(void(_M, _V, _M, _V), cache=True, nogil=True)
 def mass_matrix_and_bias(M: np.ndarray, nle: np.ndarray, A: np.ndarray, h: np.ndarray) -> None:
     """A = the symmetric completion of M's upper triangle (what crba fills), h = nle."""

@@ -223,6 +223,8 @@ class DaqpSolver(QPSolver):
         self._daqp = daqp
         self._buf: dict | None = None
         self._status: dict[int, str] = {}
+        self._zeros = {0: np.zeros(0)}  # read-only zero vectors by size (`_solve_rows`)
+        self._zeros[0].flags.writeable = False
         self._settings = {
             "primal_tol": self.tolerance,
             "dual_tol": self.tolerance,
@@ -249,17 +251,16 @@ class DaqpSolver(QPSolver):
         return self._buf
 
     def solve(self, qp: DenseQP) -> QPResult:
+        if qp.n_eq == 0 and not qp.bounds and qp.inf == self.infinity:
+            return self._solve_rows(qp)
         nb = qp.n if qp.has_bounds else 0
         B = self._buffers(qp, nb)
         bu, bl = B["bu"], B["bl"]
         # daqp's own "infinity" is 1e30; it treats larger bounds as absent.
         if nb == 0 and qp.n_eq == 0:
             A = qp.G if qp.G.flags.c_contiguous else np.ascontiguousarray(qp.G)
-            if qp.inf == self.infinity:  # written for daqp: no conversion
-                bu, bl = qp.u, qp.l
-            else:
-                np.clip(qp.u, -1e30, 1e30, out=bu)
-                np.clip(qp.l, -1e30, 1e30, out=bl)
+            np.clip(qp.u, -1e30, 1e30, out=bu)
+            np.clip(qp.l, -1e30, 1e30, out=bl)
         else:
             A = B["A"]
             A[: qp.n_eq] = qp.A
@@ -288,6 +289,26 @@ class DaqpSolver(QPSolver):
             y, z = lam[nb : nb + qp.n_eq], lam[nb + qp.n_eq :]
             zb = lam[:nb] if nb else self._no_bounds
         return QPResult(x, y, z, zb, flag == 1, status, int(info["iterations"]), dt)
+
+    def _solve_rows(self, qp: DenseQP) -> QPResult:
+        """`solve` for inequality rows only, written for daqp (its infinity, C order):
+        DynWBC's reduced QP, every tick. The arrays go in as they are, no buffers."""
+        P, G = qp.P, qp.G
+        if not (P.flags.c_contiguous and G.flags.c_contiguous):
+            P, G = np.ascontiguousarray(P), np.ascontiguousarray(G)
+        sense = np.zeros(qp.n_in, dtype=np.int32)  # all soft-free inequalities, none active
+        t0 = time.perf_counter()
+        x, _, flag, info = self._daqp.solve(P, qp.c, G, qp.u, qp.l, sense, **self._settings)
+        dt = (time.perf_counter() - t0) * 1e6
+        status = self._status.get(flag)
+        if status is None:
+            status = self._status[flag] = f"exitflag {flag}"
+        zb = self._zeros.get(qp.n)
+        if zb is None:  # y and zb without equalities and bounds: read-only, shared
+            zb = self._zeros[qp.n] = np.zeros(qp.n)
+            zb.flags.writeable = False
+        lam = info["lam"]  # a new array every call: the result may keep it
+        return QPResult(x, self._zeros[0], lam, zb, flag == 1, status, int(info["iterations"]), dt)
 
 
 class QuadprogSolver(QPSolver):

@@ -93,13 +93,12 @@ class Task:
 
     def _fill(self, error: list[float], jdot: list[float], velocity: list[float]) -> None:
         """rhs rows (error, desired velocity, desired acceleration - J-dot q-dot) of eq. (3),
-        (9), (10) from Python floats, in one numpy write."""
+        (9), (10) from Python floats (`dim` each, by construction), in one numpy write."""
         self._jdot = jdot
-        self._rhs_flat[:] = [
-            x
-            for e, v, a, j in zip(error, velocity, self._acceleration, jdot, strict=True)
-            for x in (e, v, a - j)
-        ]
+        rows: list[float] = []
+        for e, v, a, j in zip(error, velocity, self._acceleration, jdot, strict=True):
+            rows += (e, v, a - j)  # a loop: a third cheaper than a nested comprehension
+        self._rhs_flat[:] = rows
 
     def compute(self, robot: RobotModel, q: np.ndarray) -> None:
         """Fill error, jacobian and jdot_qdot from `robot` (after `robot.update(q, v)`, same q)."""

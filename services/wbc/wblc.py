@@ -155,11 +155,9 @@ class WBLC:
         r = self.robot
         if q.shape != (r.nq,) or v.shape != (r.nv,):
             raise ValueError(f"state shapes {q.shape}, {v.shape}; expected ({r.nq},), ({r.nv},)")
-        ql = q.tolist()  # Python floats: cheaper than numpy calls on 13 + 12 numbers
-        if not math.isfinite(sum(ql) + sum(v.tolist())):  # finite iff every entry is
+        nq = kernels.quaternion_norm_if_finite(q, v)
+        if nq < 0.0:
             raise ValueError("non-finite robot state")
-        x, y, z, w = ql[3:7]
-        nq = math.sqrt(x * x + y * y + z * z + w * w)
         if abs(nq - 1.0) > 1e-3:
             raise ValueError(f"base quaternion not normalised (|q| = {nq:.6f})")
 
@@ -176,14 +174,9 @@ class WBLC:
         r.update(q, v)
         kernels.mass_matrix_and_bias(self._M, self._nle, self._A, self._h)  # crba: M's upper
         for f, J_rows, a_rows, surface in self._contact_rows:
-            if surface:  # all 6 rows, in the sole's axes
-                J, a = r.frame_motion_local(f)
-                np.copyto(J_rows, J)
-                np.copyto(a_rows, a)
-            else:
-                J, a = r.frame_motion(f)
-                np.copyto(J_rows, J[:3])  # linear rows: the contact point
-                np.copyto(a_rows, a[:3])
+            # a sole: all 6 rows, in its own axes; a point: the 3 linear world-aligned rows
+            J, a = r.frame_motion_local(f) if surface else r.frame_motion(f)
+            kernels.leading_rows(J, a, J_rows, a_rows)
         self._model_state = (r.updates, q, v)
         self._model_us = (time.perf_counter() - t0) * 1e6
 
@@ -262,7 +255,7 @@ class WBLC:
         t_dyn = clock()
         q_des = kin.q_des[self._q_joints]
         qd_des = kin.qd_des[6:]
-        ok = dyn.ok and math.isfinite(sum(q_des.tolist()) + sum(qd_des.tolist()))
+        ok = dyn.ok and kernels.all_finite(q_des, qd_des)
         return WblcOutput(
             q_des=q_des,
             qd_des=qd_des,

@@ -350,7 +350,11 @@ def test_daqp_reads_either_infinity(mercury: RobotConfig) -> None:
     plain.u[plain.u >= 1e30] = np.inf
     a, b = DaqpSolver().solve(red), DaqpSolver().solve(plain)
     assert a.ok and b.ok
-    np.testing.assert_allclose(a.x, b.x, atol=1e-12)
+    # the same numbers reach daqp either way (the rows-only fast path takes red as it is)
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.z, b.z)
+    assert a.iterations == b.iterations and a.y.shape == (0,) and a.zb.shape == (red.n,)
+    assert not a.zb.any() and not a.zb.flags.writeable
 
 
 def test_step_on_an_updated_model(mercury: RobotConfig) -> None:

@@ -76,6 +76,38 @@ def test_acceleration_command_is_eq_17() -> None:
     np.testing.assert_allclose(out, qdd + kd * (qd - v) + kp * dq, rtol=1e-15)
 
 
+def test_quaternion_norm_if_finite() -> None:
+    rng = np.random.default_rng(4)
+    q, v = rng.normal(size=13), rng.normal(size=12)
+    assert kernels.quaternion_norm_if_finite(q, v) == pytest.approx(np.linalg.norm(q[3:7]))
+    for bad in (np.nan, np.inf, -np.inf):
+        for arr, i in ((q, 0), (q, 12), (v, 5)):
+            x = arr.copy()
+            x[i] = bad
+            args = (x, v) if arr is q else (q, x)
+            assert kernels.quaternion_norm_if_finite(*args) == -1.0
+
+
+def test_all_finite() -> None:
+    a, b = np.ones(4), np.zeros(3)
+    assert kernels.all_finite(a, b)
+    assert kernels.all_finite(np.zeros(0), np.zeros(0))
+    for bad in (np.nan, np.inf):
+        b[1] = bad
+        assert not kernels.all_finite(a, b) and not kernels.all_finite(b, a)
+
+
+@pytest.mark.parametrize("rows", [3, 6])
+def test_leading_rows_copies_a_frames_first_rows(rows: int) -> None:
+    rng = np.random.default_rng(rows)
+    J, a = np.asfortranarray(rng.normal(size=(6, 12))), rng.normal(size=6)
+    Jc, ac = np.zeros((8, 12)), np.zeros(8)
+    kernels.leading_rows(J, a, Jc[1 : 1 + rows], ac[1 : 1 + rows])  # views of J_c, as WBLC's
+    np.testing.assert_array_equal(Jc[1 : 1 + rows], J[:rows])
+    np.testing.assert_array_equal(ac[1 : 1 + rows], a[:rows])
+    assert not Jc[0].any() and not Jc[1 + rows :].any() and not ac[0] and not ac[1 + rows :].any()
+
+
 def test_kernels_refuse_wrong_types() -> None:
     """Compiled for float64 arrays only: anything else is a TypeError, never a silent
     compilation in the middle of a control loop."""
