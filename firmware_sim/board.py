@@ -67,7 +67,7 @@ class MotorPlant(Protocol):
 
     def joint_position(self) -> np.ndarray: ...
 
-    def set_motor_torque(self, tau: np.ndarray) -> None: ...
+    def set_motor_torque(self, tau: np.ndarray | list[float]) -> None: ...
 
     def step(self, n: int = 1) -> None: ...
 
@@ -138,7 +138,12 @@ class JointBoard:
             self.counters.reject("length")
             self.faults |= _BAD_FRAME
             return []
-        mode = decode_mode(data)
+        self.take(data, decode_mode(data), t)
+        return self.replies() if answer else []
+
+    def take(self, data: bytes, mode: Mode | None, t: float) -> None:
+        """`on_frame` of a frame of the right length whose `decode_mode` is `mode` (None: a
+        command), without the answer (BoardRack has decoded the mode already)."""
         if mode is not None:
             self._on_mode(mode, t)
         elif self.motor_mode and not self.tripped:
@@ -148,7 +153,6 @@ class JointBoard:
         else:
             self.counters.ignored += 1
         self.counter = (self.counter + 1) & 0xFF
-        return self.replies() if answer else []
 
     def _on_mode(self, mode: Mode, t: float) -> None:
         self.counters.modes += 1
@@ -315,21 +319,27 @@ class BoardRack:
                 self.counters.reject("unknown_id")
             return []
         data = msg.data  # bytes-like: decoded at once, never kept
-        if len(data) == COMMAND_LEN and decode_mode(data) is None:
+        board = self.boards[i]
+        if len(data) != COMMAND_LEN:
+            return board.on_frame(data, self.plant.time)  # rejected and flagged there
+        mode = decode_mode(data)
+        board.take(data, mode, self.plant.time)
+        if mode is None:
             self.commanded[i] = True
             self._took.add(i)
             if self.defer:
-                self.boards[i].on_frame(data, self.plant.time, answer=False)
                 self._owed.append(i)
                 return []
-        return self.boards[i].on_frame(data, self.plant.time)
+        return board.replies()
 
     def poll(self, max_frames: int = 100_000) -> int:
         """Drain every bus without blocking, answering each frame (or owing the answer)."""
         return drain_buses(self.buses, self._answer, self._bus_error, max_frames)
 
     def _answer(self, name: str, bus: can.BusABC, msg: can.Message) -> None:
-        self._send(bus, self.handle(name, msg))
+        frames = self.handle(name, msg)
+        if frames:
+            self.counters.tx_dropped += len(send_frames(bus, frames))
 
     def _bus_error(self) -> None:
         self.counters.reject("bus")
@@ -360,15 +370,18 @@ class BoardRack:
 
     def control(self) -> np.ndarray:
         """Every board's firmware step on the plant's present encoders; sets the motor torque."""
+        return np.array(self._control())
+
+    def _control(self) -> list[float]:
         t = self.plant.time
-        tau = np.array([b.update(qm, qdm, qj, t) for b, qm, qdm, qj in self._readings()])
+        tau = [b.update(qm, qdm, qj, t) for b, qm, qdm, qj in self._readings()]
         self.plant.set_motor_torque(tau)
-        return tau.copy()
+        return tau
 
     def step(self, n: int = 1) -> None:
         """n plant steps, the boards running at the plant rate; then they read the encoders."""
         for _ in range(n):
-            self.control()
+            self._control()
             self.plant.step()
         self.sense()
 
@@ -409,7 +422,7 @@ class LockedLinkBench:
     def joint_position(self) -> np.ndarray:
         return self.q_link.copy()
 
-    def set_motor_torque(self, tau: np.ndarray) -> None:
+    def set_motor_torque(self, tau: np.ndarray | list[float]) -> None:
         tau = np.asarray(tau, float)
         if tau.shape != self.q_m.shape or not np.all(np.isfinite(tau)):
             raise ValueError(f"motor torque must be {self.q_m.shape} finite values, got {tau}")

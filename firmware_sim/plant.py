@@ -30,6 +30,7 @@ from wblc_hil.services.robot.description import (
 from wblc_hil.services.util.geometry import cross3
 
 _CMD_FIELDS = ("q_des", "qd_des", "kp", "kd", "tau_ff")
+_NUMBER = {float, int}  # list elements set_motor_torque takes as they are (0.0 + x is a float)
 
 
 @dataclass(frozen=True)
@@ -177,6 +178,7 @@ class Plant:
         # views into mjData's arena, which lives as long as `data`: the binding builds a new
         # array object at each attribute read, and these are read several times a step
         self._qpos, self._qvel = self.data.qpos, self.data.qvel
+        self._xfrc = self.data.xfrc_applied
         self.dt = self.model.opt.timestep
         self.joint_names = list(cfg.joint_names)
         m = self.model
@@ -228,10 +230,17 @@ class Plant:
             raise RuntimeError(f"robot_bodies lists {lost}, which the plant MJCF does not have")
         self._measurable = m.opt.integrator in MEASURABLE_INTEGRATORS
         self._zero_gains = False  # the actuator biases hold set_motor_torque's zero gains
-        self._support_force = np.zeros(3)  # the support's force on the base at the last step
+        self._support_force = [0.0, 0.0, 0.0]  # the support's force on the base, last step
         self._forces: list[ForceWindow] = []
         self.support_enabled = False
         self._support_target = np.zeros(7)
+        # the support's per-step reads as views (base pose, its rotation, CoM offset) and its
+        # rotation error buffer
+        r, b = self._root_q, self.base_body
+        self._root_quat = self._qpos[r + 3 : r + 7]
+        self._base_R = self.data.xmat[b].reshape(3, 3)
+        self._base_xpos, self._base_xipos = self.data.xpos[b], self.data.xipos[b]
+        self._quat_err = np.zeros(3)
         self.reset()
 
     # --- state ---------------------------------------------------------------------------
@@ -256,6 +265,8 @@ class Plant:
         d.qpos[self._root_q + 2] += c - lowest
         mujoco.mj_forward(self.model, d)
         self._support_target = d.qpos[self._root_q : self._root_q + 7].copy()
+        self._target_quat = self._support_target[3:]
+        self._target = self._support_target.tolist()
         self._forces.clear()
 
     def _level_feet(self) -> None:
@@ -332,12 +343,18 @@ class Plant:
         self._zero_gains = False
         self.data.ctrl[self._act] = cmd[2] * cmd[0] + cmd[3] * cmd[1] + cmd[4]
 
-    def set_motor_torque(self, tau: np.ndarray) -> None:
+    def set_motor_torque(self, tau: np.ndarray | list[float]) -> None:
         """Pure torque command: set_motor_command(0, 0, 0, 0, tau), which the boards call at
-        every plant step, without its (5, n) array: the gains (-0.0, as -cmd[2] writes them) only
-        when set_motor_command changed them, ctrl = 0 * 0 + 0 * 0 + tau = 0.0 + tau. Anything
-        that set_motor_command would refuse goes to it, for its error."""
-        t = tau.tolist() if isinstance(tau, np.ndarray) and tau.dtype == np.float64 else None
+        every plant step (a list of floats, or an array), without its (5, n) array: the gains
+        (-0.0, as -cmd[2] writes them) only when set_motor_command changed them, ctrl =
+        0 * 0 + 0 * 0 + tau = 0.0 + tau. Anything that set_motor_command would refuse goes to
+        it, for its error."""
+        if type(tau) is list:
+            t = tau if set(map(type, tau)) <= _NUMBER else None
+        elif isinstance(tau, np.ndarray) and tau.dtype == np.float64:
+            t = tau.tolist()
+        else:
+            t = None
         if t is None or len(t) != len(self._act) or not math.isfinite(sum(t)):  # NaN/inf do
             z = np.zeros(len(self.joint_names))  # (so does a finite sum that overflows: fine)
             self.set_motor_command(z, z, z, z, tau)
@@ -395,9 +412,9 @@ class Plant:
         """Force windows and base support, as `xfrc_applied` (which acts at the body CoM, so
         a force at another point brings its moment about the CoM)."""
         d = self.data
-        xfrc = d.xfrc_applied
-        xfrc[:] = 0.0
-        self._support_force = np.zeros(3)
+        xfrc = self._xfrc
+        xfrc.fill(0.0)
+        self._support_force = [0.0, 0.0, 0.0]
         for w in self._forces:
             if w.active(d.time):
                 b = self.bodies[w.body]
@@ -405,25 +422,47 @@ class Plant:
                 xfrc[b, :3] += w.force
                 xfrc[b, 3:] += cross3(r, w.force)
         if self.support_enabled:
-            s = self.cfg.plant.support
-            q = d.qpos[self._root_q : self._root_q + 7]
-            v = d.qvel[self._root_v : self._root_v + 6]
-            b = self.base_body
-            f = s.kp_linear * (self._support_target[:3] - q[:3]) - s.kd_linear * v[:3]
-            err = np.zeros(3)
-            mujoco.mju_subQuat(err, self._support_target[3:], q[3:])  # body-frame rotation error
-            R = d.xmat[b].reshape(3, 3)
-            torque = R @ (s.kp_angular * err - s.kd_angular * v[3:6])
-            xfrc[b, :3] += f
-            xfrc[b, 3:] += torque + cross3(d.xpos[b] - d.xipos[b], f)
-            self._support_force = f
+            self._apply_support()
+
+    def _apply_support(self) -> None:
+        """The bring-up support's PD on the base, added to its `xfrc_applied` row. On plain
+        floats, each element the same IEEE operations in the same order as the 3-vector
+        expression (f = kp (q* - q) - kd v, ...); only the rotation stays a numpy product
+        (BLAS may fuse its multiply-adds)."""
+        s = self.cfg.plant.support
+        r, v = self._root_q, self._root_v
+        q = self._qpos[r : r + 3].tolist()
+        vel = self._qvel[v : v + 6].tolist()
+        tg = self._target
+        kp, kd = s.kp_linear, s.kd_linear
+        f = [
+            kp * (tg[0] - q[0]) - kd * vel[0],
+            kp * (tg[1] - q[1]) - kd * vel[1],
+            kp * (tg[2] - q[2]) - kd * vel[2],
+        ]
+        err = self._quat_err
+        mujoco.mju_subQuat(err, self._target_quat, self._root_quat)  # body-frame rotation error
+        ka, kw = s.kp_angular, s.kd_angular
+        e = err.tolist()
+        w = np.array([ka * e[0] - kw * vel[3], ka * e[1] - kw * vel[4], ka * e[2] - kw * vel[5]])
+        torque = (self._base_R @ w).tolist()
+        p, c = self._base_xpos.tolist(), self._base_xipos.tolist()
+        a = [p[0] - c[0], p[1] - c[1], p[2] - c[2]]  # cross3(xpos - xipos, f), element by element
+        m = [a[1] * f[2] - a[2] * f[1], a[2] * f[0] - a[0] * f[2], a[0] * f[1] - a[1] * f[0]]
+        row = self._xfrc[self.base_body]
+        x = row.tolist()  # zeros unless a force window acts on the base too
+        row[:] = [
+            x[0] + f[0], x[1] + f[1], x[2] + f[2],
+            x[3] + (torque[0] + m[0]), x[4] + (torque[1] + m[1]), x[5] + (torque[2] + m[2]),
+        ]  # fmt: skip
+        self._support_force = f
 
     def step(self, n: int = 1) -> None:
         """Advance `n` plant timesteps (external forces re-evaluated at each one). A force
         window acting in a step adds the impulse it delivered over it to `window.delivered`."""
         m, d = self.model, self.data
         if not self._forces and not self.support_enabled:
-            d.xfrc_applied[:] = 0.0
+            self._xfrc.fill(0.0)
             mujoco.mj_step(m, d, n)
             return
         for _ in range(n):
@@ -435,7 +474,7 @@ class Plant:
             before = d.qvel.copy()
             mujoco.mj_step(m, d)
             got = delivered_impulse(m, d, before, self.dt, self._root_v)
-            got -= self.dt * self._support_force  # the bring-up support's share
+            got -= self.dt * np.array(self._support_force)  # the bring-up support's share
             total = sum((w.force for w in active), np.zeros(3))
             for w in active:  # windows acting together: each its measured share of the step
                 w.delivered = w.delivered + got - self.dt * (total - w.force)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 import pytest
 
 from wblc_hil.firmware_sim.plant import ForceWindow, Plant, ball_impulse
 from wblc_hil.services.config import RobotConfig, load_robot
+from wblc_hil.services.util.geometry import cross3
 
 
 def _frictionless(robot: str) -> RobotConfig:
@@ -169,3 +172,59 @@ def test_ground_truth_message_is_filled_straight_from_the_plant(robot: str) -> N
             assert fill_ground_truth(m, plant).SerializeToString() == ref
     assert plant.data.ncon > 0
     assert len(m.sole_cop) == (2 if robot == "talos" else 0)
+
+
+def _external_reference(plant: Plant) -> np.ndarray:
+    """The support and force windows as 3-vector numpy expressions: the xfrc_applied that
+    Plant._apply_external's float arithmetic must reproduce bit for bit."""
+    d = plant.data
+    xfrc = np.zeros_like(d.xfrc_applied)
+    for w in plant._forces:
+        if w.active(d.time):
+            b = plant.bodies[w.body]
+            r = d.xmat[b].reshape(3, 3) @ w.point + d.xpos[b] - d.xipos[b]
+            xfrc[b, :3] += w.force
+            xfrc[b, 3:] += cross3(r, w.force)
+    s, b = plant.cfg.plant.support, plant.base_body
+    q = d.qpos[plant._root_q : plant._root_q + 7]
+    v = d.qvel[plant._root_v : plant._root_v + 6]
+    target = plant._support_target
+    f = s.kp_linear * (target[:3] - q[:3]) - s.kd_linear * v[:3]
+    err = np.zeros(3)
+    mujoco.mju_subQuat(err, target[3:], q[3:])
+    torque = d.xmat[b].reshape(3, 3) @ (s.kp_angular * err - s.kd_angular * v[3:6])
+    a = d.xpos[b] - d.xipos[b]
+    moment = np.array(
+        [a[1] * f[2] - a[2] * f[1], a[2] * f[0] - a[0] * f[2], a[0] * f[1] - a[1] * f[0]]
+    )  # np.cross's own order of operations may differ in the last bit: written out
+    xfrc[b, :3] += f
+    xfrc[b, 3:] += torque + moment
+    return xfrc
+
+
+def test_support_force_is_the_vector_expression_bit_for_bit(mercury: RobotConfig) -> None:
+    """The bring-up support on plain floats is the numpy expression it replaced, to the bit,
+    alone and with a force window on the base, over a perturbed stand."""
+    plant = Plant(mercury)
+    plant.set_support(True)
+    f = np.array([30.0, -20.0, 10.0])
+    plant.add_force(ForceWindow(mercury.body.base.name, f, 0.02, 0.05, np.array([0.1, 0, 0])))
+    rng = np.random.default_rng(3)
+    n = len(plant.joint_names)
+    for _ in range(150):
+        plant.set_motor_torque(rng.uniform(-30.0, 30.0, n).tolist())
+        plant._apply_external()
+        assert plant.data.xfrc_applied.tobytes() == _external_reference(plant).tobytes()
+        plant.step()
+    assert plant.time > 0.08  # the window opened and closed on the way
+
+
+def test_motor_torque_list_is_the_array(mercury: RobotConfig) -> None:
+    """A list of floats (what the boards give) sets the same ctrl as the array."""
+    a, b = Plant(mercury), Plant(mercury)
+    tau = np.random.default_rng(4).uniform(-50.0, 50.0, len(a.joint_names))
+    a.set_motor_torque(tau)
+    b.set_motor_torque(tau.tolist())
+    assert a.data.ctrl.tobytes() == b.data.ctrl.tobytes()
+    with pytest.raises(ValueError, match="non-finite"):
+        b.set_motor_torque([math.nan] * len(a.joint_names))
