@@ -276,21 +276,25 @@ class WakingVirtualBus(VirtualBus):
         `send`). Each peer gets the Message `send` would give it, built at once from the id
         and bytes (no sender Message to build and then copy); one stamp for the burst and the
         peers' hooks called once after it."""
-        try:
-            self._check_if_open()
-        except can.CanError:
+        if not self._open:  # VirtualBus._check_if_open's test, without an exception to catch
             return list(range(len(frames)))
         stamp = 0.0 if self.preserve_timestamps else time.time()  # a new Message's timestamp
-        me, own, channel = self.queue, self.receive_own_messages, self.channel_id
+        me, channel = self.queue, self.channel_id
+        peers = [q for q in self.channel if q is not me or self.receive_own_messages]
         refused: list[int] = []
         for i, (arbitration_id, data) in enumerate(frames):
             full = False
-            for q in self.channel:
-                if q is me and not own:
+            for q in peers:
+                frame = InProcessFrame(stamp, arbitration_id, channel, bytearray(data), q is not me)
+                if type(q) is _FrameQueue:  # its put inline (a call less per frame and peer)
+                    if q.maxsize and len(q._q) >= q.maxsize:
+                        full = True
+                        continue
+                    q._q.append(frame)
+                    if q._waiters:
+                        q._ready.set()
                     continue
-                rx = q is not me
                 try:
-                    frame = InProcessFrame(stamp, arbitration_id, channel, bytearray(data), rx)
                     q.put(frame, block=False)
                 except queue.Full:
                     full = True
