@@ -238,22 +238,26 @@ class Codec:
 
     def encode_command(self, p: float, v: float, kp: float, kd: float, t: float) -> bytes:
         """`encode_command` of a Command with these fields."""
-        P, V, KP, KD, T = self._p, self._v, self._kp, self._kd, self._t
+        plo, phi, pspan, _ = self._p
+        vlo, vhi, vspan, _ = self._v
+        kplo, kphi, kpspan, _ = self._kp
+        kdlo, kdhi, kdspan, _ = self._kd
+        tlo, thi, tspan, _ = self._t
         if not (
-            P[0] <= p <= P[1] and V[0] <= v <= V[1] and KP[0] <= kp <= KP[1]
-            and KD[0] <= kd <= KD[1] and T[0] <= t <= T[1]
+            plo <= p <= phi and vlo <= v <= vhi and kplo <= kp <= kphi
+            and kdlo <= kd <= kdhi and tlo <= t <= thi
         ):  # fmt: skip
             for name, xi, ri in zip(_COMMAND_FIELDS, (p, v, kp, kd, t), self.ranges, strict=True):
                 _checked(name, xi, ri)  # NaN fails every comparison: this names the field
-            x = (_u(p, P) << 48) | (_u(v, V) << 36) | (_u(kp, KP) << 24) | (_u(kd, KD) << 12)
-            x |= _u(t, T)
+            x = (_u(p, self._p) << 48) | (_u(v, self._v) << 36) | (_u(kp, self._kp) << 24)
+            x |= (_u(kd, self._kd) << 12) | _u(t, self._t)
         else:  # float_to_uint inline: in range, its clamp cannot act ((x - lo) <= hi - lo)
             x = (
-                (int((p - P[0]) * 0xFFFF / P[2]) << 48)
-                | (int((v - V[0]) * 0xFFF / V[2]) << 36)
-                | (int((kp - KP[0]) * 0xFFF / KP[2]) << 24)
-                | (int((kd - KD[0]) * 0xFFF / KD[2]) << 12)
-                | int((t - T[0]) * 0xFFF / T[2])
+                (int((p - plo) * 0xFFFF / pspan) << 48)
+                | (int((v - vlo) * 0xFFF / vspan) << 36)
+                | (int((kp - kplo) * 0xFFF / kpspan) << 24)
+                | (int((kd - kdlo) * 0xFFF / kdspan) << 12)
+                | int((t - tlo) * 0xFFF / tspan)
             )
         if x >= _MODE_FLOOR and (x & 0xFF) in _MODE_BYTES:
             raise FrameError(
@@ -268,13 +272,17 @@ class Codec:
                 "length", f"command frame has {len(data)} bytes, expected {COMMAND_LEN}"
             )
         x = int.from_bytes(data, "big")
-        P, V, KP, KD, T = self._p, self._v, self._kp, self._kd, self._t
+        plo, _, pspan, ptop = self._p
+        vlo, _, vspan, vtop = self._v
+        kplo, _, kpspan, kptop = self._kp
+        kdlo, _, kdspan, kdtop = self._kd
+        tlo, _, tspan, ttop = self._t
         return (
-            (x >> 48) * P[2] / P[3] + P[0],
-            ((x >> 36) & 0xFFF) * V[2] / V[3] + V[0],
-            ((x >> 24) & 0xFFF) * KP[2] / KP[3] + KP[0],
-            ((x >> 12) & 0xFFF) * KD[2] / KD[3] + KD[0],
-            (x & 0xFFF) * T[2] / T[3] + T[0],
+            (x >> 48) * pspan / ptop + plo,
+            ((x >> 36) & 0xFFF) * vspan / vtop + vlo,
+            ((x >> 24) & 0xFFF) * kpspan / kptop + kplo,
+            ((x >> 12) & 0xFFF) * kdspan / kdtop + kdlo,
+            (x & 0xFFF) * tspan / ttop + tlo,
         )
 
     def encode_reply(
@@ -321,13 +329,15 @@ class Codec:
             temp, err = data[6] - TEMPERATURE_OFFSET_C, data[7]
             if err & ~FAULT_MASK:
                 raise FrameError("reserved", f"reply error byte {err:#04x} sets reserved bits")
-        x = int.from_bytes(data[:6], "big")
-        P, V, T = self._p, self._v, self._t
+        x = int.from_bytes(data[:6], "big") if length == 8 else int.from_bytes(data, "big")
+        plo, _, pspan, ptop = self._p
+        vlo, _, vspan, vtop = self._v
+        tlo, _, tspan, ttop = self._t
         return (
             x >> 40,
-            ((x >> 24) & 0xFFFF) * P[2] / P[3] + P[0],
-            ((x >> 12) & 0xFFF) * V[2] / V[3] + V[0],
-            (x & 0xFFF) * T[2] / T[3] + T[0],
+            ((x >> 24) & 0xFFFF) * pspan / ptop + plo,
+            ((x >> 12) & 0xFFF) * vspan / vtop + vlo,
+            (x & 0xFFF) * tspan / ttop + tlo,
             temp,
             err,
         )
@@ -360,10 +370,11 @@ class Codec:
                 "reserved", f"sea frame sets reserved bits (status {status:#x}, faults {faults:#x})"
             )
         x = int.from_bytes(data, "big")
-        P, T = self._p, self._t
+        plo, _, pspan, ptop = self._p
+        tlo, _, tspan, ttop = self._t
         return (
-            (x >> 32) * P[2] / P[3] + P[0],
-            ((x >> 20) & 0xFFF) * T[2] / T[3] + T[0],
+            (x >> 32) * pspan / ptop + plo,
+            ((x >> 20) & 0xFFF) * tspan / ttop + tlo,
             status,
             faults,
             x & 0xFF,

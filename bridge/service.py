@@ -296,8 +296,9 @@ class BridgeService(Service):
         (counted)."""
         n = len(self.gw.joints)
         tick = int(m.tick)
-        bad = [f for f in _FIELDS if len(getattr(m, f)) != n]
-        if bad:
+        fields = (m.q_des, m.qd_des, m.kp, m.kd, m.tau_ff)  # each read once (a container each)
+        if list(map(len, fields)) != [n] * len(fields):
+            bad = [f for f, a in zip(_FIELDS, fields, strict=True) if len(a) != n]
             self._reject("length", f"tick {tick}: {bad} must have {n} values")
             return None
         if tick > self.state_tick:  # a command answers a joint state: none is out for it yet
@@ -311,7 +312,8 @@ class BridgeService(Service):
                 "stale_tick", f"tick {tick}, joint state at {self.state_tick}, sent {self.served}"
             )
             return None
-        return JointCommand(*(list(getattr(m, f)) for f in _FIELDS))  # floats, lengths checked
+        q, qd, kp, kd, tau = fields
+        return JointCommand(list(q), list(qd), list(kp), list(kd), list(tau))  # floats, checked
 
     def _on_live(self, name: str, up: bool) -> None:
         if up:

@@ -215,6 +215,7 @@ class SensorSuite:
             plant.cfg.body.leg.foot.switch_threshold_n, cfg.contact_switch.debounce_s
         )
         m = plant.model
+        self._sensordata = plant.data.sensordata  # a view into mjData's arena (as Plant's)
         gyro = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "imu_gyro")]
         accel = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "imu_accel")]
         if accel != gyro + 3:
@@ -238,8 +239,8 @@ class SensorSuite:
         p = self.plant
         d = p.data
         t = p.time
-        imu = self.imu.sample(t, d.sensordata[self._imu : self._imu + 6])
+        imu = self.imu.sample(t, self._sensordata[self._imu : self._imu + 6])
         leds = d.site_xpos[p.led_sites] if self.mocap.due(t) else None  # read when used
         mocap = self.mocap.sample(t, leds)
-        contacts = self.switches.sample(t, d.sensordata[self._touch])
+        contacts = self.switches.sample(t, self._sensordata.take(self._touch))
         return SensorFrame(self.encoders() if encoders else None, imu, mocap, contacts)
