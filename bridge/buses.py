@@ -120,16 +120,26 @@ class LoopbackMulticastBus(can.BusABC):
         self._tx.close()
 
 
+# (timestamp, arbitration_id, data): a classic standard-id data frame received from a peer's
+# send_frames, queued without its can.Message (_FrameQueue.message builds it when asked)
+RawFrame = tuple[float, int, bytes]
+
+
 class _FrameQueue:
     """A virtual bus's receive queue with `queue.Queue`'s put/get interface (what python-can's
     VirtualBus calls on its peers' queues) on a deque: one frame costs an append and a pop, not
     a lock and a condition each (18 frames a tick at 1.5 kHz). Bounded: `put` on a full queue
     raises queue.Full at once (a sender never blocks the control loop: it counts a drop). Only a
-    blocking `get` (a Notifier, a test peer) waits, on an event a `put` sets just then."""
+    blocking `get` (a Notifier, a test peer) waits, on an event a `put` sets just then.
 
-    def __init__(self, maxsize: int = 0) -> None:
-        self._q: collections.deque[can.Message] = collections.deque()
+    Items are Messages or, from a peer's `send_frames`, `RawFrame`s: the Message is built only
+    when one is asked for (`get`; drain_buses hands a raw frame's id and bytes to a handler
+    that takes them, without a Message)."""
+
+    def __init__(self, maxsize: int = 0, channel=None) -> None:
+        self._q: collections.deque[can.Message | RawFrame] = collections.deque()
         self.maxsize = maxsize
+        self.channel = channel  # the bus's channel: a raw frame's Message carries it
         self._ready = threading.Event()
         self._waiters = 0
 
@@ -140,9 +150,16 @@ class _FrameQueue:
         if self._waiters:
             self._ready.set()
 
+    def message(self, item: can.Message | RawFrame) -> can.Message:
+        """The Message of a queued item: a raw frame's as a receiving peer's `send` gives it."""
+        if type(item) is not tuple:
+            return item
+        stamp, arbitration_id, data = item
+        return InProcessFrame(stamp, arbitration_id, self.channel, bytearray(data), True)
+
     def get(self, block: bool = True, timeout: float | None = None) -> can.Message:
         try:
-            return self._q.popleft()
+            return self.message(self._q.popleft())
         except IndexError:
             pass
         if not block or timeout == 0:
@@ -153,7 +170,7 @@ class _FrameQueue:
             while True:
                 self._ready.clear()
                 try:  # after clear: a put from now on sets the event again
-                    return self._q.popleft()
+                    return self.message(self._q.popleft())
                 except IndexError:
                     pass
                 left = None if end is None else end - time.monotonic()
@@ -202,7 +219,7 @@ class WakingVirtualBus(VirtualBus):
         super().__init__(*args, rx_queue_size=rx_queue_size, **kwargs)
         from can.interfaces.virtual import channels_lock
 
-        fast = _FrameQueue(rx_queue_size)
+        fast = _FrameQueue(rx_queue_size, self.channel_id)
         with channels_lock:
             self.channel[self.channel.index(self.queue)] = fast
             self.queue = fast  # type: ignore[assignment]
@@ -273,9 +290,10 @@ class WakingVirtualBus(VirtualBus):
     def send_frames(self, frames: Sequence[tuple[int, bytes]]) -> list[int]:
         """`send` of classic standard-id data frames (id, bytes) that the caller does not keep;
         returns the indices of those refused (a peer's queue full: the others got it, as from
-        `send`). Each peer gets the Message `send` would give it, built at once from the id
-        and bytes (no sender Message to build and then copy); one stamp for the burst and the
-        peers' hooks called once after it."""
+        `send`). A peer's `_FrameQueue` gets each as a `RawFrame` (its Message built only if
+        asked for), any other queue the Message `send` would give it, built at once from the
+        id and bytes (no sender Message to build and then copy); one stamp for the burst and
+        the peers' hooks called once after it."""
         if not self._open:  # VirtualBus._check_if_open's test, without an exception to catch
             return list(range(len(frames)))
         stamp = 0.0 if self.preserve_timestamps else time.time()  # a new Message's timestamp
@@ -283,17 +301,19 @@ class WakingVirtualBus(VirtualBus):
         peers = [q for q in self.channel if q is not me or self.receive_own_messages]
         refused: list[int] = []
         for i, (arbitration_id, data) in enumerate(frames):
+            if type(data) is not bytes:
+                data = bytes(data)  # a copy: the frame must not change in a peer's queue
             full = False
             for q in peers:
-                frame = InProcessFrame(stamp, arbitration_id, channel, bytearray(data), q is not me)
-                if type(q) is _FrameQueue:  # its put inline (a call less per frame and peer)
+                if type(q) is _FrameQueue and q is not me:  # put inline, no Message
                     if q.maxsize and len(q._q) >= q.maxsize:
                         full = True
                         continue
-                    q._q.append(frame)
+                    q._q.append((stamp, arbitration_id, data))
                     if q._waiters:
                         q._ready.set()
                     continue
+                frame = InProcessFrame(stamp, arbitration_id, channel, bytearray(data), q is not me)
                 try:
                     q.put(frame, block=False)
                 except queue.Full:
@@ -473,20 +493,31 @@ def drain_buses(
     handle: Callable[[str, can.BusABC, can.Message], object],
     on_error: Callable[[], object],
     max_frames: int,
+    handle_data: Callable[[str, can.BusABC, int, bytes], object] | None = None,
 ) -> int:
     """Receive every frame waiting on `buses` without blocking, `handle(name, bus, msg)` each;
-    at most `max_frames` in all. A receive error is counted (`on_error`) and ends that bus's
-    turn until the next call: a bus that keeps failing (interface down) must not spin the
-    loop, and the frames behind the error are still queued for the next call."""
+    at most `max_frames` in all. `handle_data(name, bus, arbitration_id, data)`, if given,
+    takes the frames an in-process peer sent with `send_frames` (classic standard-id data
+    frames by construction, so no flag to check) without their Message. A receive error is
+    counted (`on_error`) and ends that bus's turn until the next call: a bus that keeps failing
+    (interface down) must not spin the loop, and the frames behind the error are still queued
+    for the next call."""
     n = 0
     for name, bus in buses.items():
         if type(bus) is WakingVirtualBus and bus._filters is None:
-            q = bus.queue._q  # an in-process bus: its frames are in a deque, no recv per frame
+            fq = bus.queue
+            q = fq._q  # an in-process bus: its frames are in a deque, no recv per frame
             if q:  # (most buses are empty at most calls: one bus per joint)
                 bus._check_if_open()
                 while q and n < max_frames:
                     n += 1
-                    handle(name, bus, q.popleft())
+                    item = q.popleft()
+                    if type(item) is not tuple:
+                        handle(name, bus, item)
+                    elif handle_data is not None:
+                        handle_data(name, bus, item[1], item[2])
+                    else:
+                        handle(name, bus, fq.message(item))
             continue
         while n < max_frames:
             try:

@@ -41,7 +41,6 @@ NO_ANSWER = 0x100  # the board did not answer this tick (its other bits are its 
 MODE_LOST = 0x200  # the board left motor mode without an EXIT from this bridge (latched
 # until it confirms motor mode after the next ENTER)
 _MOTOR_MODE = int(Status.MOTOR_MODE)
-_COMMAND_FIELDS = ("q_des", "qd_des", "kp", "kd", "tau_ff")
 _FLOAT = {float}
 
 
@@ -63,9 +62,8 @@ class JointCommand:
     tau_ff: np.ndarray
 
 
-def _floats(cmd: JointCommand, name: str, n: int) -> list[float]:
+def _floats(a, name: str, n: int) -> list[float]:
     """One field of a command as n floats (ValueError naming it for another shape)."""
-    a = getattr(cmd, name)
     if type(a) is list and len(a) == n and set(map(type, a)) == _FLOAT:
         return a
     a = np.asarray(a, dtype=float)
@@ -223,7 +221,9 @@ class Bridge:
         last command and its watchdog guards a joint that stays silent). `atomic`: one bad
         joint rejects the whole command (nothing is sent; counted once, by its reason)."""
         n = len(self.joints)
-        q_des, qd_des, kp, kd, tau_ff = (_floats(cmd, f, n) for f in _COMMAND_FIELDS)
+        q_des, qd_des = _floats(cmd.q_des, "q_des", n), _floats(cmd.qd_des, "qd_des", n)
+        kp, kd = _floats(cmd.kp, "kp", n), _floats(cmd.kd, "kd", n)
+        tau_ff = _floats(cmd.tau_ff, "tau_ff", n)
         frames: list[bytes | None] = [None] * n
         for i, (c, k_s) in enumerate(zip(self.codecs, self._k_s, strict=True)):
             t = tau_ff[i]
@@ -243,11 +243,12 @@ class Bridge:
                 if data is not None:
                     sent[i] = self._send(i, data)
             return np.array(sent)
+        buses, boards = self.buses, self.boards
         for i, data in enumerate(frames):
             if data is None:
                 continue
-            b = self.boards[i]
-            if send_frames(self.buses[b.bus], ((b.can_id, data),), b.bus):
+            b = boards[i]
+            if send_frames(buses[b.bus], ((b.can_id, data),), b.bus):
                 self.counters.tx_dropped += 1  # refused
             else:
                 sent[i] = True
@@ -293,10 +294,8 @@ class Bridge:
 
     def poll(self, max_frames: int = 10_000) -> int:
         """Handle every frame waiting on the buses, without blocking."""
-        return drain_buses(self.buses, self._handle, self._bus_error, max_frames)
-
-    def _handle(self, bus: str, _: can.BusABC, msg: can.Message) -> None:
-        self.handle(bus, msg)
+        raw = self._handle_data if self._logger is None else None  # the log takes Messages
+        return drain_buses(self.buses, self._handle, self._bus_error, max_frames, raw)
 
     def _bus_error(self) -> None:
         self.counters._bump(self.counters.rejected_frame, "bus")
@@ -304,15 +303,23 @@ class Bridge:
     # --- frames ------------------------------------------------------------------------------
     def handle(self, bus: str, msg: can.Message) -> None:
         """One received frame: accept it into the state or reject and count it."""
-        c = self.counters
-        c.received += 1
+        self._handle(bus, None, msg)
+
+    def _handle(self, bus: str, _: can.BusABC | None, msg: can.Message) -> None:
+        """`handle`, as drain_buses calls it (with the bus object, unused here)."""
         if self._logger is not None:  # every frame off the bus, before any check
             self._logger.write(bus, msg, rx=True)
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
-            c._bump(c.rejected_frame, "flags")
+            self.counters.received += 1
+            self.counters._bump(self.counters.rejected_frame, "flags")
             return
-        arb, data = msg.arbitration_id, msg.data  # bytes-like: decoded here, never kept
-        try:
+        self._handle_data(bus, None, msg.arbitration_id, msg.data)
+
+    def _handle_data(self, bus: str, _: can.BusABC | None, arb: int, data: bytes) -> None:
+        """A classic standard-id data frame (its flags checked, or an in-process peer's)."""
+        c = self.counters
+        c.received += 1
+        try:  # data: bytes-like, decoded here, never kept
             if arb == self._master:
                 if len(data) not in (6, 8):
                     raise FrameError("length", f"reply of {len(data)} bytes")

@@ -307,18 +307,23 @@ class BoardRack:
 
     def handle(self, bus: str, msg: can.Message) -> list[tuple[int, bytes]]:
         """Dispatch one received frame to its board; return the frames to send back now."""
-        self.counters.frames += 1
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+            self.counters.frames += 1
             self.counters.reject("flags")
             return []
-        i = self._by_id.get((bus, msg.arbitration_id))
+        return self.handle_data(bus, msg.arbitration_id, msg.data)
+
+    def handle_data(self, bus: str, arb: int, data: bytes) -> list[tuple[int, bytes]]:
+        """`handle` of a classic standard-id data frame (its flags checked, or an in-process
+        peer's), by its id and bytes (decoded at once, never kept)."""
+        self.counters.frames += 1
+        i = self._by_id.get((bus, arb))
         if i is None:
-            if msg.arbitration_id in self._others:
+            if arb in self._others:
                 self.counters.not_for_us += 1
             else:
                 self.counters.reject("unknown_id")
             return []
-        data = msg.data  # bytes-like: decoded at once, never kept
         board = self.boards[i]
         if len(data) != COMMAND_LEN:
             return board.on_frame(data, self.plant.time)  # rejected and flagged there
@@ -334,10 +339,15 @@ class BoardRack:
 
     def poll(self, max_frames: int = 100_000) -> int:
         """Drain every bus without blocking, answering each frame (or owing the answer)."""
-        return drain_buses(self.buses, self._answer, self._bus_error, max_frames)
+        return drain_buses(self.buses, self._answer, self._bus_error, max_frames, self._reply)
 
     def _answer(self, name: str, bus: can.BusABC, msg: can.Message) -> None:
         frames = self.handle(name, msg)
+        if frames:
+            self.counters.tx_dropped += len(send_frames(bus, frames))
+
+    def _reply(self, name: str, bus: can.BusABC, arb: int, data: bytes) -> None:
+        frames = self.handle_data(name, arb, data)
         if frames:
             self.counters.tx_dropped += len(send_frames(bus, frames))
 
