@@ -29,6 +29,7 @@ Behaviour, following the Ben Katz / CubeMars MIT firmware, and where it is silen
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -66,6 +67,10 @@ class MotorPlant(Protocol):
     def motor_velocity(self) -> np.ndarray: ...
 
     def joint_position(self) -> np.ndarray: ...
+
+    def encoders(self) -> tuple[Sequence[float], Sequence[float], Sequence[float]]:
+        """(motor_position, motor_velocity, joint_position) as floats."""
+        ...
 
     def set_motor_torque(self, tau: np.ndarray | list[float]) -> None: ...
 
@@ -301,9 +306,8 @@ class BoardRack:
 
     def _readings(self):
         """(board, q_m, qd_m, q_j) per board from the plant's encoders, as plain floats."""
-        p = self.plant
-        q_m, qd_m, q_j = p.motor_position(), p.motor_velocity(), p.joint_position()
-        return zip(self.boards, q_m.tolist(), qd_m.tolist(), q_j.tolist(), strict=True)
+        q_m, qd_m, q_j = self.plant.encoders()
+        return zip(self.boards, q_m, qd_m, q_j, strict=True)
 
     def handle(self, bus: str, msg: can.Message) -> list[tuple[int, bytes]]:
         """Dispatch one received frame to its board; return the frames to send back now."""
@@ -431,6 +435,9 @@ class LockedLinkBench:
 
     def joint_position(self) -> np.ndarray:
         return self.q_link.copy()
+
+    def encoders(self) -> tuple[list[float], list[float], list[float]]:
+        return self.q_m.tolist(), self.qd_m.tolist(), self.q_link.tolist()
 
     def set_motor_torque(self, tau: np.ndarray | list[float]) -> None:
         tau = np.asarray(tau, float)

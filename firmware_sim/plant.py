@@ -13,6 +13,8 @@ velocity as pinocchio's [linear (base frame), angular (base frame)].
 from __future__ import annotations
 
 import math
+import operator
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import mujoco
@@ -86,6 +88,12 @@ class ForceWindow:
     def closed(self, t: float) -> bool:
         """With the plant at time t, has the window acted in every step it will ever act in?"""
         return t >= self.start + self.duration
+
+
+def _gather(idx: list[int]):
+    """seq -> (seq[i] for i in idx) as a tuple (itemgetter gives a bare item for one index)."""
+    get = operator.itemgetter(*idx)
+    return get if len(idx) > 1 else lambda seq: (get(seq),)
 
 
 def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -178,7 +186,7 @@ class Plant:
         # views into mjData's arena, which lives as long as `data`: the binding builds a new
         # array object at each attribute read, and these are read several times a step
         self._qpos, self._qvel = self.data.qpos, self.data.qvel
-        self._xfrc = self.data.xfrc_applied
+        self._xfrc, self._ctrl_view = self.data.xfrc_applied, self.data.ctrl
         self.dt = self.model.opt.timestep
         self.joint_names = list(cfg.joint_names)
         m = self.model
@@ -197,6 +205,8 @@ class Plant:
         self._qm = m.jnt_qposadr[motor]
         self._vm = m.jnt_dofadr[motor]
         self._qp = m.jnt_qposadr[passive] if passive else np.zeros(0, dtype=int)
+        # the boards' encoder reads, from the state as floats (a take per array costs more)
+        self._enc = tuple(_gather(a.tolist()) for a in (self._qm, self._vm, self._qj))
         self._act = np.array(
             [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in self.joint_names]
         )
@@ -246,12 +256,15 @@ class Plant:
     # --- state ---------------------------------------------------------------------------
     @property
     def time(self) -> float:
-        return float(self.data.time)
+        """mjData.time, kept as a float at each `reset` and `step` (the binding's attribute costs
+        ~1 us a read in the loop, ~10 reads a tick): step the plant through `step` only."""
+        return self._time
 
     def reset(self, joints: dict[str, float] | None = None, clearance: float | None = None) -> None:
         """Standing configuration, feet level, lowest foot geometry `clearance` above z = 0."""
         mujoco.mj_resetData(self.model, self.data)
         d = self.data
+        self._time = float(d.time)
         q0 = dict(self.cfg.plant.initial_joints)
         q0.update(joints or {})
         d.qpos[self._root_q : self._root_q + 7] = [0, 0, 1.0, 1, 0, 0, 0]
@@ -309,6 +322,12 @@ class Plant:
     def motor_velocity(self) -> np.ndarray:
         return self._qvel.take(self._vm)
 
+    def encoders(self) -> tuple[Sequence[float], Sequence[float], Sequence[float]]:
+        """(motor_position, motor_velocity, joint_position) as floats, what the boards read."""
+        q, v = self._qpos.tolist(), self._qvel.tolist()
+        qm, vm, qj = self._enc
+        return qm(q), vm(v), qj(q)
+
     def spring_torque(self) -> np.ndarray:
         """Torque the spring applies to the link, k_s (q_m - q_j)."""
         k = self.model.tendon_stiffness[: len(self.joint_names)]
@@ -364,7 +383,7 @@ class Plant:
             bias[self._act, 1] = -0.0
             bias[self._act, 2] = -0.0
             self._zero_gains = True
-        self.data.ctrl[self._ctrl] = [0.0 + x for x in t]
+        self._ctrl_view[self._ctrl] = [0.0 + x for x in t]
 
     def motor_torque(self) -> np.ndarray:
         """Torque the motors apply now (after the limit clamp)."""
@@ -464,15 +483,18 @@ class Plant:
         if not self._forces and not self.support_enabled:
             self._xfrc.fill(0.0)
             mujoco.mj_step(m, d, n)
+            self._time = float(d.time)
             return
         for _ in range(n):
-            active = [w for w in self._forces if w.active(d.time)]
+            active = [w for w in self._forces if w.active(self._time)]
             self._apply_external()
             if not (active and self._measurable):
                 mujoco.mj_step(m, d)
+                self._time = float(d.time)
                 continue
             before = d.qvel.copy()
             mujoco.mj_step(m, d)
+            self._time = float(d.time)
             got = delivered_impulse(m, d, before, self.dt, self._root_v)
             got -= self.dt * np.array(self._support_force)  # the bring-up support's share
             total = sum((w.force for w in active), np.zeros(3))

@@ -228,3 +228,17 @@ def test_motor_torque_list_is_the_array(mercury: RobotConfig) -> None:
     assert a.data.ctrl.tobytes() == b.data.ctrl.tobytes()
     with pytest.raises(ValueError, match="non-finite"):
         b.set_motor_torque([math.nan] * len(a.joint_names))
+
+
+@pytest.mark.parametrize("robot", ["mercury", "draco"])
+def test_encoders_are_the_position_and_velocity_reads(robot: str) -> None:
+    """Plant.encoders (what the boards read each step) is motor_position, motor_velocity and
+    joint_position, value for value, on a moving plant."""
+    plant = Plant(load_robot(robot))
+    n = len(plant.joint_names)
+    plant.set_motor_torque(np.linspace(-20.0, 20.0, n))
+    for _ in range(20):
+        plant.step()
+    got = [list(x) for x in plant.encoders()]
+    want = [plant.motor_position(), plant.motor_velocity(), plant.joint_position()]
+    assert got == [w.tolist() for w in want] and len(set(got[1])) == n  # all moving
