@@ -220,6 +220,7 @@ class WakingVirtualBus(VirtualBus):
         from can.interfaces.virtual import channels_lock
 
         fast = _FrameQueue(rx_queue_size, self.channel_id)
+        self._peers: tuple[list, list] = ([None], [])  # channel members, the queues sent to
         with channels_lock:
             self.channel[self.channel.index(self.queue)] = fast
             self.queue = fast  # type: ignore[assignment]
@@ -298,7 +299,11 @@ class WakingVirtualBus(VirtualBus):
             return list(range(len(frames)))
         stamp = 0.0 if self.preserve_timestamps else time.time()  # a new Message's timestamp
         me, channel = self.queue, self.channel_id
-        peers = [q for q in self.channel if q is not me or self.receive_own_messages]
+        members, peers = self._peers
+        if members != self.channel:  # a bus joined or left the channel (compared by identity)
+            members = list(self.channel)
+            peers = [q for q in members if q is not me or self.receive_own_messages]
+            self._peers = (members, peers)
         refused: list[int] = []
         for i, (arbitration_id, data) in enumerate(frames):
             if type(data) is not bytes:

@@ -424,10 +424,11 @@ class Bridge:
         self.counters.ticks += 1
 
     def _finish_tick(self, lists: bool = False) -> JointState:
-        for i, seen in enumerate(self._seen):
-            if seen is not None and self._awaiting[i]:  # only an out-of-step answer: resync
-                self._offset[i] = (seen - self._n_sent[i]) & 0xFF
-                self.counters.resyncs += 1
+        if self._seen.count(None) != len(self._seen):  # some board answered out of step
+            for i, seen in enumerate(self._seen):
+                if seen is not None and self._awaiting[i]:  # only such an answer: resync
+                    self._offset[i] = (seen - self._n_sent[i]) & 0xFF
+                    self.counters.resyncs += 1
         s = self._live
         self.counters.stale += s.fresh.count(False)
         self._closed = True

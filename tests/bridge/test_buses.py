@@ -76,7 +76,8 @@ def test_send_frames_is_send_to_every_peer():
     """An in-process burst (`send_frames`, queued without a Message for a WakingVirtualBus
     peer) reads as `send` of the same frame: by recv on a waking and on a stock virtual peer,
     by drain_buses as a Message or, to a handler that takes them, as id and bytes; the bytes
-    are a copy, a full queue refuses the frame, a closed bus every frame."""
+    are a copy, peers that join or leave are seen, a full queue refuses the frame, a closed
+    bus every frame."""
     ch = "test_send_frames"
     tx, rx = WakingVirtualBus(channel=ch), WakingVirtualBus(channel=ch, rx_queue_size=2)
     stock = VirtualBus(channel=ch)
@@ -101,6 +102,12 @@ def test_send_frames_is_send_to_every_peer():
         assert got[2] == got[3] and got[2][:2] == (0x6, b"\x01")
         while stock.recv(0) is not None:  # (what the stock peer got meanwhile)
             pass
+        stock.shutdown()  # a peer that leaves gets nothing more, one that joins gets the next
+        late = WakingVirtualBus(channel=ch)
+        tx.send_frames([(7, b"\x07")])
+        assert late.recv(0).arbitration_id == 7 and late.recv(0) is None
+        late.shutdown()
+        assert rx.recv(0).arbitration_id == 7
         assert tx.send_frames([(1, b"\x00")] * 3) == [2]  # rx holds 2: the third is refused
         tx.shutdown()
         assert tx.send_frames([(1, b"\x00")] * 2) == [0, 1]
