@@ -447,7 +447,7 @@ class Plant:
         """The bring-up support's PD on the base, added to its `xfrc_applied` row. On plain
         floats, each element the same IEEE operations in the same order as the 3-vector
         expression (f = kp (q* - q) - kd v, ...); only the rotation stays a numpy product
-        (BLAS may fuse its multiply-adds)."""
+        (BLAS fuses its multiply-adds; ndarray.dot is matmul's gemv at half its call cost)."""
         s = self.cfg.plant.support
         r, v = self._root_q, self._root_v
         q = self._qpos[r : r + 3].tolist()
@@ -464,7 +464,7 @@ class Plant:
         ka, kw = s.kp_angular, s.kd_angular
         e = err.tolist()
         w = np.array([ka * e[0] - kw * vel[3], ka * e[1] - kw * vel[4], ka * e[2] - kw * vel[5]])
-        torque = (self._base_R @ w).tolist()
+        torque = self._base_R.dot(w).tolist()  # R @ w: the same gemv, less dispatch
         p, c = self._base_xpos.tolist(), self._base_xipos.tolist()
         a = [p[0] - c[0], p[1] - c[1], p[2] - c[2]]  # cross3(xpos - xipos, f), element by element
         m = [a[1] * f[2] - a[2] * f[1], a[2] * f[0] - a[0] * f[2], a[0] * f[1] - a[1] * f[0]]
@@ -543,7 +543,7 @@ class Plant:
                     continue
                 mujoco.mj_contactForce(m, d, i, f6)
                 # contact frame rows: normal, tangent1, tangent2; force acts on geom2's body
-                fw = (frames_t[i] @ f3).tolist()
+                fw = frames_t[i].dot(f3).tolist()  # (@: the same gemv, more dispatch)
                 acc = out[k]
                 if fb == b2:
                     acc[0], acc[1], acc[2] = acc[0] + fw[0], acc[1] + fw[1], acc[2] + fw[2]

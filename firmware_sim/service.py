@@ -90,7 +90,7 @@ def fill_ground_truth(m: msgs.GroundTruth, p: Plant) -> msgs.GroundTruth:
     qpos, qvel = d.qpos, d.qvel
     root = qpos[r : r + 7].tolist()  # position, then the quaternion w first
     quat = [root[4], root[5], root[6], root[3]]
-    w = quat_xyzw_to_matrix(np.array(quat)) @ qvel[v + 3 : v + 6].copy()
+    w = quat_xyzw_to_matrix(np.array(quat)).dot(qvel[v + 3 : v + 6].copy())  # @'s gemv
     pos = m.base_position
     pos.x, pos.y, pos.z = root[:3]
     for vec, xyz in (
@@ -204,6 +204,7 @@ class PlantService(Service):
         )  # fmt: skip
         self.buses = open_buses(can)
         self.rack = BoardRack(r, can, self.plant, self.buses, defer=self.lockstep)
+        self.substeps = r.substeps  # plant steps per tick (a computed property of the config)
         self.watcher = BusWatcher(self.buses.values(), self._wake.set)
         self.sensor_pub = self.publisher(K.SENSORS)
         self.truth_pub = self.publisher(K.GROUND_TRUTH)
@@ -315,7 +316,7 @@ class PlantService(Service):
 
     def _advance(self) -> None:
         """Step the plant (boards at every substep) from t_k to t_{k+1}; answer; publish."""
-        self.rack.step(self.robot.substeps)
+        self.rack.step(self.substeps)
         self._board_events()
         timed(CAN, self.rack.flush_replies)
         self.rack.new_tick()
@@ -327,13 +328,15 @@ class PlantService(Service):
     def _board_events(self) -> None:
         """What the boards' firmware would tell a console: a watchdog trip (with its sim time),
         leaving or entering motor mode, the onset of torque saturation. Events on log/plant."""
-        for i, b in enumerate(self.rack.boards):
-            state = (b.counters.trips, b.motor_mode, b.saturated)
-            before = self._board_state[i]
+        boards = self.rack.boards
+        states = [(b.counters.trips, b.motor_mode, b.saturated) for b in boards]
+        if states == self._board_state:  # (every tick but a few)
+            return
+        changed = zip(boards, states, self._board_state, self.robot.joint_names, strict=True)
+        self._board_state = states
+        for b, state, before, joint in changed:
             if state == before:
                 continue
-            self._board_state[i] = state
-            joint = self.robot.joint_names[i]
             if state[0] > before[0]:
                 self.event("ERROR", f"{joint}: watchdog tripped at t={b.t_trip:.4f} s (no valid "
                            f"command for {b.fw.watchdog_s * 1e3:.0f} ms): "

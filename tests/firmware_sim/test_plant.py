@@ -242,3 +242,28 @@ def test_encoders_are_the_position_and_velocity_reads(robot: str) -> None:
     got = [list(x) for x in plant.encoders()]
     want = [plant.motor_position(), plant.motor_velocity(), plant.joint_position()]
     assert got == [w.tolist() for w in want] and len(set(got[1])) == n  # all moving
+
+
+def test_foot_contact_forces_are_the_matmul_sums(mercury: RobotConfig) -> None:
+    """Plant.foot_contact_forces (frame.T @ force per contact through ndarray.dot) is the
+    per-contact matmul summed in contact order, to the bit, over a stand with contacts."""
+    plant = Plant(mercury)
+    plant.set_support(True)
+    rng = np.random.default_rng(6)
+    f6, seen = np.zeros(6), 0
+    for k in range(300):
+        plant.set_motor_torque(rng.normal(0.0, 5.0, len(plant.joint_names)))
+        plant.step()
+        if k % 10:
+            continue
+        d, want = plant.data, np.zeros((2, 3))
+        for i in range(d.ncon):
+            b1, b2 = (plant._geom_body[g] for g in (d.contact[i].geom1, d.contact[i].geom2))
+            for j, fb in enumerate(plant.foot_bodies):
+                if fb in (b1, b2):
+                    mujoco.mj_contactForce(plant.model, d, i, f6)
+                    fw = d.contact[i].frame.reshape(3, 3).T @ f6[:3]
+                    want[j] = want[j] + fw if fb == b2 else want[j] - fw
+        seen += d.ncon
+        assert plant.foot_contact_forces().tobytes() == want.tobytes()
+    assert seen > 0
