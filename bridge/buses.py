@@ -509,11 +509,13 @@ def drain_buses(
     for the next call."""
     n = 0
     for name, bus in buses.items():
-        if type(bus) is WakingVirtualBus and bus._filters is None:
-            fq = bus.queue
-            q = fq._q  # an in-process bus: its frames are in a deque, no recv per frame
-            if q:  # (most buses are empty at most calls: one bus per joint)
+        if type(bus) is WakingVirtualBus:  # an in-process bus: its frames are in a deque
+            q = bus.queue._q
+            if not q:  # (most buses are empty at most calls: one bus per joint)
+                continue
+            if bus._filters is None:  # no recv per frame
                 bus._check_if_open()
+                fq = bus.queue
                 while q and n < max_frames:
                     n += 1
                     item = q.popleft()
@@ -523,7 +525,7 @@ def drain_buses(
                         handle_data(name, bus, item[1], item[2])
                     else:
                         handle(name, bus, fq.message(item))
-            continue
+                continue
         while n < max_frames:
             try:
                 msg = bus.recv(timeout=0)
