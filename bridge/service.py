@@ -312,8 +312,8 @@ class BridgeService(Service):
                 "stale_tick", f"tick {tick}, joint state at {self.state_tick}, sent {self.served}"
             )
             return None
-        q, qd, kp, kd, tau = fields
-        return JointCommand(list(q), list(qd), list(kp), list(kd), list(tau))  # floats, checked
+        q, qd, kp, kd, tau = fields  # as lists of floats (a slice: half list()'s cost)
+        return JointCommand(q[:], qd[:], kp[:], kd[:], tau[:])
 
     def _on_live(self, name: str, up: bool) -> None:
         if up:

@@ -367,7 +367,7 @@ class BoardRack:
         return len(owed)
 
     def new_tick(self) -> None:
-        self.commanded[:] = False
+        self.commanded.fill(False)
         self._took.clear()
 
     def all_commanded(self) -> bool:

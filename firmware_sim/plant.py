@@ -247,7 +247,9 @@ class Plant:
         # the support's per-step reads as views (base pose, its rotation, CoM offset) and its
         # rotation error buffer
         r, b = self._root_q, self.base_body
-        self._root_quat = self._qpos[r + 3 : r + 7]
+        self._root_pos, self._root_quat = self._qpos[r : r + 3], self._qpos[r + 3 : r + 7]
+        self._root_vel = self._qvel[self._root_v : self._root_v + 6]
+        self._base_xfrc = self._xfrc[b]
         self._base_R = self.data.xmat[b].reshape(3, 3)
         self._base_xpos, self._base_xipos = self.data.xpos[b], self.data.xipos[b]
         self._quat_err = np.zeros(3)
@@ -449,9 +451,7 @@ class Plant:
         expression (f = kp (q* - q) - kd v, ...); only the rotation stays a numpy product
         (BLAS fuses its multiply-adds; ndarray.dot is matmul's gemv at half its call cost)."""
         s = self.cfg.plant.support
-        r, v = self._root_q, self._root_v
-        q = self._qpos[r : r + 3].tolist()
-        vel = self._qvel[v : v + 6].tolist()
+        q, vel = self._root_pos.tolist(), self._root_vel.tolist()
         tg = self._target
         kp, kd = s.kp_linear, s.kd_linear
         f = [
@@ -468,7 +468,7 @@ class Plant:
         p, c = self._base_xpos.tolist(), self._base_xipos.tolist()
         a = [p[0] - c[0], p[1] - c[1], p[2] - c[2]]  # cross3(xpos - xipos, f), element by element
         m = [a[1] * f[2] - a[2] * f[1], a[2] * f[0] - a[0] * f[2], a[0] * f[1] - a[1] * f[0]]
-        row = self._xfrc[self.base_body]
+        row = self._base_xfrc
         x = row.tolist()  # zeros unless a force window acts on the base too
         row[:] = [
             x[0] + f[0], x[1] + f[1], x[2] + f[2],
