@@ -387,6 +387,7 @@ class BoardRack:
         return np.array(self._control())
 
     def _control(self) -> list[float]:
+        """`control`, the torques as the list the plant takes (no array per step)."""
         t = self.plant.time
         tau = [b.update(qm, qdm, qj, t) for b, qm, qdm, qj in self._readings()]
         self.plant.set_motor_torque(tau)
