@@ -29,6 +29,7 @@ Behaviour, following the Ben Katz / CubeMars MIT firmware, and where it is silen
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -67,7 +68,11 @@ class MotorPlant(Protocol):
 
     def joint_position(self) -> np.ndarray: ...
 
-    def set_motor_torque(self, tau: np.ndarray) -> None: ...
+    def encoders(self) -> tuple[Sequence[float], Sequence[float], Sequence[float]]:
+        """(motor_position, motor_velocity, joint_position) as floats."""
+        ...
+
+    def set_motor_torque(self, tau: np.ndarray | list[float]) -> None: ...
 
     def step(self, n: int = 1) -> None: ...
 
@@ -138,7 +143,12 @@ class JointBoard:
             self.counters.reject("length")
             self.faults |= _BAD_FRAME
             return []
-        mode = decode_mode(data)
+        self.take(data, decode_mode(data), t)
+        return self.replies() if answer else []
+
+    def take(self, data: bytes, mode: Mode | None, t: float) -> None:
+        """`on_frame` of a frame of the right length whose `decode_mode` is `mode` (None: a
+        command), without the answer (BoardRack has decoded the mode already)."""
         if mode is not None:
             self._on_mode(mode, t)
         elif self.motor_mode and not self.tripped:
@@ -148,7 +158,6 @@ class JointBoard:
         else:
             self.counters.ignored += 1
         self.counter = (self.counter + 1) & 0xFF
-        return self.replies() if answer else []
 
     def _on_mode(self, mode: Mode, t: float) -> None:
         self.counters.modes += 1
@@ -297,39 +306,54 @@ class BoardRack:
 
     def _readings(self):
         """(board, q_m, qd_m, q_j) per board from the plant's encoders, as plain floats."""
-        p = self.plant
-        q_m, qd_m, q_j = p.motor_position(), p.motor_velocity(), p.joint_position()
-        return zip(self.boards, q_m.tolist(), qd_m.tolist(), q_j.tolist(), strict=True)
+        q_m, qd_m, q_j = self.plant.encoders()
+        return zip(self.boards, q_m, qd_m, q_j, strict=True)
 
     def handle(self, bus: str, msg: can.Message) -> list[tuple[int, bytes]]:
         """Dispatch one received frame to its board; return the frames to send back now."""
-        self.counters.frames += 1
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+            self.counters.frames += 1
             self.counters.reject("flags")
             return []
-        i = self._by_id.get((bus, msg.arbitration_id))
+        return self.handle_data(bus, msg.arbitration_id, msg.data)
+
+    def handle_data(self, bus: str, arb: int, data: bytes) -> list[tuple[int, bytes]]:
+        """`handle` of a classic standard-id data frame (its flags checked, or an in-process
+        peer's), by its id and bytes (decoded at once, never kept)."""
+        self.counters.frames += 1
+        i = self._by_id.get((bus, arb))
         if i is None:
-            if msg.arbitration_id in self._others:
+            if arb in self._others:
                 self.counters.not_for_us += 1
             else:
                 self.counters.reject("unknown_id")
             return []
-        data = msg.data  # bytes-like: decoded at once, never kept
-        if len(data) == COMMAND_LEN and decode_mode(data) is None:
+        board = self.boards[i]
+        if len(data) != COMMAND_LEN:
+            return board.on_frame(data, self.plant.time)  # rejected and flagged there
+        mode = decode_mode(data)
+        board.take(data, mode, self.plant.time)
+        if mode is None:
             self.commanded[i] = True
             self._took.add(i)
             if self.defer:
-                self.boards[i].on_frame(data, self.plant.time, answer=False)
                 self._owed.append(i)
                 return []
-        return self.boards[i].on_frame(data, self.plant.time)
+        return board.replies()
 
     def poll(self, max_frames: int = 100_000) -> int:
         """Drain every bus without blocking, answering each frame (or owing the answer)."""
-        return drain_buses(self.buses, self._answer, self._bus_error, max_frames)
+        return drain_buses(self.buses, self._answer, self._bus_error, max_frames, self._reply)
 
     def _answer(self, name: str, bus: can.BusABC, msg: can.Message) -> None:
-        self._send(bus, self.handle(name, msg))
+        frames = self.handle(name, msg)
+        if frames:
+            self.counters.tx_dropped += len(send_frames(bus, frames))
+
+    def _reply(self, name: str, bus: can.BusABC, arb: int, data: bytes) -> None:
+        frames = self.handle_data(name, arb, data)
+        if frames:
+            self.counters.tx_dropped += len(send_frames(bus, frames))
 
     def _bus_error(self) -> None:
         self.counters.reject("bus")
@@ -343,7 +367,7 @@ class BoardRack:
         return len(owed)
 
     def new_tick(self) -> None:
-        self.commanded[:] = False
+        self.commanded.fill(False)
         self._took.clear()
 
     def all_commanded(self) -> bool:
@@ -360,15 +384,19 @@ class BoardRack:
 
     def control(self) -> np.ndarray:
         """Every board's firmware step on the plant's present encoders; sets the motor torque."""
+        return np.array(self._control())
+
+    def _control(self) -> list[float]:
+        """`control`, the torques as the list the plant takes (no array per step)."""
         t = self.plant.time
-        tau = np.array([b.update(qm, qdm, qj, t) for b, qm, qdm, qj in self._readings()])
+        tau = [b.update(qm, qdm, qj, t) for b, qm, qdm, qj in self._readings()]
         self.plant.set_motor_torque(tau)
-        return tau.copy()
+        return tau
 
     def step(self, n: int = 1) -> None:
         """n plant steps, the boards running at the plant rate; then they read the encoders."""
         for _ in range(n):
-            self.control()
+            self._control()
             self.plant.step()
         self.sense()
 
@@ -409,7 +437,10 @@ class LockedLinkBench:
     def joint_position(self) -> np.ndarray:
         return self.q_link.copy()
 
-    def set_motor_torque(self, tau: np.ndarray) -> None:
+    def encoders(self) -> tuple[list[float], list[float], list[float]]:
+        return self.q_m.tolist(), self.qd_m.tolist(), self.q_link.tolist()
+
+    def set_motor_torque(self, tau: np.ndarray | list[float]) -> None:
         tau = np.asarray(tau, float)
         if tau.shape != self.q_m.shape or not np.all(np.isfinite(tau)):
             raise ValueError(f"motor torque must be {self.q_m.shape} finite values, got {tau}")

@@ -13,6 +13,8 @@ velocity as pinocchio's [linear (base frame), angular (base frame)].
 from __future__ import annotations
 
 import math
+import operator
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import mujoco
@@ -30,6 +32,7 @@ from wblc_hil.services.robot.description import (
 from wblc_hil.services.util.geometry import cross3
 
 _CMD_FIELDS = ("q_des", "qd_des", "kp", "kd", "tau_ff")
+_NUMBER = {float, int}  # list elements set_motor_torque takes as they are (0.0 + x is a float)
 
 
 @dataclass(frozen=True)
@@ -85,6 +88,12 @@ class ForceWindow:
     def closed(self, t: float) -> bool:
         """With the plant at time t, has the window acted in every step it will ever act in?"""
         return t >= self.start + self.duration
+
+
+def _gather(idx: list[int]):
+    """seq -> (seq[i] for i in idx) as a tuple (itemgetter gives a bare item for one index)."""
+    get = operator.itemgetter(*idx)
+    return get if len(idx) > 1 else lambda seq: (get(seq),)
 
 
 def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -177,6 +186,7 @@ class Plant:
         # views into mjData's arena, which lives as long as `data`: the binding builds a new
         # array object at each attribute read, and these are read several times a step
         self._qpos, self._qvel = self.data.qpos, self.data.qvel
+        self._xfrc, self._ctrl_view = self.data.xfrc_applied, self.data.ctrl
         self.dt = self.model.opt.timestep
         self.joint_names = list(cfg.joint_names)
         m = self.model
@@ -195,6 +205,8 @@ class Plant:
         self._qm = m.jnt_qposadr[motor]
         self._vm = m.jnt_dofadr[motor]
         self._qp = m.jnt_qposadr[passive] if passive else np.zeros(0, dtype=int)
+        # the boards' encoder reads, from the state as floats (a take per array costs more)
+        self._enc = tuple(_gather(a.tolist()) for a in (self._qm, self._vm, self._qj))
         self._act = np.array(
             [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in self.joint_names]
         )
@@ -228,21 +240,33 @@ class Plant:
             raise RuntimeError(f"robot_bodies lists {lost}, which the plant MJCF does not have")
         self._measurable = m.opt.integrator in MEASURABLE_INTEGRATORS
         self._zero_gains = False  # the actuator biases hold set_motor_torque's zero gains
-        self._support_force = np.zeros(3)  # the support's force on the base at the last step
+        self._support_force = [0.0, 0.0, 0.0]  # the support's force on the base, last step
         self._forces: list[ForceWindow] = []
         self.support_enabled = False
         self._support_target = np.zeros(7)
+        # the support's per-step reads as views (base pose, its rotation, CoM offset) and its
+        # rotation error buffer
+        r, b = self._root_q, self.base_body
+        self._root_pos, self._root_quat = self._qpos[r : r + 3], self._qpos[r + 3 : r + 7]
+        self._root_vel = self._qvel[self._root_v : self._root_v + 6]
+        self._base_xfrc = self._xfrc[b]
+        self._base_R = self.data.xmat[b].reshape(3, 3)
+        self._base_xpos, self._base_xipos = self.data.xpos[b], self.data.xipos[b]
+        self._quat_err = np.zeros(3)
         self.reset()
 
     # --- state ---------------------------------------------------------------------------
     @property
     def time(self) -> float:
-        return float(self.data.time)
+        """mjData.time, kept as a float at each `reset` and `step` (the binding's attribute costs
+        ~1 us a read in the loop, ~10 reads a tick): step the plant through `step` only."""
+        return self._time
 
     def reset(self, joints: dict[str, float] | None = None, clearance: float | None = None) -> None:
         """Standing configuration, feet level, lowest foot geometry `clearance` above z = 0."""
         mujoco.mj_resetData(self.model, self.data)
         d = self.data
+        self._time = float(d.time)
         q0 = dict(self.cfg.plant.initial_joints)
         q0.update(joints or {})
         d.qpos[self._root_q : self._root_q + 7] = [0, 0, 1.0, 1, 0, 0, 0]
@@ -256,6 +280,8 @@ class Plant:
         d.qpos[self._root_q + 2] += c - lowest
         mujoco.mj_forward(self.model, d)
         self._support_target = d.qpos[self._root_q : self._root_q + 7].copy()
+        self._target_quat = self._support_target[3:]
+        self._target = self._support_target.tolist()
         self._forces.clear()
 
     def _level_feet(self) -> None:
@@ -298,6 +324,12 @@ class Plant:
     def motor_velocity(self) -> np.ndarray:
         return self._qvel.take(self._vm)
 
+    def encoders(self) -> tuple[Sequence[float], Sequence[float], Sequence[float]]:
+        """(motor_position, motor_velocity, joint_position) as floats, what the boards read."""
+        q, v = self._qpos.tolist(), self._qvel.tolist()
+        qm, vm, qj = self._enc
+        return qm(q), vm(v), qj(q)
+
     def spring_torque(self) -> np.ndarray:
         """Torque the spring applies to the link, k_s (q_m - q_j)."""
         k = self.model.tendon_stiffness[: len(self.joint_names)]
@@ -332,12 +364,18 @@ class Plant:
         self._zero_gains = False
         self.data.ctrl[self._act] = cmd[2] * cmd[0] + cmd[3] * cmd[1] + cmd[4]
 
-    def set_motor_torque(self, tau: np.ndarray) -> None:
+    def set_motor_torque(self, tau: np.ndarray | list[float]) -> None:
         """Pure torque command: set_motor_command(0, 0, 0, 0, tau), which the boards call at
-        every plant step, without its (5, n) array: the gains (-0.0, as -cmd[2] writes them) only
-        when set_motor_command changed them, ctrl = 0 * 0 + 0 * 0 + tau = 0.0 + tau. Anything
-        that set_motor_command would refuse goes to it, for its error."""
-        t = tau.tolist() if isinstance(tau, np.ndarray) and tau.dtype == np.float64 else None
+        every plant step (a list of floats, or an array), without its (5, n) array: the gains
+        (-0.0, as -cmd[2] writes them) only when set_motor_command changed them, ctrl =
+        0 * 0 + 0 * 0 + tau = 0.0 + tau. Anything that set_motor_command would refuse goes to
+        it, for its error."""
+        if type(tau) is list:
+            t = tau if set(map(type, tau)) <= _NUMBER else None
+        elif isinstance(tau, np.ndarray) and tau.dtype == np.float64:
+            t = tau.tolist()
+        else:
+            t = None
         if t is None or len(t) != len(self._act) or not math.isfinite(sum(t)):  # NaN/inf do
             z = np.zeros(len(self.joint_names))  # (so does a finite sum that overflows: fine)
             self.set_motor_command(z, z, z, z, tau)
@@ -347,7 +385,7 @@ class Plant:
             bias[self._act, 1] = -0.0
             bias[self._act, 2] = -0.0
             self._zero_gains = True
-        self.data.ctrl[self._ctrl] = [0.0 + x for x in t]
+        self._ctrl_view[self._ctrl] = [0.0 + x for x in t]
 
     def motor_torque(self) -> np.ndarray:
         """Torque the motors apply now (after the limit clamp)."""
@@ -395,9 +433,9 @@ class Plant:
         """Force windows and base support, as `xfrc_applied` (which acts at the body CoM, so
         a force at another point brings its moment about the CoM)."""
         d = self.data
-        xfrc = d.xfrc_applied
-        xfrc[:] = 0.0
-        self._support_force = np.zeros(3)
+        xfrc = self._xfrc
+        xfrc.fill(0.0)
+        self._support_force = [0.0, 0.0, 0.0]
         for w in self._forces:
             if w.active(d.time):
                 b = self.bodies[w.body]
@@ -405,37 +443,60 @@ class Plant:
                 xfrc[b, :3] += w.force
                 xfrc[b, 3:] += cross3(r, w.force)
         if self.support_enabled:
-            s = self.cfg.plant.support
-            q = d.qpos[self._root_q : self._root_q + 7]
-            v = d.qvel[self._root_v : self._root_v + 6]
-            b = self.base_body
-            f = s.kp_linear * (self._support_target[:3] - q[:3]) - s.kd_linear * v[:3]
-            err = np.zeros(3)
-            mujoco.mju_subQuat(err, self._support_target[3:], q[3:])  # body-frame rotation error
-            R = d.xmat[b].reshape(3, 3)
-            torque = R @ (s.kp_angular * err - s.kd_angular * v[3:6])
-            xfrc[b, :3] += f
-            xfrc[b, 3:] += torque + cross3(d.xpos[b] - d.xipos[b], f)
-            self._support_force = f
+            self._apply_support()
+
+    def _apply_support(self) -> None:
+        """The bring-up support's PD on the base, added to its `xfrc_applied` row. On plain
+        floats, each element the same IEEE operations in the same order as the 3-vector
+        expression (f = kp (q* - q) - kd v, ...); only the rotation stays a numpy product
+        (BLAS fuses its multiply-adds; ndarray.dot is matmul's gemv at half its call cost)."""
+        s = self.cfg.plant.support
+        q, vel = self._root_pos.tolist(), self._root_vel.tolist()
+        tg = self._target
+        kp, kd = s.kp_linear, s.kd_linear
+        f = [
+            kp * (tg[0] - q[0]) - kd * vel[0],
+            kp * (tg[1] - q[1]) - kd * vel[1],
+            kp * (tg[2] - q[2]) - kd * vel[2],
+        ]
+        err = self._quat_err
+        mujoco.mju_subQuat(err, self._target_quat, self._root_quat)  # body-frame rotation error
+        ka, kw = s.kp_angular, s.kd_angular
+        e = err.tolist()
+        w = np.array([ka * e[0] - kw * vel[3], ka * e[1] - kw * vel[4], ka * e[2] - kw * vel[5]])
+        torque = self._base_R.dot(w).tolist()  # R @ w: the same gemv, less dispatch
+        p, c = self._base_xpos.tolist(), self._base_xipos.tolist()
+        a = [p[0] - c[0], p[1] - c[1], p[2] - c[2]]  # cross3(xpos - xipos, f), element by element
+        m = [a[1] * f[2] - a[2] * f[1], a[2] * f[0] - a[0] * f[2], a[0] * f[1] - a[1] * f[0]]
+        row = self._base_xfrc
+        x = row.tolist()  # zeros unless a force window acts on the base too
+        row[:] = [
+            x[0] + f[0], x[1] + f[1], x[2] + f[2],
+            x[3] + (torque[0] + m[0]), x[4] + (torque[1] + m[1]), x[5] + (torque[2] + m[2]),
+        ]  # fmt: skip
+        self._support_force = f
 
     def step(self, n: int = 1) -> None:
         """Advance `n` plant timesteps (external forces re-evaluated at each one). A force
         window acting in a step adds the impulse it delivered over it to `window.delivered`."""
         m, d = self.model, self.data
         if not self._forces and not self.support_enabled:
-            d.xfrc_applied[:] = 0.0
+            self._xfrc.fill(0.0)
             mujoco.mj_step(m, d, n)
+            self._time = float(d.time)
             return
         for _ in range(n):
-            active = [w for w in self._forces if w.active(d.time)]
+            active = [w for w in self._forces if w.active(self._time)]
             self._apply_external()
             if not (active and self._measurable):
                 mujoco.mj_step(m, d)
+                self._time = float(d.time)
                 continue
             before = d.qvel.copy()
             mujoco.mj_step(m, d)
+            self._time = float(d.time)
             got = delivered_impulse(m, d, before, self.dt, self._root_v)
-            got -= self.dt * self._support_force  # the bring-up support's share
+            got -= self.dt * np.array(self._support_force)  # the bring-up support's share
             total = sum((w.force for w in active), np.zeros(3))
             for w in active:  # windows acting together: each its measured share of the step
                 w.delivered = w.delivered + got - self.dt * (total - w.force)
@@ -482,7 +543,7 @@ class Plant:
                     continue
                 mujoco.mj_contactForce(m, d, i, f6)
                 # contact frame rows: normal, tangent1, tangent2; force acts on geom2's body
-                fw = (frames_t[i] @ f3).tolist()
+                fw = frames_t[i].dot(f3).tolist()  # (@: the same gemv, more dispatch)
                 acc = out[k]
                 if fb == b2:
                     acc[0], acc[1], acc[2] = acc[0] + fw[0], acc[1] + fw[1], acc[2] + fw[2]
