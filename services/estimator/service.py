@@ -67,20 +67,6 @@ def _part(frame: msgs.SensorFrame | None, name: str):
     return getattr(frame, name) if frame is not None and frame.HasField(name) else None
 
 
-def _covariance_6x6(pp: float, pv: float, vp: float, vv: float) -> list[float]:
-    """Row-major 6x6 of [position xyz; velocity xyz] from the per-axis 2x2 (axes independent,
-    equal): as BaseState.covariance, without the arrays (a literal: a loop costs 4x)."""
-    o = 0.0
-    return [
-        pp, o, o, pv, o, o,
-        o, pp, o, o, pv, o,
-        o, o, pp, o, o, pv,
-        vp, o, o, vv, o, o,
-        o, vp, o, o, vv, o,
-        o, o, vp, o, o, vv,
-    ]  # fmt: skip
-
-
 def _varint(v: int) -> bytes:
     out = bytearray()
     while v > 0x7F:
@@ -97,28 +83,41 @@ def _tag(field: int, wire_type: int) -> bytes:
 class _EstimateWire:
     """A BaseEstimate's protobuf encoding from its floats, to fill the message with one
     ParseFromString: ~4 us where setting its ~60 fields one by one costs ~14 (each upb setter
-    and submessage access ~0.1 us). Every double goes in as (bytes before it, double), so the
-    floats drop into a template's odd slots with one slice assignment; the few integer fields
-    follow as a tail. Parsed back, the message is the one the setters would build."""
+    and submessage access ~0.1 us). Every double of a Vec3 / Quat goes in as (bytes before it,
+    double), so the floats drop into a template's odd slots with one slice assignment. The
+    covariance (packed repeated double) is the 6x6 of [position; velocity] with equal axes
+    (BaseState.covariance): its 24 zeros are the struct's pad bytes (0.0 is eight zero bytes),
+    so only its 12 non-zero entries are arguments. The few integer fields follow as a tail.
+    Parsed back, the message is the one the setters would build."""
 
-    # (field, doubles) in the order of the floats `encode` takes; 5: packed covariance
+    # (field, doubles) in the order of the floats `encode` takes
     _VEC3 = ((2, 3), (3, 3), (10, 3), (11, 3), (12, 3), (9, 4))
+    # row-major 6x6 with each 3x3 block (pp, pv / vp, vv) times I: "d" an entry, "x" a zero byte
+    _COV = ("d16xd16x" + "8xd16xd8x" + "16xd16xd") * 2
 
     def __init__(self, n_feet: int):
         before: list[bytes] = []
         for field, n in self._VEC3 + ((20, 3),) * n_feet:  # Vec3 / Quat submessages
             before += [_tag(field, 2) + _varint(9 * n) + _tag(1, 1)]
             before += [_tag(i, 1) for i in range(2, n + 1)]
-        before += [_tag(5, 2) + _varint(36 * 8)] + [b""] * 35  # packed repeated double
-        self._struct = struct.Struct("<" + "".join(f"{len(b)}sd" for b in before))
-        self._args: list = [x for b in before for x in (b, 0.0)]
+        cov = _tag(5, 2) + _varint(36 * 8)
+        fmt = "".join(f"{len(b)}sd" for b in before) + f"{len(cov)}s" + self._COV
+        self._struct = struct.Struct("<" + fmt)
+        self._args: list = [x for b in before for x in (b, 0.0)] + [cov] + [0.0] * 12
+        self._n = 2 * len(before)
         self._tails: dict[tuple, bytes] = {}  # the integer fields: few combinations
 
-    def encode(self, floats: list[float], stance: int, contacts: tuple, leds_used: int) -> bytes:
-        """position, velocity, angular velocity, origin position and velocity, orientation,
-        the feet, then the covariance (36); the Side, the contacts and the LEDs used."""
+    def encode(
+        self, floats: list[float], cov: tuple, stance: int, contacts: tuple, leds_used: int
+    ) -> bytes:
+        """`floats`: position, velocity, angular velocity, origin position and velocity,
+        orientation, the feet; `cov`: the per-axis 2x2 (pp, pv, vp, vv); the Side, the
+        contacts and the LEDs used."""
         args = self._args[:]
-        args[1::2] = floats
+        n = self._n
+        args[1:n:2] = floats
+        pp, pv, vp, vv = cov
+        args[n + 1 :] = (pp, pv, pp, pv, pp, pv, vp, vv, vp, vv, vp, vv)
         key = (stance, contacts, leds_used)
         tail = self._tails.get(key)
         if tail is None:
@@ -148,9 +147,8 @@ def base_estimate(
     ]  # fmt: skip
     for f in feet:
         floats += f
-    floats += _covariance_6x6(*b.covariance_axis)  # the 6x6 [p; v] with equal axes
     stance = _SIDE.get(b.stance_foot, _NO_SIDE)
-    m.ParseFromString(wire.encode(floats, stance, b.contacts, b.mocap_leds_used))
+    m.ParseFromString(wire.encode(floats, b.covariance_axis, stance, b.contacts, b.mocap_leds_used))
     return m
 
 
