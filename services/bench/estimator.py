@@ -42,6 +42,7 @@ from wblc_hil.firmware_sim.sensors import SensorSuite
 from wblc_hil.services import msgs
 from wblc_hil.services.config import load_robot
 from wblc_hil.services.config.deployment import load_deployment
+from wblc_hil.services.estimator import kalman
 from wblc_hil.services.estimator.base import BaseEstimator, MocapFrame
 from wblc_hil.services.estimator.joints import LegKinematics
 from wblc_hil.services.estimator.pipeline import StateEstimator
@@ -233,24 +234,25 @@ def _step_fn(pipe: StateEstimator, ticks: list[Tick]) -> Callable[[int], object]
     return step
 
 
-# The parts of the full tick, as (label, object path from the StateEstimator, method): the
-# profile wraps each method in a timer. Nested parts (the filter's predict inside propagate)
-# are reported on their own and are included in their parent's time too. A method this
-# estimator lacks is left out (the list is of the current code; the numbers of the code before
-# the float-based tick are in that commit's message).
+# The parts of the full tick, as (label, object path from the StateEstimator or "kalman" for
+# services.estimator.kalman's functions, method): the profile wraps each method in a timer.
+# Nested parts (the filter's predict inside propagate) are reported on their own and are
+# included in their parent's time too. A method this estimator lacks is left out (the list is
+# of the current code; the numbers of the code before the float-based tick are in that
+# commit's message).
 PARTS = (
     ("joint checks", "", "_joints"),
     ("leg forces + kinematics (contact test)", "leg_load", "update_lists"),
-    ("contact switches", "contact", "update_list"),
+    ("contact switches", "contact", "update_reading"),
     ("leg kinematics (no force test)", "kinematics", "foot_in_base_list"),
     ("base: all below", "base", "_step"),
     ("base: propagate (gyro, accel)", "base", "_propagate"),
-    ("base: filter predict", "base", "_predict"),
+    ("base: filter predict", "kalman", "predict"),
     ("base: touchdown clones", "base", "_contacts"),
     ("base: correct (feet + MoCap)", "base", "_correct"),
     ("base: MoCap rows (+ orientation)", "base", "_mocap_rows"),
     ("base: orientation from LEDs", "base", "_orientation_from_triad"),
-    ("base: filter update", "base", "_update"),
+    ("base: filter update", "kalman", "update_rows"),
     ("base: state out", "base", "state"),
 )
 
@@ -263,9 +265,10 @@ def profile(cfg, ticks: list[Tick], start) -> dict:
     pipe.base.initialize(*start)
     clock = time.perf_counter_ns
     spent: dict[str, list[int]] = {}
+    patched = []  # (module, name, function): restored at the end
     for label, path, name in PARTS:
-        obj = pipe
-        for a in filter(None, path.split(".")):
+        obj = kalman if path == "kalman" else pipe
+        for a in filter(None, path.split(".")) if obj is pipe else ():
             obj = getattr(obj, a, None)
         inner = getattr(obj, name, None)
         if inner is None:  # a part this version of the estimator does not have
@@ -278,19 +281,23 @@ def profile(cfg, ticks: list[Tick], start) -> dict:
             _c.append(clock() - s)
             return r
 
+        if obj is kalman:
+            patched.append((obj, name, inner))
         setattr(obj, name, timed)
     step = _step_fn(pipe, ticks)
-    for i in range(WARMUP):
-        step(i)
-    for calls in spent.values():
-        calls.clear()
     n = len(ticks) - WARMUP
-    gc.disable()
     try:
+        for i in range(WARMUP):
+            step(i)
+        for calls in spent.values():
+            calls.clear()
+        gc.disable()
         for i in range(WARMUP, len(ticks)):
             step(i)
     finally:
         gc.enable()
+        for module, name, f in patched:
+            setattr(module, name, f)
     return {
         label: {
             "us_per_tick": sum(c) * 1e-3 / n,

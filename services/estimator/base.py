@@ -59,6 +59,7 @@ from wblc_hil.services.estimator.scalar import (
     mat_vec,
     quat_xyzw,
     rot9,
+    within,
 )
 from wblc_hil.services.estimator.state import BaseState, MocapFrame, StateValues
 
@@ -67,12 +68,6 @@ _RESET = object()  # _mocap_rows: this frame reset the base (the gate's recovery
 
 P, V = 0, 1  # state rows; feet follow at 2 + side index
 __all__ = ["BaseEstimator", "BaseState", "MocapFrame"]
-
-
-def _within(values, bound: float) -> bool:
-    """Every entry of a 3-vector in [-bound, bound] (unrolled: a generator costs ~1 us)."""
-    x, y, z = values
-    return -bound <= x <= bound and -bound <= y <= bound and -bound <= z <= bound
 
 
 def _vec(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
@@ -120,11 +115,8 @@ class BaseEstimator:
         self.q_slip = params.leg.foot_slip_noise**2
         self.rejected: Counter[str] = Counter()
         # the innovation gate and its recovery (services.estimator.gate); None: no gate
-        self.gate = (
-            Gate(params.gate, self.n_feet, self.leds, self.mocap_var)
-            if params.gate.enabled
-            else None
-        )
+        g = params.gate
+        self.gate = Gate(g, self.n_feet, self.leds, self.mocap_var) if g.enabled else None
         self.recovered: Counter[str] = Counter()  # resets by the gate's recovery, by kind
         self.n = 2 + self.n_feet
         self._dt_cached = -1.0
@@ -165,6 +157,7 @@ class BaseEstimator:
             Pm[2 + i][2 + i] = 1.0
         self._P = Pm
         self._R = R9
+        self._quat_of: tuple | None = None  # the rotation `orientation` last converted
         self.t = t
         self._ticked = False
         self._omega_prev: tuple | None = None
@@ -294,8 +287,8 @@ class BaseEstimator:
         elif not (all_finite(gyro) and all_finite(accel)):
             self.rejected["imu_nan"] += 1  # hold the last valid sample
         elif not (
-            _within(gyro, self.params.gyro_range_rad_s)
-            and _within(accel, self.params.accel_range_m_s2)
+            within(gyro, self.params.gyro_range_rad_s)
+            and within(accel, self.params.accel_range_m_s2)
         ):
             self.rejected["imu_range"] += 1  # finite but impossible: a corrupt sample, held
         else:
@@ -329,14 +322,14 @@ class BaseEstimator:
             self._model = kalman.model(dt, self.q_accel, self.q_slip)
             self._dt_cached = dt
         u = (0.5 * (a_prev[0] + acc[0]), 0.5 * (a_prev[1] + acc[1]), 0.5 * (a_prev[2] + acc[2]))
-        self._predict(u)
-
-    def _predict(self, u) -> None:
-        """The filter's predict with the trapezoid input u (world acceleration)."""
-        kalman.predict(self._x, self._P, self._model, u)
+        kalman.predict(self._x, self._P, self._model, u)  # the trapezoid world acceleration
 
     def _contacts(self, t: float, contacts: list[bool], feet: list) -> None:
         """Touchdown: clone the foot state from the base state and the kinematics."""
+        if contacts == self._in_contact and True not in self._needs_clone:
+            if True in self._cloned:  # the usual tick: no touchdown, no clone pending
+                self._cloned = [False] * self.n_feet
+            return
         self._cloned = [False] * self.n_feet
         for i, c in enumerate(contacts):
             if c and not self._in_contact[i]:
@@ -382,7 +375,7 @@ class BaseEstimator:
                 return
             if led is not None:
                 rows.append((P, -1, *led))
-        self._update(rows)
+        kalman.update_rows(self._x, self._P, rows)  # independent: fused one after another
 
     def _reanchor(self, contacts: list[bool], feet: list) -> None:
         """After a reset of the base: every stance foot cloned anew from it (no information
@@ -415,10 +408,6 @@ class BaseEstimator:
             self.recovered["leg"] += 1
             g.leg_out[i] = 0
         return False
-
-    def _update(self, rows: list) -> None:
-        """The filter's update: independent measurements fused one after another (exact)."""
-        kalman.update_rows(self._x, self._P, rows)
 
     def _mocap_rows(self, t: float, frame):
         """This frame's LEDs as one measurement of p, (z, variance): the inverse-variance
@@ -544,6 +533,12 @@ class BaseEstimator:
             self.rejected["mocap_triad"] += 1
 
     # ---- output -------------------------------------------------------------------------
+    def orientation(self) -> tuple[tuple, tuple]:
+        """The rotation (row-major 9-tuple) and its quaternion xyzw, converted once per rotation."""
+        if self._R is not self._quat_of:
+            self._quat_of, self._quat = self._R, quat_xyzw(self._R)
+        return self._quat_of, self._quat
+
     def state_values(self) -> StateValues:
         """The estimate as tuples of floats, without numpy (the service's message; `state`
         holds the same floats in arrays, but the world angular velocity: R omega here on
@@ -553,7 +548,8 @@ class BaseEstimator:
 
     def _outputs(self) -> tuple:
         """StateValues' fields as a plain tuple (`state` takes them without the NamedTuple)."""
-        x, Pm, R = self._x, self._P, self._R
+        x, Pm = self._x, self._P
+        R, quat = self.orientation()
         p, v = x[P], x[V]
         wx, wy, wz = mat_vec(R, self._omega)
         rx, ry, rz = mat_vec(R, self._bp_t)
@@ -563,7 +559,7 @@ class BaseEstimator:
         else:
             first = min(range(self.n_feet), key=td.__getitem__)
         return (
-            tuple(p), tuple(v), quat_xyzw(R), (wx, wy, wz),
+            tuple(p), tuple(v), quat, (wx, wy, wz),
             (Pm[P][P], Pm[P][V], Pm[V][P], Pm[V][V]),
             (p[0] + rx, p[1] + ry, p[2] + rz),
             (v[0] + (wy * rz - wz * ry), v[1] + (wz * rx - wx * rz), v[2] + (wx * ry - wy * rx)),

@@ -173,6 +173,8 @@ class LegForceEstimator:
             for f, leg, vi in zip(self.frames, self.legs, self._vi, strict=True)
         ]  # fmt: skip
         self._q_tail = self._qi.tolist() == list(range(7, self.model.nq))
+        # `normal_forces` applies: 3-joint legs, the joints right after the base quaternion
+        self.unrolled = self._q_tail and all(len(leg) == 3 for leg in self.legs)
         self._feet: list | None = None
 
     def forces(
@@ -192,10 +194,12 @@ class LegForceEstimator:
             return np.full((len(self.frames), 3), np.nan)
         return np.array(self.forces_lists(tuple(R.ravel().tolist()), qj.tolist(), tau.tolist()))
 
-    def forces_lists(self, R9, qj: list, tau: list, feet: bool = False) -> list[list[float]]:
+    def forces_lists(
+        self, R9, qj: list, tau: list, feet: bool = False, quat: tuple | None = None
+    ) -> list[list[float]]:
         """`forces` on lists: R9 a finite row-major rotation, qj and tau per joint. `feet`: also
         keep the contact points in the base frame from this pass, for `foot_in_base` (every
-        joint finite; else None).
+        joint finite; else None). `quat`: R9's quaternion xyzw if known (else computed).
 
         A non-finite joint is set to 0 for the pass: each leg's rows of g and J depend on that
         leg's own chain only (a tree), so the other leg's force and foot are unaffected."""
@@ -203,10 +207,12 @@ class LegForceEstimator:
         q = self._q
         q_ok = all_finite(qj)
         qv = qj if q_ok else [v if math.isfinite(v) else 0.0 for v in qj]
+        if quat is None:
+            quat = quat_xyzw(R9)
         if self._q_tail:  # the joints right after the base quaternion: one assignment
-            q[3:] = (*quat_xyzw(R9), *qv)
+            q[3:] = (*quat, *qv)
         else:
-            q[3:7] = quat_xyzw(R9)
+            q[3:7] = quat
             q[self._qi] = qv
         m, d = self.model, self.data
         g = pin.computeGeneralizedGravity(m, d, q).tolist()
@@ -233,6 +239,24 @@ class LegForceEstimator:
                 for f in self.frames
             ]
         return out
+
+    def normal_forces(self, R9, quat: tuple, qj: list, tau: list) -> list[float]:
+        """`forces_lists(R9, qj, tau, feet=True, quat=quat)`'s normal forces (z), the same
+        floats, on the usual tick (every joint and torque finite; legs of 3 joints right after
+        the base quaternion in q: `unrolled`): no per-leg checks, only the z row of the solve."""
+        q = self._q
+        q[3:] = (*quat, *qj)
+        m, d = self.model, self.data
+        g = pin.computeGeneralizedGravity(m, d, q).tolist()
+        pin.computeJointJacobians(m, d, q)
+        fz, feet = [], []
+        for f, _, ((j0, c0), (j1, c1), (j2, c2)), cols, _ in self._legs:
+            J = pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED)[:3, cols].tolist()
+            fz.append(_normal_force3(J, g[c0] - tau[j0], g[c1] - tau[j1], g[c2] - tau[j2]))
+            p = pin.updateFramePlacement(m, d, f).translation.tolist()  # R p_foot^base
+            feet.append(list(mat_t_vec(R9, p)))
+        self._feet = feet
+        return fz
 
     def foot_in_base(self) -> list[list[float]] | None:
         """Contact points in the base frame from the last `forces_lists(..., feet=True)`; None
@@ -266,6 +290,16 @@ def _solve3_transposed(J: list, b: list) -> list[float]:
             (C * u + F * v + I_ * w) * inv]  # fmt: skip
 
 
+def _normal_force3(J: list, u: float, v: float, w: float) -> float:
+    """`_solve3_transposed(J, [u, v, w])[2]`, the same operations: det and the last row."""
+    (a, b_, c), (d, e, f), (g, h, i) = J
+    C = b_ * f - c * e
+    det = a * (e * i - f * h) + d * -(b_ * i - c * h) + g * C
+    if det == 0.0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return (C * u + -(a * f - c * d) * v + (a * e - b_ * d) * w) * (1.0 / det)
+
+
 class LegLoadContact:
     """estimator.contact.force_threshold_n: per side, the leg's SEA torques have implied a
     normal force above the threshold for the hold time (LegForceEstimator + LoadDetector).
@@ -292,10 +326,16 @@ class LegLoadContact:
         fz = self.estimator.forces(rotation, joint_position, joint_torque)[:, 2]
         return self.detector.update(t, fz)
 
-    def update_lists(self, t: float, R9, qj: list, tau: list) -> list[bool]:
-        """`update` on lists (the estimator's tick), R9 a finite row-major rotation; the feet
-        of the same pinocchio pass are then in `estimator.foot_in_base()`."""
-        forces = self.estimator.forces_lists(R9, qj, tau, feet=True)
+    def update_lists(
+        self, t: float, R9, qj: list, tau: list, quat=None, finite: bool = False
+    ) -> list[bool]:
+        """`update` on lists (the estimator's tick), R9 a finite row-major rotation (`quat`: its
+        quaternion xyzw, if known; `finite`: qj and tau are); the feet of the same pinocchio
+        pass are then in `estimator.foot_in_base()`."""
+        est = self.estimator
+        if finite and quat is not None and est.unrolled:
+            return self.detector.update_list(t, est.normal_forces(R9, quat, qj, tau))
+        forces = est.forces_lists(R9, qj, tau, feet=True, quat=quat)
         return self.detector.update_list(t, [f[2] for f in forces])
 
 

@@ -67,8 +67,9 @@ class StateEstimator:
         else:
             self.contact = AnkleVelocityContactDetector.from_config(cfg, params)
         self.leg_load = LegLoadContact.from_config(cfg, self.robot, params)
-        # for the leg forces: the last estimate's orientation (upright at start)
+        # for the leg forces: the last estimate's orientation (upright at start), its quaternion
         self._rotation = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+        self._quat = (0.0, 0.0, 0.0, 1.0)
         n = len(cfg.joint_names)
         self.n_joints = n
         # side_of[s, j]: joint j belongs to the leg of side s (joint names are "<side>_...")
@@ -133,13 +134,16 @@ class StateEstimator:
         """Per side: the leg carries load (LegLoadContact). A leg with a stale or non-finite
         joint reading says nothing that tick (counted `joint_torque_nan`). Also returns the
         feet in the base frame from the same pinocchio pass (None if it could not give them)."""
-        if not all_finite(tau):
+        tau_ok = all_finite(tau)
+        if not tau_ok:
             self._rejected["joint_torque_nan"] += sum(not math.isfinite(a) for a in tau)
         if not self._all_usable:
             tau = [a if u else math.nan for a, u in zip(tau, usable, strict=True)]
         if not all_finite(self._rotation):
             return self.leg_load.detector.update_list(t, [math.nan] * len(self._side_joints)), None
-        loaded = self.leg_load.update_lists(t, self._rotation, self._qj, tau)
+        # every joint usable: the held joints are this tick's, all finite
+        finite = tau_ok and self._all_usable
+        loaded = self.leg_load.update_lists(t, self._rotation, self._qj, tau, self._quat, finite)
         return loaded, self.leg_load.estimator.foot_in_base()
 
     def step(
@@ -233,7 +237,7 @@ class StateEstimator:
         else:
             contacts = self._switches(t, contact_input, None)
         qj = self._qj
-        joints_known = all_finite(qj)
+        joints_known = self._all_usable or all_finite(qj)  # (all usable: all finite)
         if not joints_known:
             feet = [[math.nan] * 3 for _ in self._side_joints]  # a joint never read
         elif feet is None:
@@ -251,7 +255,7 @@ class StateEstimator:
         self._kin_feet = kin_feet
         if not self.base._advance(t, gyro, accel, contacts, meas, frame):
             return False
-        self._rotation = self.base._R
+        self._rotation, self._quat = self.base.orientation()
         return True
 
     def _estimate_floats(self, p, vel, quat, R9, w) -> list[float]:

@@ -106,6 +106,12 @@ def all_finite(values) -> bool:
     return math.isfinite(sum(values))
 
 
+def within(values, bound: float) -> bool:
+    """Every entry of a 3-vector in [-bound, bound] (unrolled: a generator costs ~1 us)."""
+    x, y, z = values
+    return -bound <= x <= bound and -bound <= y <= bound and -bound <= z <= bound
+
+
 def lever_arm_free(f, w, w_prev, dt: float, r) -> tuple[float, float, float]:
     """Specific force at the base origin from the IMU's at r (base frame):
     f - alpha x r - w x (w x r), with alpha = (w - w_prev) / dt."""

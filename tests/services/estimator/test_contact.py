@@ -13,6 +13,7 @@ from wblc_hil.services.config import load_robot
 from wblc_hil.services.config.estimator import ContactDetection
 from wblc_hil.services.estimator.contact import ContactDetector, LegForceEstimator, LoadDetector
 from wblc_hil.services.estimator.pipeline import StateEstimator
+from wblc_hil.services.estimator.scalar import quat_xyzw
 from wblc_hil.services.robot.model import RobotModel
 
 
@@ -79,6 +80,23 @@ def test_leg_forces_recover_a_chosen_force_at_a_tilted_base(mercury):
             J = pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED)[:3, 6:]
             tau -= J.T @ F[s]
         np.testing.assert_allclose(est.forces(R, qj, tau), F, atol=1e-6)
+
+
+def test_the_unrolled_normal_forces_equal_the_general_pass(mercury):
+    """LegForceEstimator.normal_forces (the usual tick) gives forces_lists' z forces and feet,
+    to the bit, at seeded random joints, torques and base orientations."""
+    robot = RobotModel(mercury)
+    est, ref = LegForceEstimator(robot), LegForceEstimator(robot)
+    assert est.unrolled
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        R9 = tuple(pin.exp3(rng.normal(scale=0.5, size=3)).ravel().tolist())
+        qj = (robot.neutral()[7:] + rng.normal(scale=0.3, size=robot.n_joints)).tolist()
+        tau = rng.normal(scale=30.0, size=robot.n_joints).tolist()
+        quat = quat_xyzw(R9)
+        want = [f[2] for f in ref.forces_lists(R9, qj, tau, feet=True)]
+        assert est.normal_forces(R9, quat, qj, tau) == want
+        assert est.foot_in_base() == ref.foot_in_base()
 
 
 def test_a_leg_with_a_bad_reading_says_nothing(mercury):
