@@ -104,12 +104,18 @@ class TriadCorrection:
 
     def variance(self) -> float:
         """Orientation error variance per axis, rad^2 (class docstring)."""
-        return self._var1 / max(1.0, min(self.n, self._n_eff))
+        return self._var
+
+    def _worth(self, n_frames: int) -> None:
+        """The orientation is now worth `n_frames` frames; its variance follows (computed
+        here, at the fits, not at each of the ticks that read it)."""
+        self.n = n_frames
+        self._var = self._var1 / max(1.0, min(n_frames, self._n_eff))
 
     def start(self, n_frames: int) -> None:
         """Restart with the orientation worth `n_frames` frames (1: one triad; a trusted
         pose: many, so the gain is the time constant's from the start)."""
-        self.n = n_frames
+        self._worth(n_frames)
         self._win = [[0.0, 0.0, 0.0] for _ in self._leds_centered]
         self._n_win = 0
         self._t = -math.inf
@@ -122,14 +128,16 @@ class TriadCorrection:
         if tau == 0 and self.n >= 1:
             return R9  # tau 0: gyro only after the first frame
         r0, r1, r2, r3, r4, r5, r6, r7, r8 = R9
-        y = [
-            (r0 * a + r3 * b + r6 * c, r1 * a + r4 * b + r7 * c, r2 * a + r5 * b + r8 * c)
-            for a, b, c in world
-        ]  # the LEDs in the estimated base frame: world @ R
+        y = []  # the LEDs in the estimated base frame (world @ R), and their sums
+        sx = sy = sz = 0.0
+        for a, b, c in world:
+            u, v, w = r0 * a + r3 * b + r6 * c, r1 * a + r4 * b + r7 * c, r2 * a + r5 * b + r8 * c
+            y.append((u, v, w))
+            sx += u
+            sy += v
+            sz += w
         n = len(y)
-        mx = sum(c[0] for c in y) / n
-        my = sum(c[1] for c in y) / n
-        mz = sum(c[2] for c in y) / n
+        mx, my, mz = sx / n, sy / n, sz / n
         for acc, (a, b, c) in zip(self._win, y, strict=True):
             acc[0] += a - mx
             acc[1] += b - my
@@ -149,7 +157,7 @@ class TriadCorrection:
             gain = max(gain, min(1.0, nw * self.frame_period / tau))
         wx, wy, wz = log3(M)
         R = mat_mul(R9, exp3(gain * wx, gain * wy, gain * wz))
-        self.n = total
+        self._worth(total)
         for acc in self._win:
             acc[0] = acc[1] = acc[2] = 0.0
         self._n_win = 0

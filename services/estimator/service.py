@@ -282,8 +282,9 @@ class EstimatorService(Service):
         self._closed = closed
         self._seen[CONTACTS] = t
 
-    def _joints(self, m: msgs.JointState | None, t: float) -> list[bool]:
-        """Update the held joint state; the per-joint fresh mask of this tick."""
+    def _joints(self, m: msgs.JointState | None, t: float) -> list[bool] | None:
+        """Update the held joint state; the per-joint fresh mask of this tick (None: every
+        joint fresh, as StateEstimator.step_values takes it)."""
         n = self.n_joints
         if m is None:
             return [False] * n
@@ -296,7 +297,7 @@ class EstimatorService(Service):
         self._tau = tau if tau else [math.nan] * n
         if not flags or all(flags):
             self._joint_seen = [t] * n
-            return [True] * n
+            return None
         self._reject(JOINTS, "stale", f"{flags.count(False)} joints not fresh")
         seen = self._joint_seen
         for i, f in enumerate(flags):
@@ -372,21 +373,22 @@ class EstimatorService(Service):
         if b is None:
             return {"start": "not started (no MoCap frame with 3 LEDs, or a joint never read)"}
         c, seen = self.bounds, self._seen
-        gaps = (
-            (IMU, t - seen[IMU], c.max_imu_gap_s),
-            (CONTACTS, t - seen[CONTACTS], c.max_contacts_gap_s),
-            (JOINTS, t - min(self._joint_seen), c.max_joint_gap_s),
-            (MOCAP, t - b.mocap_t, c.max_mocap_gap_s),
-        )
+        g0, g1 = t - seen[IMU], t - seen[CONTACTS]
+        g2, g3 = t - min(self._joint_seen), t - b.mocap_t
         var_p, _, _, var_v = b.covariance_axis
         sd_p, sd_v = math.sqrt(max(var_p, 0.0)), math.sqrt(max(var_v, 0.0))
-        (_, g0, b0), (_, g1, b1), (_, g2, b2), (_, g3, b3) = gaps
         if not (
-            g0 > b0 or g1 > b1 or g2 > b2 or g3 > b3
-            or sd_p > c.max_position_std or sd_v > c.max_velocity_std
+            g0 > c.max_imu_gap_s or g1 > c.max_contacts_gap_s or g2 > c.max_joint_gap_s
+            or g3 > c.max_mocap_gap_s or sd_p > c.max_position_std or sd_v > c.max_velocity_std
         ):  # fmt: skip
             return {}  # the usual tick: nothing to say
         why = {}
+        gaps = (
+            (IMU, g0, c.max_imu_gap_s),
+            (CONTACTS, g1, c.max_contacts_gap_s),
+            (JOINTS, g2, c.max_joint_gap_s),
+            (MOCAP, g3, c.max_mocap_gap_s),
+        )
         for s, gap, bound in gaps:
             if gap > bound:
                 why[s] = f"no fresh {s} for {gap:.3g} s"
