@@ -135,8 +135,8 @@ def base_estimate(
     b: StateValues, feet: list, m: msgs.BaseEstimate | None = None
 ) -> msgs.BaseEstimate:
     """The message of one estimate (header stamped by the publisher), written into `m` if
-    given (one message reused tick after tick; parsing replaces all of it); `feet`: the
-    contact points from leg kinematics at the estimated base pose, world, per side."""
+    given (parsing replaces all of it); `feet`: the contact points from leg kinematics at the
+    estimated base pose, world, per side."""
     m = msgs.BaseEstimate() if m is None else m
     wire = _WIRE.get(len(feet))
     if wire is None:
@@ -188,7 +188,6 @@ class EstimatorService(Service):
         self.counts: Counter[str] = Counter()  # published, withheld, late, incomplete_<stream>
         self.withholding: dict[str, str] = {}  # why the latest estimate was withheld
         self.last: msgs.BaseEstimate | None = None
-        self._out = msgs.BaseEstimate(state_dim=6)  # the published message, reused
 
     def setup(self) -> None:
         # real time: the joint state (sent after the CAN cycle that follows each sensor frame,
@@ -355,7 +354,7 @@ class EstimatorService(Service):
         if why:
             self.counts["withheld"] += 1
             return
-        self.last = base_estimate(*est, self._out)
+        self.last = base_estimate(*est)  # (a new message: parsing into a reused one costs more)
         if self._model_com:  # planner.com_estimate: the model's CoM replaces the base point
             c, vc = self.math.robot.com_state(*self.math.configuration())
             for dst, val in ((self.last.position, c), (self.last.velocity, vc)):
