@@ -231,3 +231,28 @@ def test_covariance_is_consistent_nees(mercury):
     mean = float(np.mean(nees_runs))
     lo, hi = chi2.ppf(0.005, dof * runs) / runs, chi2.ppf(0.995, dof * runs) / runs
     assert lo < mean < hi, (mean, lo, hi)
+
+
+def test_triad_variance_follows_the_frames_the_orientation_is_worth(mercury):
+    """TriadCorrection.variance (kept from the last start or fit) is sigma_1^2 / n with n the
+    frames the orientation is worth, capped by the time constant's 2 tau / frame period, through
+    a start, the running mean's fits and the 50 Hz fits after it."""
+    from wblc_hil.services.estimator.orientation import TriadCorrection
+
+    m = mercury.estimator.mocap
+    leds = np.array(mercury.body.base.mocap_leds)
+    period = 1.0 / mercury.sensors.mocap.rate_hz
+    tc = TriadCorrection(leds, 0.05, m.orientation_rate_hz, period, 1e-6)  # n_eff: 50 frames
+    rng = np.random.default_rng(3)
+    R9 = tuple(np.eye(3).ravel().tolist())
+    seen = set()
+    for start in (1, 10**9):
+        tc.start(start)
+        for k in range(120):
+            world = (leds + rng.normal(scale=1e-3, size=leds.shape)).tolist()
+            R9 = tc.add(k * period, R9, world)
+            want = tc._var1 / max(1.0, min(tc.n, 2 * 0.05 / period))
+            assert tc.variance() == want
+            seen.add(tc.n)
+    # the running mean (n < 25, every frame), the fits after it (capped at 50) and a trusted start
+    assert min(seen) == 2 and any(50 < n < 10**9 for n in seen) and max(seen) > 10**9
