@@ -327,7 +327,7 @@ class LegLoadContact:
         return self.detector.update(t, fz)
 
     def update_lists(
-        self, t: float, R9, qj: list, tau: list, quat=None, finite: bool = False
+        self, t: float, R9, qj: list, tau: list, quat: tuple | None = None, finite: bool = False
     ) -> list[bool]:
         """`update` on lists (the estimator's tick), R9 a finite row-major rotation (`quat`: its
         quaternion xyzw, if known; `finite`: qj and tau are); the feet of the same pinocchio
