@@ -67,20 +67,6 @@ def _part(frame: msgs.SensorFrame | None, name: str):
     return getattr(frame, name) if frame is not None and frame.HasField(name) else None
 
 
-def _covariance_6x6(pp: float, pv: float, vp: float, vv: float) -> list[float]:
-    """Row-major 6x6 of [position xyz; velocity xyz] from the per-axis 2x2 (axes independent,
-    equal): as BaseState.covariance, without the arrays (a literal: a loop costs 4x)."""
-    o = 0.0
-    return [
-        pp, o, o, pv, o, o,
-        o, pp, o, o, pv, o,
-        o, o, pp, o, o, pv,
-        vp, o, o, vv, o, o,
-        o, vp, o, o, vv, o,
-        o, o, vp, o, o, vv,
-    ]  # fmt: skip
-
-
 def _varint(v: int) -> bytes:
     out = bytearray()
     while v > 0x7F:
@@ -97,28 +83,41 @@ def _tag(field: int, wire_type: int) -> bytes:
 class _EstimateWire:
     """A BaseEstimate's protobuf encoding from its floats, to fill the message with one
     ParseFromString: ~4 us where setting its ~60 fields one by one costs ~14 (each upb setter
-    and submessage access ~0.1 us). Every double goes in as (bytes before it, double), so the
-    floats drop into a template's odd slots with one slice assignment; the few integer fields
-    follow as a tail. Parsed back, the message is the one the setters would build."""
+    and submessage access ~0.1 us). Every double of a Vec3 / Quat goes in as (bytes before it,
+    double), so the floats drop into a template's odd slots with one slice assignment. The
+    covariance (packed repeated double) is the 6x6 of [position; velocity] with equal axes
+    (BaseState.covariance): its 24 zeros are the struct's pad bytes (0.0 is eight zero bytes),
+    so only its 12 non-zero entries are arguments. The few integer fields follow as a tail.
+    Parsed back, the message is the one the setters would build."""
 
-    # (field, doubles) in the order of the floats `encode` takes; 5: packed covariance
+    # (field, doubles) in the order of the floats `encode` takes
     _VEC3 = ((2, 3), (3, 3), (10, 3), (11, 3), (12, 3), (9, 4))
+    # row-major 6x6 with each 3x3 block (pp, pv / vp, vv) times I: "d" an entry, "x" a zero byte
+    _COV = ("d16xd16x" + "8xd16xd8x" + "16xd16xd") * 2
 
     def __init__(self, n_feet: int):
         before: list[bytes] = []
         for field, n in self._VEC3 + ((20, 3),) * n_feet:  # Vec3 / Quat submessages
             before += [_tag(field, 2) + _varint(9 * n) + _tag(1, 1)]
             before += [_tag(i, 1) for i in range(2, n + 1)]
-        before += [_tag(5, 2) + _varint(36 * 8)] + [b""] * 35  # packed repeated double
-        self._struct = struct.Struct("<" + "".join(f"{len(b)}sd" for b in before))
-        self._args: list = [x for b in before for x in (b, 0.0)]
+        cov = _tag(5, 2) + _varint(36 * 8)
+        fmt = "".join(f"{len(b)}sd" for b in before) + f"{len(cov)}s" + self._COV
+        self._struct = struct.Struct("<" + fmt)
+        self._args: list = [x for b in before for x in (b, 0.0)] + [cov] + [0.0] * 12
+        self._n = 2 * len(before)
         self._tails: dict[tuple, bytes] = {}  # the integer fields: few combinations
 
-    def encode(self, floats: list[float], stance: int, contacts: tuple, leds_used: int) -> bytes:
-        """position, velocity, angular velocity, origin position and velocity, orientation,
-        the feet, then the covariance (36); the Side, the contacts and the LEDs used."""
+    def encode(
+        self, floats: list[float], cov: tuple, stance: int, contacts: tuple, leds_used: int
+    ) -> bytes:
+        """`floats`: position, velocity, angular velocity, origin position and velocity,
+        orientation, the feet; `cov`: the per-axis 2x2 (pp, pv, vp, vv); the Side, the
+        contacts and the LEDs used."""
         args = self._args[:]
-        args[1::2] = floats
+        n = self._n
+        args[1:n:2] = floats
+        pp, pv, vp, vv = cov
+        args[n + 1 :] = (pp, pv, pp, pv, pp, pv, vp, vv, vp, vv, vp, vv)
         key = (stance, contacts, leds_used)
         tail = self._tails.get(key)
         if tail is None:
@@ -136,8 +135,8 @@ def base_estimate(
     b: StateValues, feet: list, m: msgs.BaseEstimate | None = None
 ) -> msgs.BaseEstimate:
     """The message of one estimate (header stamped by the publisher), written into `m` if
-    given (one message reused tick after tick; parsing replaces all of it); `feet`: the
-    contact points from leg kinematics at the estimated base pose, world, per side."""
+    given (parsing replaces all of it); `feet`: the contact points from leg kinematics at the
+    estimated base pose, world, per side."""
     m = msgs.BaseEstimate() if m is None else m
     wire = _WIRE.get(len(feet))
     if wire is None:
@@ -148,9 +147,8 @@ def base_estimate(
     ]  # fmt: skip
     for f in feet:
         floats += f
-    floats += _covariance_6x6(*b.covariance_axis)  # the 6x6 [p; v] with equal axes
     stance = _SIDE.get(b.stance_foot, _NO_SIDE)
-    m.ParseFromString(wire.encode(floats, stance, b.contacts, b.mocap_leds_used))
+    m.ParseFromString(wire.encode(floats, b.covariance_axis, stance, b.contacts, b.mocap_leds_used))
     return m
 
 
@@ -190,7 +188,6 @@ class EstimatorService(Service):
         self.counts: Counter[str] = Counter()  # published, withheld, late, incomplete_<stream>
         self.withholding: dict[str, str] = {}  # why the latest estimate was withheld
         self.last: msgs.BaseEstimate | None = None
-        self._out = msgs.BaseEstimate(state_dim=6)  # the published message, reused
 
     def setup(self) -> None:
         # real time: the joint state (sent after the CAN cycle that follows each sensor frame,
@@ -284,8 +281,9 @@ class EstimatorService(Service):
         self._closed = closed
         self._seen[CONTACTS] = t
 
-    def _joints(self, m: msgs.JointState | None, t: float) -> list[bool]:
-        """Update the held joint state; the per-joint fresh mask of this tick."""
+    def _joints(self, m: msgs.JointState | None, t: float) -> list[bool] | None:
+        """Update the held joint state; the per-joint fresh mask of this tick (None: every
+        joint fresh, as StateEstimator.step_values takes it)."""
         n = self.n_joints
         if m is None:
             return [False] * n
@@ -298,7 +296,7 @@ class EstimatorService(Service):
         self._tau = tau if tau else [math.nan] * n
         if not flags or all(flags):
             self._joint_seen = [t] * n
-            return [True] * n
+            return None
         self._reject(JOINTS, "stale", f"{flags.count(False)} joints not fresh")
         seen = self._joint_seen
         for i, f in enumerate(flags):
@@ -356,7 +354,7 @@ class EstimatorService(Service):
         if why:
             self.counts["withheld"] += 1
             return
-        self.last = base_estimate(*est, self._out)
+        self.last = base_estimate(*est)  # (a new message: parsing into a reused one costs more)
         if self._model_com:  # planner.com_estimate: the model's CoM replaces the base point
             c, vc = self.math.robot.com_state(*self.math.configuration())
             for dst, val in ((self.last.position, c), (self.last.velocity, vc)):
@@ -374,21 +372,22 @@ class EstimatorService(Service):
         if b is None:
             return {"start": "not started (no MoCap frame with 3 LEDs, or a joint never read)"}
         c, seen = self.bounds, self._seen
-        gaps = (
-            (IMU, t - seen[IMU], c.max_imu_gap_s),
-            (CONTACTS, t - seen[CONTACTS], c.max_contacts_gap_s),
-            (JOINTS, t - min(self._joint_seen), c.max_joint_gap_s),
-            (MOCAP, t - b.mocap_t, c.max_mocap_gap_s),
-        )
+        g0, g1 = t - seen[IMU], t - seen[CONTACTS]
+        g2, g3 = t - min(self._joint_seen), t - b.mocap_t
         var_p, _, _, var_v = b.covariance_axis
         sd_p, sd_v = math.sqrt(max(var_p, 0.0)), math.sqrt(max(var_v, 0.0))
-        (_, g0, b0), (_, g1, b1), (_, g2, b2), (_, g3, b3) = gaps
         if not (
-            g0 > b0 or g1 > b1 or g2 > b2 or g3 > b3
-            or sd_p > c.max_position_std or sd_v > c.max_velocity_std
+            g0 > c.max_imu_gap_s or g1 > c.max_contacts_gap_s or g2 > c.max_joint_gap_s
+            or g3 > c.max_mocap_gap_s or sd_p > c.max_position_std or sd_v > c.max_velocity_std
         ):  # fmt: skip
             return {}  # the usual tick: nothing to say
         why = {}
+        gaps = (
+            (IMU, g0, c.max_imu_gap_s),
+            (CONTACTS, g1, c.max_contacts_gap_s),
+            (JOINTS, g2, c.max_joint_gap_s),
+            (MOCAP, g3, c.max_mocap_gap_s),
+        )
         for s, gap, bound in gaps:
             if gap > bound:
                 why[s] = f"no fresh {s} for {gap:.3g} s"
