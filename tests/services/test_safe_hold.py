@@ -4,6 +4,7 @@ crashes, and every command it sends says so."""
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -84,16 +85,16 @@ def test_an_encoder_fault_makes_the_wblc_hold(monkeypatch):
     says so, and the wblc goes from walking control to a hold, kp 0 on the knee."""
     from wblc_hil.firmware_sim import plant as P
 
-    position = P.Plant.joint_position
+    encoders = P.Plant.encoders  # what the boards read
 
     def failing(self):
-        q = position(self)
+        q_m, qd_m, q_j = encoders(self)
         if self.time >= 0.05:
-            q = q.copy()
-            q[KNEE] = np.nan
-        return q
+            q_j = list(q_j)
+            q_j[KNEE] = math.nan
+        return q_m, qd_m, q_j
 
-    monkeypatch.setattr(P.Plant, "joint_position", failing)
+    monkeypatch.setattr(P.Plant, "encoders", failing)
     by, sent = _stand_with(monkeypatch)
     modes = [mode for mode, _, _ in sent]
     first_hold = modes.index(msgs.CommandMode.COMMAND_SAFE_HOLD)
