@@ -432,18 +432,22 @@ class Plant:
     def _apply_external(self) -> None:
         """Force windows and base support, as `xfrc_applied` (which acts at the body CoM, so
         a force at another point brings its moment about the CoM)."""
-        d = self.data
         xfrc = self._xfrc
         xfrc.fill(0.0)
         self._support_force = [0.0, 0.0, 0.0]
+        self._add_force_windows(xfrc)
+        if self.support_enabled:
+            self._apply_support()
+
+    def _add_force_windows(self, xfrc: np.ndarray) -> None:
+        """The active force windows' forces and moments about each body's CoM, into xfrc."""
+        d = self.data
         for w in self._forces:
             if w.active(d.time):
                 b = self.bodies[w.body]
                 r = d.xmat[b].reshape(3, 3) @ w.point + d.xpos[b] - d.xipos[b]
                 xfrc[b, :3] += w.force
                 xfrc[b, 3:] += cross3(r, w.force)
-        if self.support_enabled:
-            self._apply_support()
 
     def _apply_support(self) -> None:
         """The bring-up support's PD on the base, added to its `xfrc_applied` row. On plain

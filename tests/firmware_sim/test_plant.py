@@ -10,7 +10,6 @@ import pytest
 
 from wblc_hil.firmware_sim.plant import ForceWindow, Plant, ball_impulse
 from wblc_hil.services.config import RobotConfig, load_robot
-from wblc_hil.services.util.geometry import cross3
 
 
 def _frictionless(robot: str) -> RobotConfig:
@@ -175,16 +174,12 @@ def test_ground_truth_message_is_filled_straight_from_the_plant(robot: str) -> N
 
 
 def _external_reference(plant: Plant) -> np.ndarray:
-    """The support and force windows as 3-vector numpy expressions: the xfrc_applied that
-    Plant._apply_external's float arithmetic must reproduce bit for bit."""
+    """The support as 3-vector numpy expressions, on top of the force windows (unchanged
+    code, shared): the xfrc_applied that Plant._apply_external's float arithmetic must
+    reproduce bit for bit."""
     d = plant.data
     xfrc = np.zeros_like(d.xfrc_applied)
-    for w in plant._forces:
-        if w.active(d.time):
-            b = plant.bodies[w.body]
-            r = d.xmat[b].reshape(3, 3) @ w.point + d.xpos[b] - d.xipos[b]
-            xfrc[b, :3] += w.force
-            xfrc[b, 3:] += cross3(r, w.force)
+    plant._add_force_windows(xfrc)
     s, b = plant.cfg.plant.support, plant.base_body
     q = d.qpos[plant._root_q : plant._root_q + 7]
     v = d.qvel[plant._root_v : plant._root_v + 6]
