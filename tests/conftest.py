@@ -15,3 +15,10 @@ def mercury() -> RobotConfig:
 @pytest.fixture(scope="session")
 def draco() -> RobotConfig:
     return load_robot("draco")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The whole-stack modules (marked `slow`) first, the rest in their order after them: under
+    `-n 2 --dist loadfile` (pyproject's addopts) the short tests then fill both workers' tail,
+    instead of one long module running alone at the end."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable

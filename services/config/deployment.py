@@ -119,6 +119,13 @@ class Runtime(Strict):
     stop_timeouts_s: tuple[float, float] = Field(
         description="launcher: SIGINT->SIGTERM and SIGTERM->SIGKILL grace periods"
     )
+    recorder_stop_timeout_s: float = Field(
+        default=30.0,
+        gt=0,
+        description="launcher: the recorder's SIGINT->SIGTERM grace, stopped last: it drains "
+        "what is queued and finishes the MCAP (summary and index), which a starved machine "
+        "can take seconds to do, and a killed recorder's log loses its end",
+    )
 
 
 class Security(Strict):

@@ -11,8 +11,10 @@ In real-time mode the process first takes the deployment's `scheduling:` for it.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import importlib
 import logging
+import signal
 import sys
 from pathlib import Path
 
@@ -142,6 +144,9 @@ def run(args: argparse.Namespace) -> int:
     robot_name = resolve_robot_path(args.robot).stem
     keys = Keys(robot_name, deployment.prefix)
     stop = StopFlag().install()
+    # SIGTERM comes from the launcher only when SIGINT did not stop this process in time: then
+    # every thread's stack goes to the log (and the stop goes on), to show where it was stuck
+    faulthandler.register(signal.SIGTERM, file=sys.stderr, all_threads=True, chain=True)
     identity = Path(args.identity) if args.identity else None
     if deployment.security.on and identity is None and deployment.security.keys != "auto":
         identity = Path(deployment.security.keys) / process

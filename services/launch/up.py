@@ -22,7 +22,8 @@ it cleanly.
   unless `--stop-on-death`.
 - Stop: every process but the recorder's, then the recorder (so it logs the others' last
   words and finishes the MCAP): SIGINT, then SIGTERM, then SIGKILL, with the deployment's
-  timeouts.
+  timeouts (the recorder's first one its own, longer). A process that needs the SIGTERM
+  writes every thread's stack to its log first.
 - `--single-process`: the same Service objects in this process (deterministic lockstep).
 """
 
@@ -395,7 +396,7 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
         rec = [c for c in children if c.name == "recorder"]
         stop_children(others, rt.stop_timeouts_s)
         time.sleep(min(0.2, rt.health_period_s))  # let the recorder take the last messages
-        stop_children(rec, rt.stop_timeouts_s)
+        stop_children(rec, (rt.recorder_stop_timeout_s, rt.stop_timeouts_s[1]))
         for c in children:
             rc = c.proc.returncode
             if rc in (0, None, -signal.SIGINT, 130) or c.reported:

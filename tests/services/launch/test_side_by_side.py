@@ -28,12 +28,15 @@ def _up(tmp: Path, name: str, *extra: str) -> subprocess.Popen:
 
 
 def test_two_runs_side_by_side_equal_a_lone_run(tmp_path):
-    a, b = _up(tmp_path, "a"), _up(tmp_path, "b")
-    errs = [p.communicate(timeout=600)[1] for p in (a, b)]
-    lone = _up(tmp_path, "lone")
-    lone_err = lone.communicate(timeout=600)[1]
-    runs = {n: json.loads((tmp_path / f"{n}.json").read_text()) for n in ("a", "b", "lone")}
-    for n, err in (("a", errs[0]), ("b", errs[1]), ("lone", lone_err)):
+    procs = {"a": _up(tmp_path, "a"), "b": _up(tmp_path, "b")}
+    errs = {n: p.communicate(timeout=600)[1] for n, p in procs.items()}
+    procs["lone"] = _up(tmp_path, "lone")
+    errs["lone"] = procs["lone"].communicate(timeout=600)[1]
+    runs = {}
+    for n, err in errs.items():
+        summary = tmp_path / f"{n}.json"
+        assert summary.exists(), (n, procs[n].returncode, err[-4000:])
+        runs[n] = json.loads(summary.read_text())
         assert not runs[n]["deaths"], (n, err[-2000:])
         assert runs[n]["complete"], (n, err[-2000:])
     assert {k: runs["a"][k] for k in SAME} == {k: runs["b"][k] for k in SAME}
