@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -95,8 +96,16 @@ def spawn(
     return Child(name, proc, log_path)
 
 
-def stop_children(children: list[Child], timeouts: tuple[float, float]) -> None:
-    """SIGINT, wait; SIGTERM, wait; SIGKILL. Always reaps, so no zombie or orphan is left."""
+NOTE_AFTER_S = 2.0  # a stop that takes longer says what it waits for
+
+
+def stop_children(
+    children: list[Child],
+    timeouts: tuple[float, float],
+    say: Callable[[str], None] | None = None,
+) -> None:
+    """SIGINT, wait; SIGTERM, wait; SIGKILL. Always reaps, so no zombie or orphan is left.
+    `say`: told once per signal when a child is still running NOTE_AFTER_S into its wait."""
     live = [c for c in children if c.proc.poll() is None]
     for sig, wait in (
         (signal.SIGINT, timeouts[0]),
@@ -106,7 +115,16 @@ def stop_children(children: list[Child], timeouts: tuple[float, float]) -> None:
         for c in live:
             with contextlib.suppress(ProcessLookupError):
                 c.proc.send_signal(sig)
-        deadline = time.monotonic() + (wait if wait is not None else 10.0)
+        t0 = time.monotonic()
+        deadline = t0 + (wait if wait is not None else 10.0)
+        if say is not None and deadline - t0 > NOTE_AFTER_S:
+            for c in live:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    c.proc.wait(timeout=max(0.0, t0 + NOTE_AFTER_S - time.monotonic()))
+            if slow := [c.name for c in live if c.proc.poll() is None]:
+                left = deadline - time.monotonic()
+                say(f"waiting up to {left:.0f} s more for {', '.join(slow)} to stop "
+                    f"({signal.Signals(sig).name} sent)")  # fmt: skip
         for c in live:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))

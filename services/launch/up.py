@@ -394,9 +394,9 @@ def _run_multi(names, args, deployment, robot_name, stop) -> dict:
     finally:
         others = [c for c in children if c.name != "recorder"]
         rec = [c for c in children if c.name == "recorder"]
-        stop_children(others, rt.stop_timeouts_s)
+        stop_children(others, rt.stop_timeouts_s, say)
         time.sleep(min(0.2, rt.health_period_s))  # let the recorder take the last messages
-        stop_children(rec, (rt.recorder_stop_timeout_s, rt.stop_timeouts_s[1]))
+        stop_children(rec, (rt.recorder_stop_timeout_s, rt.stop_timeouts_s[1]), say)
         for c in children:
             rc = c.proc.returncode
             if rc in (0, None, -signal.SIGINT, 130) or c.reported:

@@ -1,0 +1,59 @@
+"""The launcher's stop of its children: SIGINT, SIGTERM, SIGKILL with grace periods; a wait
+longer than a moment says what it waits for."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+from wblc_hil.services.launch.children import NOTE_AFTER_S, Child, stop_children
+
+
+def _child(tmp_path, name: str, code: str) -> Child:
+    log = tmp_path / f"{name}.log"
+    with open(log, "w") as out:
+        p = subprocess.Popen([sys.executable, "-c", code], stdout=out, stderr=subprocess.STDOUT)
+    end = time.monotonic() + 30
+    while "up" not in log.read_text():
+        assert time.monotonic() < end and p.poll() is None, log.read_text()
+        time.sleep(0.02)
+    return Child(name, p, log)
+
+
+def test_a_child_slow_to_stop_is_waited_for_and_named_once(tmp_path):
+    linger = NOTE_AFTER_S + 1.0
+    code = (
+        "import signal, time\n"
+        f"signal.signal(signal.SIGINT, lambda *_: (time.sleep({linger}), exit(0)))\n"
+        "print('up', flush=True)\n"
+        "time.sleep(3600)\n"
+    )
+    c, said = _child(tmp_path, "rec", code), []
+    t0 = time.monotonic()
+    stop_children([c], (30.0, 3.0), said.append)
+    assert c.proc.returncode == 0  # it finished in its grace: no SIGTERM, no SIGKILL
+    assert linger - 0.5 < time.monotonic() - t0 < 30.0
+    assert said == ["waiting up to 28 s more for rec to stop (SIGINT sent)"], said
+
+
+def test_a_child_that_stops_at_once_says_nothing(tmp_path):
+    c, said = (
+        _child(tmp_path, "quick", "import time\nprint('up', flush=True)\ntime.sleep(3600)"),
+        [],
+    )
+    stop_children([c], (30.0, 3.0), said.append)
+    assert c.proc.returncode == -2 and said == []  # SIGINT's default: KeyboardInterrupt
+
+
+def test_a_child_deaf_to_sigint_and_sigterm_is_killed(tmp_path):
+    code = (
+        "import signal, time\n"
+        "for s in (signal.SIGINT, signal.SIGTERM):\n"
+        "    signal.signal(s, signal.SIG_IGN)\n"
+        "print('up', flush=True)\n"
+        "time.sleep(3600)\n"
+    )
+    c, said = _child(tmp_path, "deaf", code), []
+    stop_children([c], (0.2, 0.2), said.append)
+    assert c.proc.returncode == -9 and said == []  # grace periods shorter than the note
