@@ -107,6 +107,12 @@ def stop_children(
     """SIGINT, wait; SIGTERM, wait; SIGKILL. Always reaps, so no zombie or orphan is left.
     `say`: told once per signal when a child is still running NOTE_AFTER_S into its wait."""
     live = [c for c in children if c.proc.poll() is None]
+
+    def wait_until(t: float) -> None:
+        for c in live:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                c.proc.wait(timeout=max(0.0, t - time.monotonic()))
+
     for sig, wait in (
         (signal.SIGINT, timeouts[0]),
         (signal.SIGTERM, timeouts[1]),
@@ -118,16 +124,12 @@ def stop_children(
         t0 = time.monotonic()
         deadline = t0 + (wait if wait is not None else 10.0)
         if say is not None and deadline - t0 > NOTE_AFTER_S:
-            for c in live:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    c.proc.wait(timeout=max(0.0, t0 + NOTE_AFTER_S - time.monotonic()))
+            wait_until(t0 + NOTE_AFTER_S)
             if slow := [c.name for c in live if c.proc.poll() is None]:
                 left = deadline - time.monotonic()
                 say(f"waiting up to {left:.0f} s more for {', '.join(slow)} to stop "
                     f"({signal.Signals(sig).name} sent)")  # fmt: skip
-        for c in live:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        wait_until(deadline)
         live = [c for c in live if c.proc.poll() is None]
         if not live:
             return
