@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -20,6 +21,19 @@ from pathlib import Path
 from wblc_hil.services import msgs
 
 TAIL_LINES = 20
+DUMP_LINES = 400  # a faulthandler dump: a header and a few frames per thread
+_HEADER = r"(Current thread|Thread) 0x[0-9a-f]+ \(most recent call first\):"
+_DUMP_LINE = re.compile(rf"^({_HEADER}|  File .*|  <no Python frame>|  \.\.\.|)$")
+
+
+def _dump_start(lines: list[str]) -> int | None:
+    """Where the last faulthandler dump in `lines` starts, if there is one."""
+    last = next((i for i in range(len(lines) - 1, -1, -1) if re.match(_HEADER, lines[i])), None)
+    if last is None:
+        return None
+    while last > 0 and _DUMP_LINE.match(lines[last - 1]):
+        last -= 1
+    return last
 
 
 @dataclass
@@ -30,11 +44,16 @@ class Child:
     reported: bool = False
 
     def tail(self, n: int = TAIL_LINES) -> list[str]:
+        """The log's last `n` lines; from the start of its last thread dump (faulthandler, on
+        SIGTERM) if it has one within DUMP_LINES, so every thread's stack is reported."""
         try:
             with open(self.log_path, errors="replace") as f:
-                return [line.rstrip("\n") for line in deque(f, maxlen=n)]
+                lines = [line.rstrip("\n") for line in deque(f, maxlen=DUMP_LINES)]
         except OSError:
             return []
+        start = max(0, len(lines) - n)
+        dump = _dump_start(lines)
+        return lines[start if dump is None else min(start, dump) :]
 
 
 def _set_pdeathsig() -> None:  # runs in the child before exec (Linux): die with the launcher

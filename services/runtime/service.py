@@ -41,6 +41,7 @@ from wblc_hil.services.runtime import keys as K
 from wblc_hil.services.runtime.inbox import Subscription
 from wblc_hil.services.runtime.keys import Keys, Topic
 from wblc_hil.services.runtime.stages import STAGES, charge
+from wblc_hil.services.runtime.stopflag import StopFlag
 from wblc_hil.services.runtime.transport import (
     _DEFAULT,
     Bus,
@@ -362,36 +363,6 @@ class _Stepper:
 
 def _robot_stamp(svc: Service) -> int:
     return svc.bus.clock.now_ns() or 0
-
-
-class StopFlag:
-    """A threading.Event set by SIGINT/SIGTERM (installed only in the main thread)."""
-
-    def __init__(self) -> None:
-        self.event = threading.Event()
-        self.signal: int | None = None
-        self._wakes: list[Callable[[], None]] = []
-
-    def install(self) -> StopFlag:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, self._on_signal)
-        return self
-
-    def _on_signal(self, signum, _frame) -> None:
-        self.signal = signum
-        self.set()
-
-    def on_set(self, wake: Callable[[], None]) -> None:
-        self._wakes.append(wake)
-
-    def set(self) -> None:
-        self.event.set()
-        for w in self._wakes:
-            w()
-
-    def is_set(self) -> bool:
-        return self.event.is_set()
 
 
 def run_service(svc: Service, stop: StopFlag) -> int:

@@ -57,3 +57,27 @@ def test_a_child_deaf_to_sigint_and_sigterm_is_killed(tmp_path):
     c, said = _child(tmp_path, "deaf", code), []
     stop_children([c], (0.2, 0.2), said.append)
     assert c.proc.returncode == -9 and said == []  # grace periods shorter than the note
+
+
+def test_a_death_report_holds_every_threads_stack(tmp_path):
+    code = (
+        "import faulthandler, threading, time\n"
+        "for i in range(300): print('line', i)\n"
+        "def deep(n): return deep(n - 1) if n else time.sleep(3600)\n"
+        "for _ in range(6): threading.Thread(target=deep, args=(8,), daemon=True).start()\n"
+        "time.sleep(0.2)\n"
+        "print('up', flush=True)\n"
+        "faulthandler.dump_traceback(all_threads=True)\n"
+    )
+    c = _child(tmp_path, "stuck", code)
+    c.proc.wait(30)
+    lines = c.tail()
+    assert len(lines) > 20 and "up" not in lines  # the whole dump, and nothing before it
+    assert sum(" (most recent call first):" in ln for ln in lines) == 7, lines  # 6 + main
+    assert sum("in deep" in ln for ln in lines) == 6 * 9, lines
+
+
+def test_a_death_report_without_a_dump_is_the_logs_tail(tmp_path):
+    c = _child(tmp_path, "plain", "for i in range(300): print('up', i)")
+    c.proc.wait(30)
+    assert c.tail() == [f"up {i}" for i in range(280, 300)]

@@ -37,7 +37,8 @@ def test_two_runs_side_by_side_equal_a_lone_run(tmp_path):
         summary = tmp_path / f"{n}.json"
         assert summary.exists(), (n, procs[n].returncode, err[-4000:])
         runs[n] = json.loads(summary.read_text())
-        assert not runs[n]["deaths"], (n, err[-2000:])
+        deaths = [(d["service"], d["exit_code"], *d["last_lines"]) for d in runs[n]["deaths"]]
+        assert not deaths, "\n".join(map(str, (n, *(ln for d in deaths for ln in d))))
         assert runs[n]["complete"], (n, err[-2000:])
     assert {k: runs["a"][k] for k in SAME} == {k: runs["b"][k] for k in SAME}
     assert {k: runs["a"][k] for k in SAME} == {k: runs["lone"][k] for k in SAME}
