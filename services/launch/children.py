@@ -23,12 +23,13 @@ from wblc_hil.services import msgs
 TAIL_LINES = 20
 DUMP_LINES = 400  # a faulthandler dump: a header and a few frames per thread
 _HEADER = r"(Current thread|Thread) 0x[0-9a-f]+ \(most recent call first\):"
+_DUMP_HEADER = re.compile(_HEADER)
 _DUMP_LINE = re.compile(rf"^({_HEADER}|  File .*|  <no Python frame>|  \.\.\.|)$")
 
 
 def _dump_start(lines: list[str]) -> int | None:
     """Where the last faulthandler dump in `lines` starts, if there is one."""
-    last = next((i for i in range(len(lines) - 1, -1, -1) if re.match(_HEADER, lines[i])), None)
+    last = next((i for i in range(len(lines) - 1, -1, -1) if _DUMP_HEADER.match(lines[i])), None)
     if last is None:
         return None
     while last > 0 and _DUMP_LINE.match(lines[last - 1]):
