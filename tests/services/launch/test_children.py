@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+from tests.services.runtime.test_transport import wait_for
 from wblc_hil.services.launch.children import NOTE_AFTER_S, Child, stop_children
 
 
@@ -14,10 +15,8 @@ def _child(tmp_path, name: str, code: str) -> Child:
     log = tmp_path / f"{name}.log"
     with open(log, "w") as out:
         p = subprocess.Popen([sys.executable, "-c", code], stdout=out, stderr=subprocess.STDOUT)
-    end = time.monotonic() + 30
-    while "up" not in log.read_text():
-        assert time.monotonic() < end and p.poll() is None, log.read_text()
-        time.sleep(0.02)
+    wait_for(lambda: "up" in log.read_text() or p.poll() is not None, 30)
+    assert "up" in log.read_text(), (p.poll(), log.read_text())
     return Child(name, p, log)
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import yaml
 
-from tests.services.runtime.test_transport import free_ports
+from tests.services.runtime.test_transport import free_ports, wait_for
 from wblc_hil.services.config.deployment import load_deployment
 from wblc_hil.services.runtime.service import Service
 
@@ -28,14 +28,12 @@ class Stuck(Service):
         time.sleep(60)
 
 
-def _wait_for(path: Path, text: str, timeout_s: float) -> str:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        got = path.read_text() if path.exists() else ""
-        if text in got:
-            return got
-        time.sleep(0.05)
-    raise AssertionError(f"{text!r} not in {path} after {timeout_s} s:\n{got[-2000:]}")
+def _log_has(path: Path, text: str, timeout_s: float) -> str:
+    """The log once it holds `text` (bounded wait); its tail in the failure otherwise."""
+    ok = wait_for(lambda: path.exists() and text in path.read_text(), timeout_s)
+    got = path.read_text() if path.exists() else ""
+    assert ok, f"{text!r} not in {path} after {timeout_s} s:\n{got[-2000:]}"
+    return got
 
 
 def test_a_process_stuck_past_sigint_writes_its_stacks_on_sigterm(tmp_path):
@@ -51,14 +49,14 @@ def test_a_process_stuck_past_sigint_writes_its_stacks_on_sigterm(tmp_path):
     with open(log, "w") as err:
         p = subprocess.Popen([*cmd, "--deployment", str(path)], stderr=err, cwd=ROOT)
     try:
-        _wait_for(log, "process stuck up", 60)
+        _log_has(log, "process stuck up", 60)
         time.sleep(0.5)  # inside on_idle's sleep
         p.send_signal(signal.SIGINT)
         time.sleep(0.5)
         assert p.poll() is None, "the stuck step returned"  # SIGINT: no trace, still stuck
         assert "most recent call first" not in log.read_text()
         p.send_signal(signal.SIGTERM)
-        got = _wait_for(log, "in on_idle", 10)
+        got = _log_has(log, "in on_idle", 10)
     finally:
         p.kill()
         p.wait(30)
